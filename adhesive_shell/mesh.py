@@ -1,0 +1,316 @@
+"""The triangulated spherical shell: an icosahedral geodesic sphere.
+
+Contract
+--------
+``icosphere(nu, radius)`` returns a :class:`Mesh`, a JAX pytree whose leaves are
+arrays: float positions of the undeformed sphere and int32 topology. Because the
+topology travels as array leaves (not static fields), a jitted function taking a
+mesh is compiled once per mesh *size*, and ``jax.vmap`` over parameters simply
+broadcasts it (``in_axes=None``).
+
+Construction (SPEC section 1): each face of an icosahedron is cut into ``nu**2``
+triangles (every edge split in ``nu`` parts) and the new vertices are projected
+radially onto the sphere of radius ``radius``. Then
+
+    N = 10 nu^2 + 2 beads,  F = 20 nu^2 triangles,  E = 30 nu^2 springs,
+
+12 beads have five neighbours and the rest six. For ``nu = 9, radius = 0.75``
+(the paper's shell): 812 beads, 1620 triangles, 2430 springs, mean spring length
+0.1004 sigma.
+
+Orientation: by default the shell is turned so that the centre of one
+icosahedron face points down (see ``icosphere``'s ``orientation``); the paper
+does not say how its sphere was oriented, so this is our documented choice.
+
+Triangles are ordered counter-clockwise seen from outside (outward normals).
+Rest lengths are the spring lengths of the undeformed sphere, so the undeformed
+shell stores no stretching energy.
+
+Besides the paper's lists (edges, faces, hinges) the mesh carries incidence
+tables (each bead's springs and triangles, each triangle's three neighbours)
+padded to a fixed width. They let the energy gradient be assembled with gathers
+only, no scatter-adds, which is what makes it fast on CPUs (see
+``energy.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from typing import Any
+
+import jax
+import numpy as np
+
+__all__ = ["Mesh", "icosphere", "MAX_NU"]
+
+#: Largest geodesic frequency accepted (N = 10 nu^2 + 2 = 250 002 beads).
+MAX_NU = 158
+
+
+def _icosahedron() -> tuple[np.ndarray, np.ndarray]:
+    """Unit icosahedron with five-fold vertices at the poles (0, 0, +-1)."""
+    z = 1.0 / np.sqrt(5.0)
+    r = 2.0 / np.sqrt(5.0)
+    k = np.arange(5)
+    upper = np.stack([r * np.cos(2 * np.pi * k / 5), r * np.sin(2 * np.pi * k / 5),
+                      np.full(5, z)], axis=1)
+    lower = np.stack([r * np.cos(2 * np.pi * k / 5 + np.pi / 5),
+                      r * np.sin(2 * np.pi * k / 5 + np.pi / 5), np.full(5, -z)], axis=1)
+    verts = np.concatenate([[[0.0, 0.0, 1.0]], upper, lower, [[0.0, 0.0, -1.0]]])
+    faces = []
+    for i in range(5):
+        j = (i + 1) % 5
+        faces += [(0, 1 + i, 1 + j), (1 + i, 6 + i, 1 + j),
+                  (1 + j, 6 + i, 6 + j), (11, 6 + j, 6 + i)]
+    return verts, np.asarray(faces, dtype=np.int64)
+
+
+def _orient_outward(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    a, b, c = (points[faces[:, k]] for k in range(3))
+    outward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) > 0
+    return np.where(outward[:, None], faces, faces[:, [0, 2, 1]])
+
+
+def _geodesic(nu: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-sphere points and triangles of the frequency-``nu`` geodesic sphere.
+
+    A subdivision point is identified exactly by its integer barycentric weights
+    on the icosahedron's vertices, so points on shared edges are merged without
+    any floating-point tolerance.
+    """
+    verts, ico_faces = _icosahedron()
+    index: dict[tuple, int] = {}
+    points: list[np.ndarray] = []
+
+    def point(face, i, j):
+        weights = {}
+        for v, w in zip(face, (nu - i - j, i, j)):
+            if w:
+                weights[int(v)] = w
+        key = tuple(sorted(weights.items()))
+        if key not in index:
+            p = sum(w * verts[v] for v, w in key) / nu
+            index[key] = len(points)
+            points.append(p / np.linalg.norm(p))
+        return index[key]
+
+    tris = []
+    for face in ico_faces:
+        grid = {(i, j): point(face, i, j)
+                for i in range(nu + 1) for j in range(nu + 1 - i)}
+        for i in range(nu):
+            for j in range(nu - i):
+                tris.append((grid[i, j], grid[i + 1, j], grid[i, j + 1]))
+                if i + j < nu - 1:
+                    tris.append((grid[i + 1, j], grid[i + 1, j + 1], grid[i, j + 1]))
+    pts = np.asarray(points)
+    return pts, _orient_outward(pts, np.asarray(tris, dtype=np.int64))
+
+
+def _padded_incidence(owner: np.ndarray, n_rows: int, width: int):
+    """Row ``r`` lists the positions ``k`` with ``owner[k] == r``, padded with 0.
+
+    Returns ``(table, mask)``, both ``(n_rows, width)``.
+    """
+    order = np.argsort(owner, kind="stable")
+    counts = np.bincount(owner, minlength=n_rows)
+    if counts.max() > width:
+        raise AssertionError("incidence wider than its table")
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    table = np.zeros((n_rows, width), dtype=np.int32)
+    mask = np.zeros((n_rows, width), dtype=bool)
+    for slot in range(width):
+        has = counts > slot
+        table[has, slot] = order[starts[has] + slot]
+        mask[has, slot] = True
+    return table, mask
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True, eq=False)
+class Mesh:
+    """Geodesic spherical shell. All fields are arrays (pytree leaves).
+
+    Attributes:
+      rest_positions: (N, 3) float64, the undeformed sphere centred at the origin.
+      faces: (F, 3) int32, triangles, counter-clockwise seen from outside.
+      edges: (E, 2) int32, springs, ``edges[:, 0] < edges[:, 1]``.
+      rest_lengths: (E,) float64, natural length L0_n of each spring.
+      hinges: (E, 2) int32, the two triangles sharing spring ``n``.
+      face_neighbours: (F, 3) int32, the three triangles sharing an edge with each.
+      vertex_edge_slots: (N, 6) int32, the spring ends at each bead, as slots
+        into a (2E,) half-edge array: slot n is spring n's first end, E + n its
+        second. ``vertex_edge_mask`` (N, 6) bool marks real entries (five-fold
+        beads have one padding slot).
+      vertex_corner_slots: (N, 6) int32, the triangle corners at each bead, as
+        slots c * F + t into a (3F,) corner array; ``vertex_corner_mask`` as above.
+      radius: () float64, radius of the undeformed sphere (sigma units).
+    """
+
+    rest_positions: Any
+    faces: Any
+    edges: Any
+    rest_lengths: Any
+    hinges: Any
+    face_neighbours: Any
+    vertex_edge_slots: Any
+    vertex_edge_mask: Any
+    vertex_corner_slots: Any
+    vertex_corner_mask: Any
+    radius: Any
+    digest: str = dataclasses.field(default="", metadata=dict(static=True))
+
+    # Hashable by content, so a mesh can be a *static* argument of jax.jit: its
+    # topology then compiles in as constants, which XLA:CPU gathers from
+    # markedly faster than from traced index arrays (benchmarks/solvers.md).
+    def __hash__(self) -> int:
+        return hash(self.digest)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Mesh) and self.digest == other.digest
+
+    def astype(self, dtype) -> "Mesh":
+        """The same mesh with its float arrays cast to ``dtype``."""
+        dtype = np.dtype(dtype)
+        if dtype == self.dtype:
+            return self
+        return _with_digest(dataclasses.replace(
+            self,
+            rest_positions=np.asarray(self.rest_positions, dtype=dtype),
+            rest_lengths=np.asarray(self.rest_lengths, dtype=dtype),
+            radius=np.asarray(self.radius, dtype=dtype),
+        ))
+
+    @property
+    def dtype(self):
+        return np.asarray(self.rest_positions).dtype
+
+    @property
+    def n_beads(self) -> int:
+        return self.rest_positions.shape[0]
+
+    @property
+    def n_faces(self) -> int:
+        return self.faces.shape[0]
+
+    @property
+    def n_edges(self) -> int:
+        return self.edges.shape[0]
+
+    @property
+    def nu(self) -> int:
+        return int(round(np.sqrt((self.n_beads - 2) / 10)))
+
+    @property
+    def mean_spring_length(self) -> float:
+        return float(np.mean(np.asarray(self.rest_lengths)))
+
+    @property
+    def bottom_vertex(self) -> int:
+        """Index of the lowest bead of the undeformed sphere."""
+        return int(np.argmin(np.asarray(self.rest_positions)[:, 2]))
+
+
+ORIENTATIONS = ("face", "vertex")
+
+
+def _rotation_to_south(direction: np.ndarray) -> np.ndarray:
+    """Rotation matrix taking the unit vector ``direction`` to (0, 0, -1)."""
+    a = direction / np.linalg.norm(direction)
+    b = np.array([0.0, 0.0, -1.0])
+    v, c = np.cross(a, b), float(np.dot(a, b))
+    if np.linalg.norm(v) < 1e-15:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + k + k @ k / (1 + c)
+
+
+def icosphere(nu: int = 9, radius: float = 0.75, orientation: str = "face") -> Mesh:
+    """Geodesic sphere of frequency ``nu`` and radius ``radius`` (sigma units).
+
+    Args:
+      nu: geodesic frequency, an integer 1 <= nu <= MAX_NU. The paper uses 9.
+      radius: sphere radius R/sigma > 0. The paper uses 0.75.
+      orientation: which way the shell faces the substrate (the paper does not
+        say). "face" (default): the centre of an icosahedron face points down,
+        so the lowest part of the shell is regular six-fold lattice, as far from
+        the twelve five-fold defects as it can be (for nu divisible by 3 a
+        six-fold bead is lowest). "vertex": a five-fold bead points down. We
+        default to "face" because a stiff shell started vertex-down rolls
+        slowly off its five-fold bead onto six-fold lattice (E_tot at
+        (C_s, C_b) = (1000, 1000) falls from 6894.31 to 6890.84 after some 2e4
+        L-BFGS iterations), a soft mode that makes convergence slow.
+
+    Returns:
+      A :class:`Mesh` with N = 10 nu^2 + 2 beads.
+
+    Example:
+      >>> m = icosphere(9, 0.75)
+      >>> m.n_beads, m.n_faces, m.n_edges
+      (812, 1620, 2430)
+    """
+    if isinstance(nu, bool) or not isinstance(nu, (int, np.integer)):
+        raise ValueError(f"nu must be an integer >= 1, got {nu!r}")
+    if not 1 <= nu <= MAX_NU:
+        raise ValueError(f"nu must satisfy 1 <= nu <= {MAX_NU}, got nu={nu}")
+    radius_f = float(radius)
+    if not np.isfinite(radius_f) or radius_f <= 0:
+        raise ValueError(f"radius must be finite and > 0, got radius={radius!r}")
+
+    if orientation not in ORIENTATIONS:
+        raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {orientation!r}")
+    unit, faces = _geodesic(int(nu))
+    if orientation == "face":
+        ico, ico_faces = _icosahedron()
+        unit = unit @ _rotation_to_south(ico[ico_faces[0]].mean(axis=0)).T
+    positions = unit * radius_f
+    n, f = len(positions), len(faces)
+
+    half_edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    half_face = np.tile(np.arange(f), 3)
+    lo, hi = half_edges.min(axis=1), half_edges.max(axis=1)
+    edge_keys, edge_of_half = np.unique(lo * n + hi, return_inverse=True)
+    edges = np.stack([edge_keys // n, edge_keys % n], axis=1)
+    e = len(edges)
+
+    order = np.argsort(edge_of_half, kind="stable")
+    hinges = half_face[order].reshape(e, 2)  # a closed surface: two faces per edge
+    if not np.all(np.bincount(edge_of_half, minlength=e) == 2):
+        raise AssertionError("mesh is not a closed 2-manifold")
+
+    other = np.empty(2 * e, dtype=np.int64)
+    other[0::2], other[1::2] = hinges[:, 1], hinges[:, 0]
+    table, _ = _padded_incidence(hinges.reshape(-1), f, 3)
+    face_neighbours = other[table].astype(np.int32)
+
+    rest_lengths = np.linalg.norm(positions[edges[:, 1]] - positions[edges[:, 0]], axis=1)
+
+    # Half-edge slot k < E is the first end of spring k, slot E + k its second end.
+    vertex_edge_slots, vertex_edge_mask = _padded_incidence(
+        np.concatenate([edges[:, 0], edges[:, 1]]), n, 6)
+    # Corner slot c * F + t is corner c of triangle t.
+    vertex_corner_slots, vertex_corner_mask = _padded_incidence(faces.T.reshape(-1), n, 6)
+
+    return _with_digest(Mesh(
+        rest_positions=positions,
+        faces=faces.astype(np.int32),
+        edges=edges.astype(np.int32),
+        rest_lengths=rest_lengths,
+        hinges=hinges.astype(np.int32),
+        face_neighbours=face_neighbours,
+        vertex_edge_slots=vertex_edge_slots,
+        vertex_edge_mask=vertex_edge_mask,
+        vertex_corner_slots=vertex_corner_slots,
+        vertex_corner_mask=vertex_corner_mask,
+        radius=np.asarray(radius_f),
+    ))
+
+
+def _with_digest(mesh: Mesh) -> Mesh:
+    h = hashlib.sha1()
+    for leaf in jax.tree_util.tree_leaves(mesh):
+        arr = np.ascontiguousarray(leaf)
+        h.update(str((arr.dtype, arr.shape)).encode())
+        h.update(arr.tobytes())
+    return dataclasses.replace(mesh, digest=h.hexdigest())

@@ -1,0 +1,320 @@
+"""Jitted, vmappable minimizers: L-BFGS and nonlinear conjugate gradients.
+
+Contract
+--------
+``minimise(value_and_grad, x0, config)`` minimizes a function of a flat vector
+``x0`` (n,) given ``value_and_grad(x) -> (f, g)``, and returns an
+:class:`OptimiseResult` with the minimizer, the value, a status code (see
+:data:`STATUS_MESSAGES`), iterations, gradient evaluations and the final
+``max |g|``. It is pure JAX (``lax.while_loop``), so it runs inside ``jax.jit``
+and under ``jax.vmap``; a batched member that has converged is frozen while the
+others go on, so batched and unbatched runs give the same answers.
+
+Why our own loop rather than optax / optimistix / jaxopt: measured in
+``benchmarks/solvers.md``. Two properties matter here. (1) The line search
+works on the directional derivative ``phi'(a) = g(x + a p) . p``: the stiff
+springs make the energy decrease per step fall below the round-off of E near a
+minimum, where a line search that tests E alone stalls (the Hager-Zhang
+"approximate Wolfe" conditions: accept ``phi(a) <= phi(0) + eps_f`` together
+with ``(2 c1 - 1) phi'(0) >= phi'(a)``, ``eps_f`` a few hundred ulps of
+``|phi(0)|``). (2) Infeasible trial points, where ``value_and_grad`` returns a
+non-finite value (by convention: beads at or below the substrate), are never
+accepted: the step shrinks instead.
+
+Line search (both solvers): start at ``a0`` (1 for L-BFGS; the previous step
+scaled by the slope ratio for CG), capped so that no coordinate moves more than
+``max_step``; expand by 4 while the slope stays steep, otherwise bracket and
+take safeguarded secant steps on ``phi'``. Accept under the strong Wolfe
+curvature condition ``|phi'(a)| <= c2 |phi'(0)|`` with Armijo or approximate
+Armijo. If no point is accepted within ``max_linesearch`` evaluations, the best
+bracketed point with a sufficient decrease is taken; if there is none, L-BFGS
+drops its memory and CG restarts along -g, and a second failure in a row stops
+with status ``LINESEARCH_FAILED``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+__all__ = ["Status", "STATUS_MESSAGES", "SolverConfig", "OptimiseResult", "minimise",
+           "SOLVERS"]
+
+SOLVERS = ("lbfgs", "cg")
+
+
+class Status(enum.IntEnum):
+    CONVERGED = 0
+    MAX_ITERATIONS = 1
+    LINESEARCH_FAILED = 2
+    NONFINITE = 3
+
+
+STATUS_MESSAGES = {
+    Status.CONVERGED: "converged: max |grad E| <= tol",
+    Status.MAX_ITERATIONS: "not converged: iteration limit reached",
+    Status.LINESEARCH_FAILED: ("not converged: line search found no decrease "
+                               "(round-off floor of this dtype above tol?)"),
+    Status.NONFINITE: ("not converged: energy or gradient not finite at the start "
+                       "(beads at or below the substrate, or overflow)"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverConfig:
+    """Static solver settings (Python scalars; part of the jit cache key).
+
+    Attributes:
+      solver: "lbfgs" or "cg" (Polak-Ribiere+ nonlinear conjugate gradients).
+      tol: convergence when max_i |g_i| <= tol (absolute; eps/sigma units).
+      max_iterations: iteration limit (one line search per iteration).
+      history: L-BFGS memory length m.
+      max_step: largest move of any coordinate in one step (sigma units).
+      max_linesearch: evaluations allowed in one line search.
+      c1, c2: Armijo and curvature constants (c2 defaults: 0.9 L-BFGS, 0.1 CG).
+    """
+
+    solver: str = "lbfgs"
+    tol: float = 1e-6
+    max_iterations: int = 20000
+    history: int = 10
+    max_step: float = 0.05
+    max_linesearch: int = 30
+    c1: float = 1e-4
+    c2: float | None = None
+
+    def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got solver={self.solver!r}")
+        checks = [("tol", self.tol, self.tol > 0), ("max_step", self.max_step, self.max_step > 0),
+                  ("max_iterations", self.max_iterations, self.max_iterations >= 1),
+                  ("history", self.history, self.history >= 1),
+                  ("max_linesearch", self.max_linesearch, self.max_linesearch >= 2),
+                  ("c1", self.c1, 0 < self.c1 < 0.5)]
+        for name, value, ok in checks:
+            if not ok or value != value:
+                raise ValueError(f"invalid solver setting {name}={value!r}")
+        if self.c2 is not None and not self.c1 < self.c2 < 1:
+            raise ValueError(f"need c1 < c2 < 1, got c2={self.c2!r}")
+
+    @property
+    def curvature(self) -> float:
+        if self.c2 is not None:
+            return self.c2
+        return 0.9 if self.solver == "lbfgs" else 0.1
+
+
+class OptimiseResult(NamedTuple):
+    x: Any
+    value: Any
+    grad: Any
+    status: Any
+    iterations: Any
+    n_evals: Any
+    max_grad: Any
+
+
+class _LineSearch(NamedTuple):
+    k: Any
+    a: Any
+    lo: Any
+    f_lo: Any
+    d_lo: Any
+    x_lo: Any
+    g_lo: Any
+    hi: Any
+    d_hi: Any
+    done: Any
+
+
+def _line_search(fg, x, f0, g0, p, a0, cfg: SolverConfig):
+    """Find a step along ``p`` (a descent direction). Returns
+    (ok, x_new, f_new, g_new, step, evaluations)."""
+    dtype = x.dtype
+    d0 = jnp.vdot(g0, p)
+    c2 = cfg.curvature
+    eps_f = 200 * jnp.finfo(dtype).eps * (jnp.abs(f0) + 1)
+    inf = jnp.array(jnp.inf, dtype)
+
+    def cond(s: _LineSearch):
+        return (~s.done) & (s.k < cfg.max_linesearch)
+
+    def body(s: _LineSearch):
+        x_a = x + s.a * p
+        f_a, g_a = fg(x_a)
+        feasible = jnp.isfinite(f_a) & jnp.all(jnp.isfinite(g_a))
+        d_a = jnp.where(feasible, jnp.vdot(g_a, p), inf)
+        armijo = f_a <= f0 + cfg.c1 * s.a * d0
+        approx_armijo = (f_a <= f0 + eps_f) & (d_a <= (2 * cfg.c1 - 1) * d0)
+        decrease = feasible & (armijo | approx_armijo)
+        accept = decrease & (jnp.abs(d_a) <= c2 * jnp.abs(d0))
+        # Still descending steeply with a sufficient decrease: the minimum is
+        # further on. Otherwise it lies before a.
+        go_on = decrease & (d_a < 0)
+        take = go_on | accept
+        lo = jnp.where(take, s.a, s.lo)
+        hi = jnp.where(go_on, s.hi, s.a)
+        d_hi = jnp.where(go_on, s.d_hi, d_a)
+        f_lo = jnp.where(take, f_a, s.f_lo)
+        d_lo = jnp.where(take, d_a, s.d_lo)
+        x_lo = jnp.where(take, x_a, s.x_lo)
+        g_lo = jnp.where(take, g_a, s.g_lo)
+        bracketed = jnp.isfinite(hi)
+        width = hi - lo
+        secant = lo - d_lo * width / (d_hi - d_lo)
+        secant_ok = jnp.isfinite(d_hi) & (d_hi > d_lo)
+        secant = jnp.clip(jnp.where(secant_ok, secant, lo + 0.5 * width),
+                          lo + 0.1 * width, hi - 0.1 * width)
+        # A non-finite trial point says little about where the minimum is:
+        # fall back hard towards the last good point.
+        shrink = lo + 0.2 * width
+        a_next = jnp.where(bracketed, jnp.where(feasible, secant, shrink), 4 * s.a)
+        return _LineSearch(s.k + 1, a_next, lo, f_lo, d_lo, x_lo, g_lo, hi, d_hi,
+                           accept)
+
+    zero = jnp.zeros((), dtype)
+    init = _LineSearch(jnp.int32(0), a0, zero, f0, d0, x, g0, inf, inf,
+                       jnp.array(False))
+    s = lax.while_loop(cond, body, init)
+    # A point kept in `lo` has passed the sufficient-decrease test even when the
+    # curvature condition never did; it is still progress.
+    ok = s.lo > 0
+    return ok, s.x_lo, s.f_lo, s.g_lo, s.lo, s.k
+
+
+class _State(NamedTuple):
+    x: Any
+    f: Any
+    g: Any
+    direction: Any
+    step: Any
+    slope: Any
+    S: Any
+    Y: Any
+    rho: Any
+    stored: Any
+    failed_once: Any
+    iterations: Any
+    n_evals: Any
+    status: Any
+
+
+def _lbfgs_direction(g, S, Y, rho, stored, history):
+    """Two-loop recursion; slot (stored - 1) % m holds the newest pair."""
+    newest = (stored - 1) % history
+
+    def backward(i, carry):
+        q, alpha = carry
+        j = (newest - i) % history
+        use = i < stored
+        a = jnp.where(use, rho[j] * jnp.vdot(S[j], q), 0)
+        return q - a * Y[j], alpha.at[j].set(a)
+
+    q, alpha = lax.fori_loop(0, history, backward, (g, jnp.zeros_like(rho)))
+    sy = jnp.vdot(S[newest], Y[newest])
+    yy = jnp.vdot(Y[newest], Y[newest])
+    gamma = jnp.where(stored > 0, sy / jnp.where(yy > 0, yy, 1), 1)
+    r = gamma * q
+
+    def forward(i, r):
+        j = (newest - (history - 1 - i)) % history
+        use = (history - 1 - i) < stored
+        b = rho[j] * jnp.vdot(Y[j], r)
+        return r + jnp.where(use, alpha[j] - b, 0) * S[j]
+
+    return -lax.fori_loop(0, history, forward, r)
+
+
+def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()):
+    """Minimize ``f`` from ``x0`` (n,) with L-BFGS or nonlinear CG.
+
+    Args:
+      value_and_grad: ``x -> (f, g)``; returning a non-finite ``f`` marks ``x``
+        as infeasible (it is then never accepted).
+      x0: (n,) float array, the start.
+      config: a :class:`SolverConfig` (static).
+
+    Returns:
+      :class:`OptimiseResult`; ``status == 0`` means ``max |g| <= config.tol``.
+    """
+    cfg = config
+    x0 = jnp.asarray(x0)
+    dtype = x0.dtype
+    m = cfg.history if cfg.solver == "lbfgs" else 1
+    n = x0.shape[0]
+    f0, g0 = value_and_grad(x0)
+    start_ok = jnp.isfinite(f0) & jnp.all(jnp.isfinite(g0))
+    status0 = jnp.where(start_ok, -1, int(Status.NONFINITE))
+    status0 = jnp.where(start_ok & (jnp.max(jnp.abs(g0)) <= cfg.tol),
+                        int(Status.CONVERGED), status0)
+    init = _State(
+        x=x0, f=f0, g=g0, direction=-g0, step=jnp.zeros((), dtype),
+        slope=jnp.zeros((), dtype),
+        S=jnp.zeros((m, n), dtype), Y=jnp.zeros((m, n), dtype),
+        rho=jnp.zeros((m,), dtype), stored=jnp.int32(0),
+        failed_once=jnp.array(False), iterations=jnp.int32(0), n_evals=jnp.int32(1),
+        status=jnp.int32(status0))
+
+    def cond(s: _State):
+        return s.status < 0
+
+    def body(s: _State):
+        if cfg.solver == "lbfgs":
+            p = _lbfgs_direction(s.g, s.S, s.Y, s.rho, s.stored, m)
+            a0 = jnp.where(s.stored > 0, 1.0, 1.0 / jnp.max(jnp.abs(p)) * cfg.max_step)
+        else:
+            p = s.direction
+            # Nocedal & Wright's initial step: the previous step times the ratio
+            # of the previous and current slopes.
+            a0 = jnp.where(s.iterations > 0, s.step * s.slope / jnp.vdot(s.g, p), 0)
+        slope = jnp.vdot(s.g, p)
+        descent = slope < 0
+        p = jnp.where(descent, p, -s.g)
+        slope = jnp.where(descent, slope, -jnp.vdot(s.g, s.g))
+        a0 = jnp.where(descent & jnp.isfinite(a0) & (a0 > 0), a0,
+                       cfg.max_step / jnp.max(jnp.abs(p)))
+        a0 = jnp.minimum(a0, cfg.max_step / jnp.max(jnp.abs(p))).astype(dtype)
+
+        ok, x_new, f_new, g_new, step, evals = _line_search(
+            value_and_grad, s.x, s.f, s.g, p, a0, cfg)
+
+        sk, yk = x_new - s.x, g_new - s.g
+        sy = jnp.vdot(sk, yk)
+        if cfg.solver == "lbfgs":
+            slot = s.stored % m
+            store = ok & (sy > 1e3 * jnp.finfo(dtype).eps * jnp.vdot(yk, yk))
+            S = jnp.where(store, s.S.at[slot].set(sk), s.S)
+            Y = jnp.where(store, s.Y.at[slot].set(yk), s.Y)
+            rho = jnp.where(store, s.rho.at[slot].set(1 / jnp.where(store, sy, 1)), s.rho)
+            stored = jnp.where(ok, s.stored + store, 0)  # failure: drop the memory
+            direction = s.direction
+        else:
+            S, Y, rho = s.S, s.Y, s.rho
+            stored = s.stored
+            # Polak-Ribiere+; a failed line search restarts along -g.
+            beta = jnp.maximum(jnp.vdot(g_new, g_new - s.g) / jnp.vdot(s.g, s.g), 0)
+            beta = jnp.where(ok & ((s.iterations + 1) % n != 0), beta, 0)
+            direction = -g_new + beta * p
+
+        max_grad = jnp.max(jnp.abs(g_new))
+        iterations = s.iterations + 1
+        status = jnp.where(
+            ok & (max_grad <= cfg.tol), int(Status.CONVERGED),
+            jnp.where(~ok & s.failed_once, int(Status.LINESEARCH_FAILED),
+                      jnp.where(iterations >= cfg.max_iterations,
+                                int(Status.MAX_ITERATIONS), -1)))
+        return _State(
+            x=x_new, f=f_new, g=g_new, direction=direction, step=step, slope=slope,
+            S=S, Y=Y, rho=rho, stored=jnp.int32(stored), failed_once=~ok,
+            iterations=iterations, n_evals=s.n_evals + evals,
+            status=jnp.int32(status))
+
+    s = lax.while_loop(cond, body, init)
+    return OptimiseResult(x=s.x, value=s.f, grad=s.g, status=s.status,
+                          iterations=s.iterations, n_evals=s.n_evals,
+                          max_grad=jnp.max(jnp.abs(s.g)))
