@@ -214,11 +214,15 @@ class Adhesion:
         return jnp.sum(adhesion_potential(x[:, 2], params.eps, params.sigma))
 
     def value_and_grad(self, x, params: Params, mesh: Mesh):
-        z = x[:, 2]
-        s3 = (params.sigma / z) ** 3
-        s12 = s3 ** 4
+        # Multiply by 1/z rather than divide by z: XLA rewrites a division by a
+        # vector differently with and without a batch axis, and the last-bit
+        # difference would make vmapped and single relaxations part ways.
+        inv_z = 1 / x[:, 2]
+        s = params.sigma * inv_z
+        s3 = s * s * s
+        s12 = (s3 * s3) * (s3 * s3)
         a = ADHESION_PREFACTOR * params.eps
-        dz = a * (3 * s3 - 12 * s12) / z
+        dz = a * inv_z * (3 * s3 - 12 * s12)
         zero = jnp.zeros_like(dz)
         grad = jnp.stack([zero, zero, dz], axis=1)
         return a * jnp.sum(s12 - s3), grad

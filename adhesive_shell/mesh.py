@@ -212,7 +212,7 @@ class Mesh:
         return int(np.argmin(np.asarray(self.rest_positions)[:, 2]))
 
 
-ORIENTATIONS = ("face", "vertex")
+ORIENTATIONS = ("face", "vertex", "edge")
 
 
 def _rotation_to_south(direction: np.ndarray) -> np.ndarray:
@@ -261,9 +261,11 @@ def icosphere(nu: int = 9, radius: float = 0.75, orientation: str = "face") -> M
     if orientation not in ORIENTATIONS:
         raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {orientation!r}")
     unit, faces = _geodesic(int(nu))
-    if orientation == "face":
+    if orientation != "vertex":
         ico, ico_faces = _icosahedron()
-        unit = unit @ _rotation_to_south(ico[ico_faces[0]].mean(axis=0)).T
+        down = ico[ico_faces[0]].mean(axis=0) if orientation == "face" else \
+            ico[ico_faces[0][:2]].mean(axis=0)
+        unit = unit @ _rotation_to_south(down).T
     positions = unit * radius_f
     n, f = len(positions), len(faces)
 

@@ -73,7 +73,7 @@ class SolverConfig:
       solver: "lbfgs" or "cg" (Polak-Ribiere+ nonlinear conjugate gradients).
       tol: convergence when max_i |g_i| <= tol (absolute; eps/sigma units).
       max_iterations: iteration limit (one line search per iteration).
-      history: L-BFGS memory length m.
+      history: L-BFGS memory length m (5: benchmarks/solvers.md).
       max_step: largest move of any coordinate in one step (sigma units).
       max_linesearch: evaluations allowed in one line search.
       c1, c2: Armijo and curvature constants (c2 defaults: 0.9 L-BFGS, 0.1 CG).
@@ -82,7 +82,7 @@ class SolverConfig:
     solver: str = "lbfgs"
     tol: float = 1e-6
     max_iterations: int = 20000
-    history: int = 10
+    history: int = 5
     max_step: float = 0.05
     max_linesearch: int = 30
     c1: float = 1e-4

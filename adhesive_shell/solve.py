@@ -23,7 +23,7 @@ Zero modes: E_tot is invariant under x/y translation and rotation about z; the
 gradient has no component along them, so neither solver moves along them and
 nothing needs pinning here (implicit differentiation handles them separately).
 
-Defaults: L-BFGS (m = 10), ``tol = 1e-6`` eps/sigma in float64 and ``1e-2`` in
+Defaults: L-BFGS (m = 5), ``tol = 1e-6`` eps/sigma in float64 and ``1e-2`` in
 float32, where round-off puts a floor under max |grad E| (benchmarks/solvers.md).
 """
 

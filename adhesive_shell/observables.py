@@ -1,0 +1,204 @@
+"""Observables of a relaxed shell (SPEC section 2).
+
+The array functions (``inertia_tensor``, ``asphericity``, ``indentation``) are
+pure JAX and work on (..., N, 3) batches. The shape analysis (``contact``,
+``classify``, ``observe``) is NumPy: it runs once per relaxed shape and returns
+plain numbers.
+
+Definitions (all lengths in sigma; ``L0`` is the mesh's mean spring length):
+
+* Inertia tensor, eq. (4): ``I = 1/(2N^2) sum_ij (r_i - r_j)(r_i - r_j)^T``,
+  which equals the covariance of the bead positions (computed in O(N)).
+* Asphericity, eq. (5), from the eigenvalues l1 <= l2 <= l3 of I.
+* Indentation ``H = 2R - (z_max - z_min)``, reported as H/R (our reading of
+  the paper's inset: how much height the shell has lost).
+* Contact: bead i is in contact when ``z_i - z_min <= CONTACT_TOL * L0``: within
+  a tenth of a spring of the lowest bead. (Not "inside the well": the long
+  range z^-3 attraction of all N beads presses the contact beads deep into the
+  repulsive core, to z ~ 1.0 sigma against the well minimum at 1.17, so a
+  threshold on absolute height would count most of a sphere's bottom.)
+  Contact area: the beads' shares (a third of each adjacent triangle).
+* Ring or disc: the *centre lift* is the height of the shell's lowest point on
+  the vertical axis through the contact centroid (the lowest bead within one
+  spring of that axis) above the lowest contact bead. A buckled shell has its
+  inverted cap lifted off the substrate inside the contact ring. The contact
+  is a ring when the centre lift exceeds ``CONTACT_TOL * L0``, i.e. when the
+  centre is not itself in contact.
+* Shape class: (a) "sphere" when ``H < SPHERE_H * L0`` (flattened by less
+  than a quarter of a spring: no row of beads is flattened); otherwise (b)
+  "disc" unless the contact is a ring; a ring is (c) "ring", or (d) "polygon"
+  when its bending strip is polygonal (below).
+* Ridges: the bending strip is located by the *excess* bending energy of each
+  hinge over its value in the undeformed sphere, positive part, placed at the
+  hinge (edge) midpoint. For each m = 2..8 we take the weighted angular
+  harmonic ``a_m = |sum_h w_h r_h exp(i m theta_h)| / sum_h w_h r_h`` about the
+  strip's weighted centre (r, theta: polar coordinates in the x-y plane). The
+  dominant m >= 3 is the candidate ridge count k, and the strip counts as a
+  polygon when ``a_k`` is at least half of the same harmonic for a uniform
+  weight along the outline of a regular k-gon: the strip is then closer to a
+  k-gon than to a circle. The threshold is that midpoint and nothing else.
+* Effective thickness ``h = sqrt(8 C_b L0^2 / C_s)`` (paper's continuum mapping).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import geometry
+
+__all__ = ["inertia_tensor", "asphericity", "indentation", "contact", "ridge_spectrum",
+           "classify", "observe", "effective_thickness", "SHAPE_CLASSES",
+           "CONTACT_TOL", "SPHERE_H", "POLYGON_FRACTION"]
+
+CONTACT_TOL = 0.1
+SPHERE_H = 0.25
+POLYGON_FRACTION = 0.5
+SHAPE_CLASSES = {"a": "sphere", "b": "disc", "c": "ring", "d": "polygon"}
+_HARMONICS = tuple(range(2, 9))
+
+
+def inertia_tensor(x):
+    """(..., 3, 3) inertia tensor of eq. (4): the covariance of the positions."""
+    x = jnp.asarray(x)
+    c = x - jnp.mean(x, axis=-2, keepdims=True)
+    return jnp.einsum("...ip,...iq->...pq", c, c) / x.shape[-2]
+
+
+def asphericity(x):
+    """(...) Delta of eq. (5); 0 for an isotropic shape."""
+    lam = jnp.linalg.eigvalsh(inertia_tensor(x))
+    l1, l2, l3 = lam[..., 0], lam[..., 1], lam[..., 2]
+    num = l1 ** 2 + l2 ** 2 + l3 ** 2 - (l1 * l2 + l2 * l3 + l3 * l1)
+    return num / (l1 + l2 + l3) ** 2
+
+
+def indentation(x, radius):
+    """(...) H/R with H = 2R - (z_max - z_min)."""
+    z = jnp.asarray(x)[..., 2]
+    return (2 * radius - (jnp.max(z, axis=-1) - jnp.min(z, axis=-1))) / radius
+
+
+def effective_thickness(C_s, C_b, mean_spring_length):
+    """h = (8 C_b L0^2 / C_s)^(1/2), sigma units."""
+    return np.sqrt(8 * np.asarray(C_b) * mean_spring_length ** 2 / np.asarray(C_s))
+
+
+def contact(x, mesh, sigma=1.0):
+    """Contact analysis of one shape.
+
+    Returns a dict: ``mask`` (N,) bool, ``n_contact``, ``area`` (sigma^2),
+    ``radius`` (largest xy distance of a contact bead from the contact centroid),
+    ``centre_lift`` (sigma) and ``is_ring``.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    L0 = float(np.mean(np.asarray(mesh.rest_lengths)))
+    tol = CONTACT_TOL * L0
+    z = x[:, 2]
+    mask = z - z.min() <= tol
+    if not mask.any():
+        return dict(mask=mask, n_contact=0, area=0.0, radius=0.0, centre_lift=0.0,
+                    is_ring=False)
+    areas = np.asarray(geometry.bead_areas(x, np.asarray(mesh.faces)))
+    centre = x[mask, :2].mean(axis=0)
+    rxy = np.linalg.norm(x[:, :2] - centre, axis=1)
+    on_axis = rxy <= L0
+    lift = float(z[on_axis].min() - z[mask].min()) if on_axis.any() else 0.0
+    return dict(mask=mask, n_contact=int(mask.sum()), area=float(areas[mask].sum()),
+                radius=float(rxy[mask].max()), centre_lift=lift, is_ring=lift > tol)
+
+
+@functools.lru_cache(maxsize=None)
+def _regular_polygon_harmonic(k: int) -> float:
+    """a_k for uniform weight along the outline of a regular k-gon."""
+    t = np.linspace(0, 1, 4000, endpoint=False)
+    corners = np.exp(2j * np.pi * np.arange(k + 1) / k)
+    pts = np.concatenate([corners[i] + (corners[i + 1] - corners[i]) * t for i in range(k)])
+    r, theta = np.abs(pts), np.angle(pts)
+    return float(np.abs(np.sum(r * np.exp(1j * k * theta))) / np.sum(r))
+
+
+def _rest_hinge_energy(mesh):
+    x = np.asarray(mesh.rest_positions, dtype=np.float64)
+    return _hinge_energy(x, mesh)
+
+
+def _hinge_energy(x, mesh):
+    n = np.asarray(geometry.face_normals(x, np.asarray(mesh.faces)))
+    h = np.asarray(mesh.hinges)
+    d = n[h[:, 0]] - n[h[:, 1]]
+    return 0.5 * np.sum(d * d, axis=1)  # per unit C_b
+
+
+def ridge_spectrum(x, mesh):
+    """Angular harmonics a_m (m = 2..8) of the excess bending energy. Returns
+    ``(harmonics dict m -> a_m, k, polygon_score)`` where ``polygon_score`` is
+    ``a_k`` divided by the regular k-gon's value (>= POLYGON_FRACTION: polygon)."""
+    x = np.asarray(x, dtype=np.float64)
+    w = np.maximum(_hinge_energy(x, mesh) - _rest_hinge_energy(mesh), 0)
+    e = np.asarray(mesh.edges)
+    mid = 0.5 * (x[e[:, 0]] + x[e[:, 1]])
+    if w.sum() <= 0:
+        return {m: 0.0 for m in _HARMONICS}, 0, 0.0
+    centre = (w[:, None] * mid[:, :2]).sum(axis=0) / w.sum()
+    rel = mid[:, :2] - centre
+    r, theta = np.hypot(rel[:, 0], rel[:, 1]), np.arctan2(rel[:, 1], rel[:, 0])
+    norm = np.sum(w * r)
+    harm = {m: float(np.abs(np.sum(w * r * np.exp(1j * m * theta))) / norm)
+            for m in _HARMONICS}
+    k = max((m for m in harm if m >= 3), key=lambda m: harm[m])
+    return harm, k, harm[k] / _regular_polygon_harmonic(k)
+
+
+def classify(x, mesh, sigma=1.0):
+    """Shape class of one relaxed shape. Returns ``(letter, ridges, details)``:
+    letter in "abcd" (see SHAPE_CLASSES), ridges k for class d (else 0)."""
+    x = np.asarray(x, dtype=np.float64)
+    L0 = float(np.mean(np.asarray(mesh.rest_lengths)))
+    R = float(np.asarray(mesh.radius))
+    H = float(indentation(x, R)) * R
+    c = contact(x, mesh, sigma)
+    harm, k, score = ridge_spectrum(x, mesh)
+    details = dict(contact=c, harmonics=harm, polygon_score=score, candidate_k=k)
+    if H < SPHERE_H * L0:
+        return "a", 0, details
+    if not c["is_ring"]:
+        return "b", 0, details
+    if score >= POLYGON_FRACTION:
+        return "d", k, details
+    return "c", 0, details
+
+
+def observe(relaxation, mesh):
+    """All observables of one relaxed shell, as a dict of plain Python values.
+
+    Args:
+      relaxation: an unbatched :class:`~adhesive_shell.solve.Relaxation`.
+      mesh: the mesh it was relaxed on.
+    """
+    r = relaxation
+    x = np.asarray(r.positions, dtype=np.float64)
+    p = r.params
+    sigma = float(p.sigma)
+    R = float(np.asarray(mesh.radius))
+    L0 = float(np.mean(np.asarray(mesh.rest_lengths)))
+    letter, ridges, det = classify(x, mesh, sigma)
+    lam = np.linalg.eigvalsh(np.asarray(inertia_tensor(x)))
+    c = det["contact"]
+    h = float(effective_thickness(float(p.C_s), float(p.C_b), L0))
+    out = {
+        "C_s": float(p.C_s), "C_b": float(p.C_b), "eps": float(p.eps), "sigma": sigma,
+        **{k: float(v) for k, v in r.energies.items()}, "E_tot": float(r.E_tot),
+        "Delta": float(asphericity(x)), "inertia_eigenvalues": lam.tolist(),
+        "H_over_R": float(indentation(x, R)), "n_contact": c["n_contact"],
+        "contact_area": c["area"], "contact_radius": c["radius"],
+        "centre_lift": c["centre_lift"], "contact_shape": "ring" if c["is_ring"] else "disc",
+        "shape_class": letter, "shape_name": SHAPE_CLASSES[letter], "ridges": ridges,
+        "polygon_score": det["polygon_score"], "thickness_h": h, "h_over_R": h / R,
+        "converged": bool(r.converged), "status": int(r.status), "message": r.message,
+        "iterations": int(r.iterations), "n_evals": int(r.n_evals),
+        "max_grad": float(r.max_grad),
+    }
+    return out
