@@ -119,7 +119,7 @@ class Params:
                 raise ValueError(f"{name} must be real, got {value!r}")
             bad = ~np.isfinite(arr) | ((arr <= 0) if positive else (arr < 0))
             if np.any(bad):
-                first = arr.reshape(-1)[np.argmax(bad.reshape(-1))]
+                first = arr.reshape(-1)[np.argmax(bad.reshape(-1))].item()
                 rule = "finite and > 0" if positive else "finite and >= 0"
                 raise ValueError(f"{name} must be {rule}, got {name}={first!r}")
 

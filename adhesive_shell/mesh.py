@@ -207,6 +207,13 @@ class Mesh:
         return float(np.mean(np.asarray(self.rest_lengths)))
 
     @property
+    def rest_height(self) -> float:
+        """z_max - z_min of the undeformed sphere as oriented (2R when beads sit
+        at both poles)."""
+        z = np.asarray(self.rest_positions)[:, 2]
+        return float(z.max() - z.min())
+
+    @property
     def bottom_vertex(self) -> int:
         """Index of the lowest bead of the undeformed sphere."""
         return int(np.argmin(np.asarray(self.rest_positions)[:, 2]))

@@ -11,7 +11,9 @@ Definitions (all lengths in sigma; ``L0`` is the mesh's mean spring length):
   which equals the covariance of the bead positions (computed in O(N)).
 * Asphericity, eq. (5), from the eigenvalues l1 <= l2 <= l3 of I.
 * Indentation ``H = 2R - (z_max - z_min)``, reported as H/R (our reading of
-  the paper's inset: how much height the shell has lost).
+  the paper's inset: how much height the shell has lost). On a mesh without
+  beads at both poles, 2R is replaced by the undeformed mesh's own height, so
+  that the undeformed shell has H = 0 exactly.
 * Contact: bead i is in contact when ``z_i - z_min <= CONTACT_TOL * L0``: within
   a tenth of a spring of the lowest bead. (Not "inside the well": the long
   range z^-3 attraction of all N beads presses the contact beads deep into the
@@ -71,14 +73,22 @@ def asphericity(x):
     """(...) Delta of eq. (5); 0 for an isotropic shape."""
     lam = jnp.linalg.eigvalsh(inertia_tensor(x))
     l1, l2, l3 = lam[..., 0], lam[..., 1], lam[..., 2]
-    num = l1 ** 2 + l2 ** 2 + l3 ** 2 - (l1 * l2 + l2 * l3 + l3 * l1)
+    # l1^2 + l2^2 + l3^2 - (l1 l2 + l2 l3 + l3 l1), written as a sum of squares
+    # so that a nearly isotropic shape does not lose Delta to cancellation.
+    num = 0.5 * ((l1 - l2) ** 2 + (l2 - l3) ** 2 + (l3 - l1) ** 2)
     return num / (l1 + l2 + l3) ** 2
 
 
-def indentation(x, radius):
-    """(...) H/R with H = 2R - (z_max - z_min)."""
+def indentation(x, radius, rest_height=None):
+    """(...) H/R with H = rest_height - (z_max - z_min).
+
+    ``rest_height`` is the height of the undeformed mesh as oriented
+    (``Mesh.rest_height``); it defaults to 2R, which it equals whenever beads
+    sit at both poles (the paper's nu = 9 mesh, face- or vertex-down).
+    """
     z = jnp.asarray(x)[..., 2]
-    return (2 * radius - (jnp.max(z, axis=-1) - jnp.min(z, axis=-1))) / radius
+    ref = 2 * radius if rest_height is None else rest_height
+    return (ref - (jnp.max(z, axis=-1) - jnp.min(z, axis=-1))) / radius
 
 
 def effective_thickness(C_s, C_b, mean_spring_length):
@@ -158,7 +168,7 @@ def classify(x, mesh, sigma=1.0):
     x = np.asarray(x, dtype=np.float64)
     L0 = float(np.mean(np.asarray(mesh.rest_lengths)))
     R = float(np.asarray(mesh.radius))
-    H = float(indentation(x, R)) * R
+    H = float(indentation(x, R, mesh.rest_height)) * R
     c = contact(x, mesh, sigma)
     harm, k, score = ridge_spectrum(x, mesh)
     details = dict(contact=c, harmonics=harm, polygon_score=score, candidate_k=k)
@@ -192,9 +202,9 @@ def observe(relaxation, mesh):
         "C_s": float(p.C_s), "C_b": float(p.C_b), "eps": float(p.eps), "sigma": sigma,
         **{k: float(v) for k, v in r.energies.items()}, "E_tot": float(r.E_tot),
         "Delta": float(asphericity(x)), "inertia_eigenvalues": lam.tolist(),
-        "H_over_R": float(indentation(x, R)), "n_contact": c["n_contact"],
+        "H_over_R": float(indentation(x, R, mesh.rest_height)), "n_contact": c["n_contact"],
         "contact_area": c["area"], "contact_radius": c["radius"],
-        "centre_lift": c["centre_lift"], "contact_shape": "ring" if c["is_ring"] else "disc",
+        "centre_lift": c["centre_lift"], "contact_mask": c["mask"], "contact_shape": "ring" if c["is_ring"] else "disc",
         "shape_class": letter, "shape_name": SHAPE_CLASSES[letter], "ridges": ridges,
         "polygon_score": det["polygon_score"], "thickness_h": h, "h_over_R": h / R,
         "converged": bool(r.converged), "status": int(r.status), "message": r.message,

@@ -291,7 +291,7 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
             S = jnp.where(store, s.S.at[slot].set(sk), s.S)
             Y = jnp.where(store, s.Y.at[slot].set(yk), s.Y)
             rho = jnp.where(store, s.rho.at[slot].set(1 / jnp.where(store, sy, 1)), s.rho)
-            stored = jnp.where(ok, s.stored + store, 0)  # failure: drop the memory
+            stored = jnp.where(ok, s.stored + store.astype(jnp.int32), 0)  # failure: drop the memory
             direction = s.direction
         else:
             S, Y, rho = s.S, s.Y, s.rho

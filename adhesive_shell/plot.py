@@ -1,4 +1,4 @@
-"""Pictures of shells: side and bottom views, the paper's Figure 2 layout.
+"""Pictures of shells: side and bottom views.
 
 Views are drawn with matplotlib polygons sorted back to front (painter's
 algorithm), shaded by the angle between each triangle's normal and the viewer,
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["draw_view", "side_and_bottom", "figure2"]
+__all__ = ["draw_view", "side_and_bottom"]
 
 _VIEWS = {
     # view: (horizontal axis, vertical axis, towards-viewer axis, sign)
@@ -78,29 +78,5 @@ def side_and_bottom(positions, faces, values=None, suptitle=None):
     draw_view(axes[1], positions, faces, "bottom", values=values, title="bottom")
     if suptitle:
         fig.suptitle(suptitle, fontsize=9)
-    fig.tight_layout()
-    return fig
-
-
-def figure2(panels, faces):
-    """The paper's Figure 2 layout: one column per shell, side view over bottom.
-
-    Args:
-      panels: list of dicts with keys ``positions`` (N, 3), ``label`` (e.g. "(a)"),
-        ``C_s``, ``C_b``, ``shape``, ``Delta``, ``H_over_R`` and ``converged``.
-      faces: (F, 3) triangles shared by all panels.
-    """
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, len(panels), figsize=(2.6 * len(panels), 5.0))
-    axes = np.asarray(axes).reshape(2, len(panels))
-    for col, p in enumerate(panels):
-        ok = "" if p["converged"] else "  NOT CONVERGED"
-        title = (f"{p['label']} $C_s$={p['C_s']:g}, $C_b$={p['C_b']:g}\n"
-                 f"class {p['shape']}  $\\Delta$={p['Delta']:.4f}  H/R={p['H_over_R']:.3f}{ok}")
-        draw_view(axes[0, col], p["positions"], faces, "side", title=title)
-        draw_view(axes[1, col], p["positions"], faces, "bottom")
-    axes[0, 0].set_ylabel("side")
-    axes[1, 0].set_ylabel("bottom")
     fig.tight_layout()
     return fig

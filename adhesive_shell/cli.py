@@ -1,0 +1,161 @@
+"""Command line: ``adhesive-shell relax`` and ``adhesive-shell figure2``.
+
+Bad input (a negative constant, nu < 1, an unknown solver...) ends the program
+with a one-line message naming the value and exit status 2, before anything is
+compiled.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+__all__ = ["main"]
+
+
+def _finite_float(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    return value
+
+
+def _add_model_options(p, relax_point=True):
+    if relax_point:
+        p.add_argument("--cs", type=_finite_float, required=True, help="C_s/eps, stretching constant")
+        p.add_argument("--cb", type=_finite_float, required=True, help="C_b/eps, bending constant")
+        p.add_argument("--eps", type=_finite_float, default=1.0, help="well depth (default 1)")
+        p.add_argument("--sigma", type=_finite_float, default=1.0, help="adhesion length (default 1)")
+    p.add_argument("--nu", type=int, default=9, help="geodesic frequency (default 9: N=812)")
+    p.add_argument("--radius", type=_finite_float, default=0.75, help="R/sigma (default 0.75)")
+    p.add_argument("--orientation", default="face", choices=("face", "vertex", "edge"),
+                   help="what points down at the start (default face)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the start's perturbation")
+    p.add_argument("--dtype", default="float64", choices=("float64", "float32"))
+    p.add_argument("--solver", default="lbfgs", choices=("lbfgs", "cg"))
+    p.add_argument("--tol", type=_finite_float, default=None,
+                   help="tolerance on max |grad E| (default 1e-6 float64, 1e-2 float32)")
+    p.add_argument("--max-iterations", type=int, default=20000)
+    p.add_argument("--out", required=True, help="output directory")
+
+
+def _parser():
+    parser = argparse.ArgumentParser(
+        prog="adhesive-shell",
+        description="Adhesion-induced buckling of spherical shells (Tamura, Komura, Kato).")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("relax", help="relax one shell; writes shell.npz and side/bottom views")
+    _add_model_options(p)
+    p = sub.add_parser("figure2", help="the paper's Figure 2: the four shape classes")
+    _add_model_options(p, relax_point=False)
+    return parser
+
+
+def _setup(args):
+    """Validate everything cheap, then configure JAX. Returns (mesh, config kwargs)."""
+    import jax
+
+    if args.dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
+    from .mesh import icosphere
+    from .optim import SolverConfig
+    from .solve import default_tol, resolve_dtype
+
+    if args.max_iterations < 1:
+        raise ValueError(f"--max-iterations must be >= 1, got {args.max_iterations}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {args.seed}")
+    dt = resolve_dtype(args.dtype)
+    tol = default_tol(dt) if args.tol is None else args.tol
+    SolverConfig(solver=args.solver, tol=tol, max_iterations=args.max_iterations)
+    mesh = icosphere(args.nu, args.radius, args.orientation)
+    options = dict(solver=args.solver, tol=tol, max_iterations=args.max_iterations,
+                   dtype=args.dtype)
+    return mesh, options
+
+
+def _summary(obs):
+    shape = obs["shape_class"] + (f" (k={obs['ridges']})" if obs["shape_class"] == "d" else "")
+    conv = "converged" if obs["converged"] else f"NOT CONVERGED ({obs['message']})"
+    return (f"C_s={obs['C_s']:g} C_b={obs['C_b']:g}: class {shape}, Delta={obs['Delta']:.5f}, "
+            f"H/R={obs['H_over_R']:.4f}, E_tot={obs['E_tot']:.6f} "
+            f"[E_s={obs['E_s']:.4f} E_b={obs['E_b']:.4f} W={obs['W']:.4f}]; {conv} after "
+            f"{obs['iterations']} iterations, {obs['n_evals']} evaluations, "
+            f"max|grad E|={obs['max_grad']:.2e}")
+
+
+def _jsonable(obs):
+    return {k: v for k, v in obs.items() if k not in ("positions", "contact_mask")}
+
+
+def _cmd_relax(args):
+    from .energy import Params
+
+    mesh, options = _setup(args)
+    params = Params.create(args.cs, args.cb, args.eps, args.sigma)
+    os.makedirs(args.out, exist_ok=True)
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .archive import save_shell
+    from .observables import observe
+    from .plot import draw_view
+    from .solve import DEFAULT_PERTURBATION, relax
+
+    r = relax(params, mesh, seed=args.seed, **options)
+    obs = observe(r, mesh)
+    save_shell(os.path.join(args.out, "shell.npz"), r, mesh, obs, tol=options["tol"],
+               nu=args.nu, radius=args.radius, orientation=args.orientation, seed=args.seed,
+               perturbation=DEFAULT_PERTURBATION, solver=args.solver, dtype=args.dtype)
+    with open(os.path.join(args.out, "observables.json"), "w") as f:
+        json.dump(_jsonable(obs), f, indent=1)
+    import matplotlib.pyplot as plt
+
+    for view in ("side", "bottom"):
+        fig, ax = plt.subplots(figsize=(4, 4))
+        draw_view(ax, r.positions, mesh.faces, view, title=f"{view}: {_summary(obs)[:40]}")
+        fig.savefig(os.path.join(args.out, f"{view}.png"), dpi=120)
+        plt.close(fig)
+    print(_summary(obs))
+    print(f"wrote {args.out}/shell.npz, side.png, bottom.png, observables.json")
+    return 0 if obs["converged"] else 1
+
+
+def _cmd_figure2(args):
+    _, options = _setup(args)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .figures import FIGURE2_CLASSES, draw_figure2, figure2
+
+    os.makedirs(args.out, exist_ok=True)
+    panels, meshes = figure2(args.nu, args.radius, args.seed, args.orientation, **options)
+    fig = draw_figure2(panels, meshes)
+    fig.savefig(os.path.join(args.out, "figure2.png"), dpi=130)
+    record = []
+    for p in panels:
+        print(f"{p['label']} {p['orientation']}-down  {_summary(p)}")
+        rec = _jsonable(p)
+        rec["paper_class"] = FIGURE2_CLASSES.get(p["label"].replace("'", ""))
+        record.append(rec)
+    with open(os.path.join(args.out, "figure2.json"), "w") as f:
+        json.dump(record, f, indent=1)
+    print(f"wrote {args.out}/figure2.png, figure2.json")
+    return 0 if all(p["converged"] for p in panels) else 1
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return {"relax": _cmd_relax, "figure2": _cmd_figure2}[args.command](args)
+    except ValueError as err:
+        print(f"adhesive-shell: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

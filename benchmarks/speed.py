@@ -1,0 +1,90 @@
+"""Speed of one relaxation and of one energy+gradient evaluation (issue 2 target).
+
+    python benchmarks/speed.py            # writes benchmarks/speed.md
+
+Measures, on this machine, after compilation, median of repeats:
+* one N = 812 float64 relaxation of (C_s, C_b) = (150, 9) to the default tolerance
+  (and the other Figure 2 points), with iterations and evaluations;
+* the time per energy+gradient evaluation: the hand-written gather-only gradient
+  against jax.value_and_grad of the plain energy, mesh as compile-time constants
+  and as traced arguments.
+"""
+
+import os
+import platform
+import statistics
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+import adhesive_shell as a  # noqa: E402
+from adhesive_shell.figures import FIGURE2_POINTS  # noqa: E402
+
+
+def median_time(fn, repeats=5):
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def main():
+    mesh = a.icosphere(9, 0.75)
+    lines = ["# Speed of one relaxation (issue 2)", "",
+             f"Command: `python benchmarks/speed.py`. Machine: {platform.machine()}, "
+             f"{os.cpu_count()} CPU cores, jax {jax.__version__}, float64, "
+             "N = 812, L-BFGS m = 5, tol = 1e-6. Median of 5 runs after compilation.", "",
+             "| point (C_s, C_b) | converged | iterations | evaluations | wall s | us / evaluation | compile s |",
+             "|---|---|---|---|---|---|---|"]
+    for label, cs, cb in FIGURE2_POINTS:
+        p = a.Params.create(cs, cb)
+        t = time.perf_counter()
+        r = a.relax(p, mesh)
+        jax.block_until_ready(r.positions)
+        first = time.perf_counter() - t
+        wall = median_time(lambda: a.relax(p, mesh).positions)
+        compile_s = max(first - wall, 0.0)
+        lines.append(f"| {label} ({cs:g}, {cb:g}) | {bool(r.converged)} | {int(r.iterations)} | "
+                     f"{int(r.n_evals)} | {wall:.3f} | {wall / int(r.n_evals) * 1e6:.0f} | {compile_s:.1f} |")
+        print(lines[-1], flush=True)
+
+    p = a.Params.create(150.0, 9.0)
+    x = jax.numpy.asarray(a.initial_positions(mesh, 0))
+    scene = a.PAPER_SCENE
+    variants = {
+        "hand-written gradient, mesh constant": jax.jit(lambda x: scene.value_and_grad(x, p, mesh)),
+        "autodiff gradient, mesh constant": jax.jit(lambda x: jax.value_and_grad(scene.energy)(x, p, mesh)),
+        "hand-written gradient, mesh traced": jax.jit(lambda x, m: scene.value_and_grad(x, p, m)),
+        "autodiff gradient, mesh traced": jax.jit(lambda x, m: jax.value_and_grad(scene.energy)(x, p, m)),
+    }
+    lines += ["", "| energy + gradient, N = 812 | us per evaluation |", "|---|---|"]
+    for name, fn in variants.items():
+        args = (x, mesh) if "traced" in name else (x,)
+        jax.block_until_ready(fn(*args))
+        reps = 300
+
+        def loop():
+            out = None
+            for _ in range(reps):
+                out = fn(*args)
+            return out
+
+        per = median_time(loop, repeats=7) / reps
+        lines.append(f"| {name} | {per * 1e6:.0f} |")
+        print(lines[-1], flush=True)
+    path = os.path.join(os.path.dirname(__file__), "speed.md")
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print("wrote", path)
+
+
+if __name__ == "__main__":
+    main()

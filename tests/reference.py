@@ -1,0 +1,94 @@
+"""Independent plain-NumPy reference for the paper's three energies.
+
+Written from the equations of SPEC section 1 (Tamura, Komura, Kato eqs. 1-3),
+not from the package: nothing here calls ``adhesive_shell.geometry`` or uses the
+mesh's derived tables (``edges``, ``rest_lengths``, ``hinges``,
+``face_neighbours``, incidence slots). The only mesh data used are the triangle
+list ``faces`` and the undeformed positions ``rest_positions``; springs, their
+natural lengths and the hinges (pairs of triangles sharing an edge) are rebuilt
+here from those, so a wrong table in the mesh shows up as a mismatch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: 2^(8/3)/3, the prefactor of eq. (3), written out independently.
+ADHESION_PREFACTOR = 2.0 ** (8.0 / 3.0) / 3.0
+
+
+def edge_triangle_map(faces) -> dict[tuple[int, int], list[int]]:
+    """{(i, j) with i < j: [triangles containing edge i-j]}, by a plain loop."""
+    faces = np.asarray(faces)
+    table: dict[tuple[int, int], list[int]] = {}
+    for t, (a, b, c) in enumerate(faces.tolist()):
+        for u, v in ((a, b), (b, c), (c, a)):
+            key = (u, v) if u < v else (v, u)
+            table.setdefault(key, []).append(t)
+    return table
+
+
+def springs(faces) -> np.ndarray:
+    """(E, 2) sorted springs (i < j), rebuilt from the triangles."""
+    return np.asarray(sorted(edge_triangle_map(faces)), dtype=np.int64)
+
+
+def hinge_pairs(faces) -> np.ndarray:
+    """(E, 2) pairs of triangles sharing an edge; raises if an edge is not shared by two."""
+    pairs = []
+    for key, tris in sorted(edge_triangle_map(faces).items()):
+        if len(tris) != 2:
+            raise AssertionError(f"edge {key} lies in {len(tris)} triangles, not 2")
+        pairs.append(sorted(tris))
+    return np.asarray(pairs, dtype=np.int64)
+
+
+def triangle_normals(x, faces) -> np.ndarray:
+    """(F, 3) unit normals n = (b - a) x (c - a) / |...| of counter-clockwise triangles."""
+    x = np.asarray(x, dtype=np.float64)
+    faces = np.asarray(faces)
+    a, b, c = x[faces[:, 0]], x[faces[:, 1]], x[faces[:, 2]]
+    u, v = b - a, c - a
+    cross = np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
+                      u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+                      u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], axis=1)
+    return cross / np.sqrt(np.sum(cross * cross, axis=1))[:, None]
+
+
+def stretching_energy(x, C_s, faces, rest_positions) -> float:
+    """Eq. (1): sum_n (1/2) C_s ((L_n - L0_n) / L0_n)^2, L0_n from the undeformed sphere."""
+    x = np.asarray(x, dtype=np.float64)
+    x0 = np.asarray(rest_positions, dtype=np.float64)
+    total = 0.0
+    for i, j in springs(faces).tolist():
+        length = math.sqrt(sum((x[j, k] - x[i, k]) ** 2 for k in range(3)))
+        rest = math.sqrt(sum((x0[j, k] - x0[i, k]) ** 2 for k in range(3)))
+        total += 0.5 * C_s * ((length - rest) / rest) ** 2
+    return total
+
+
+def bending_energy(x, C_b, faces) -> float:
+    """Eq. (2): sum over triangle pairs sharing an edge of (1/2) C_b |n_a - n_b|^2."""
+    n = triangle_normals(x, faces)
+    pairs = hinge_pairs(faces)
+    diff = n[pairs[:, 0]] - n[pairs[:, 1]]
+    return float(0.5 * C_b * np.sum(diff * diff))
+
+
+def adhesion_energy(x, eps, sigma) -> float:
+    """Eq. (3): sum_i (2^(8/3)/3) eps [(sigma/z_i)^12 - (sigma/z_i)^3]."""
+    z = np.asarray(x, dtype=np.float64)[:, 2]
+    s = sigma / z
+    return float(np.sum(ADHESION_PREFACTOR * eps * (s ** 12 - s ** 3)))
+
+
+def energies(x, mesh, C_s, C_b, eps=1.0, sigma=1.0) -> dict[str, float]:
+    """{"E_s", "E_b", "W"} for configuration ``x`` of ``mesh`` (faces + rest_positions only)."""
+    faces = np.asarray(mesh.faces)
+    return {
+        "E_s": stretching_energy(x, C_s, faces, mesh.rest_positions),
+        "E_b": bending_energy(x, C_b, faces),
+        "W": adhesion_energy(x, eps, sigma),
+    }

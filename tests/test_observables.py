@@ -1,0 +1,81 @@
+"""Observables: inertia tensor, asphericity, indentation, contact, thickness."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import adhesive_shell as a
+from adhesive_shell import observables as obs
+
+
+def test_inertia_tensor_equals_pair_formula(rng):
+    x = rng.normal(size=(57, 3)) * [1.0, 2.0, 0.5]
+    n = len(x)
+    diff = x[:, None, :] - x[None, :, :]
+    pair = np.einsum("ijp,ijq->pq", diff, diff) / (2 * n ** 2)  # eq. (4) as written
+    np.testing.assert_allclose(np.asarray(obs.inertia_tensor(jnp.asarray(x))), pair, rtol=1e-12)
+
+
+def _delta_reference(lam):
+    l1, l2, l3 = np.sort(lam)
+    return (l1 ** 2 + l2 ** 2 + l3 ** 2 - l1 * l2 - l2 * l3 - l3 * l1) / (l1 + l2 + l3) ** 2
+
+
+def test_asphericity_limits(rng):
+    rod = np.zeros((101, 3))
+    rod[:, 2] = np.linspace(-1, 1, 101)
+    np.testing.assert_allclose(float(obs.asphericity(rod)), 1.0, rtol=1e-12)
+    t = rng.uniform(0, 2 * np.pi, 4000)
+    ring = np.stack([np.cos(t), np.sin(t), np.zeros_like(t)], axis=1)
+    lam = np.linalg.eigvalsh(np.cov(ring.T, bias=True))
+    np.testing.assert_allclose(float(obs.asphericity(ring)), _delta_reference(lam), rtol=1e-10)
+    assert abs(float(obs.asphericity(ring)) - 0.25) < 0.01  # a flat isotropic disc: 1/4
+
+
+@pytest.mark.parametrize("nu", [2, 5, 9])
+def test_sphere_is_isotropic_and_not_indented(nu):
+    mesh = a.icosphere(nu, 0.75)
+    x = np.asarray(mesh.rest_positions) + [0.3, -0.2, 2.0]
+    assert float(obs.asphericity(x)) < 1e-20
+    assert abs(float(obs.indentation(x, 0.75, mesh.rest_height))) < 1e-12
+    if nu % 3 == 0:  # beads at both poles: the height is exactly 2R
+        assert abs(float(obs.indentation(x, 0.75))) < 1e-12
+    letter, ridges, _ = obs.classify(x, mesh)
+    assert (letter, ridges) == ("a", 0)
+
+
+def test_indentation_of_a_squashed_sphere(mesh):
+    x = np.asarray(mesh.rest_positions).copy()
+    x[:, 2] *= 0.8  # height 1.2 instead of 1.5: H = 0.3, H/R = 0.4
+    np.testing.assert_allclose(float(obs.indentation(x, 0.75)), 0.4, rtol=1e-12)
+
+
+def test_contact_of_a_flattened_and_an_inverted_bottom(mesh):
+    R = 0.75
+    x = np.asarray(mesh.rest_positions).copy()
+    cut = -0.6  # flatten the cap below z = -0.6: a disc of radius sqrt(R^2 - 0.36) = 0.45
+    disc = x.copy()
+    disc[:, 2] = np.maximum(disc[:, 2], cut)
+    c = obs.contact(disc, mesh)
+    assert not c["is_ring"] and c["centre_lift"] == 0.0
+    assert abs(c["radius"] - 0.45) < mesh.mean_spring_length
+    np.testing.assert_allclose(c["area"], np.pi * 0.45 ** 2, rtol=0.15)
+    # Mirror the cap about the cut plane: an inverted cap, touching in a ring.
+    ring = x.copy()
+    below = ring[:, 2] < cut
+    ring[below, 2] = 2 * cut - ring[below, 2]
+    c = obs.contact(ring, mesh)
+    assert c["is_ring"] and c["centre_lift"] > 0.1
+
+
+def test_effective_thickness_at_the_papers_critical_point(mesh):
+    # The paper: C_b = 6.1, C_s = 210 give h/R = 0.064 with L0 ~ 0.1, R = 0.75.
+    h = obs.effective_thickness(210.0, 6.1, mesh.mean_spring_length)
+    np.testing.assert_allclose(h, np.sqrt(8 * 6.1 * mesh.mean_spring_length ** 2 / 210.0))
+    assert abs(h / 0.75 - 0.064) < 0.001
+
+
+def test_regular_polygon_harmonic_is_between_circle_and_star():
+    values = [obs._regular_polygon_harmonic(k) for k in range(3, 9)]
+    assert all(0 < v < 1 for v in values)
+    assert values == sorted(values, reverse=True)  # more sides: closer to a circle
