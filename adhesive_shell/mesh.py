@@ -16,7 +16,7 @@ radially onto the sphere of radius ``radius``. Then
 
 12 beads have five neighbours and the rest six. For ``nu = 9, radius = 0.75``
 (the paper's shell): 812 beads, 1620 triangles, 2430 springs, mean spring length
-0.1004 sigma.
+0.1001 sigma.
 
 Orientation: by default the shell is turned so that the centre of one
 icosahedron face points down (see ``icosphere``'s ``orientation``); the paper

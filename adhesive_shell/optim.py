@@ -53,6 +53,7 @@ class Status(enum.IntEnum):
     MAX_ITERATIONS = 1
     LINESEARCH_FAILED = 2
     NONFINITE = 3
+    STALLED = 4
 
 
 STATUS_MESSAGES = {
@@ -62,6 +63,8 @@ STATUS_MESSAGES = {
                                "(round-off floor of this dtype above tol?)"),
     Status.NONFINITE: ("not converged: energy or gradient not finite at the start "
                        "(beads at or below the substrate, or overflow)"),
+    Status.STALLED: ("not converged: max |grad E| stopped improving (round-off "
+                     "floor of this dtype above tol?)"),
 }
 
 
@@ -77,6 +80,12 @@ class SolverConfig:
       max_step: largest move of any coordinate in one step (sigma units).
       max_linesearch: evaluations allowed in one line search.
       c1, c2: Armijo and curvature constants (c2 defaults: 0.9 L-BFGS, 0.1 CG).
+      stall_iterations: stop (status STALLED) when for this many iterations
+        neither the smallest max |g| seen nor the lowest value seen (by more
+        than its round-off) has improved, or at once when a step leaves x
+        unchanged: the round-off floor of the dtype then lies above tol.
+        Default: 1000 in float32, 5000 in float64 (where a stiff shell can
+        creep along a soft mode for a thousand iterations before converging).
     """
 
     solver: str = "lbfgs"
@@ -87,6 +96,7 @@ class SolverConfig:
     max_linesearch: int = 30
     c1: float = 1e-4
     c2: float | None = None
+    stall_iterations: int | None = None
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -95,6 +105,8 @@ class SolverConfig:
                   ("max_iterations", self.max_iterations, self.max_iterations >= 1),
                   ("history", self.history, self.history >= 1),
                   ("max_linesearch", self.max_linesearch, self.max_linesearch >= 2),
+                  ("stall_iterations", self.stall_iterations,
+                   self.stall_iterations is None or self.stall_iterations >= 1),
                   ("c1", self.c1, 0 < self.c1 < 0.5)]
         for name, value, ok in checks:
             if not ok or value != value:
@@ -199,35 +211,32 @@ class _State(NamedTuple):
     rho: Any
     stored: Any
     failed_once: Any
+    best_grad: Any
+    best_f: Any
+    since_best: Any
     iterations: Any
     n_evals: Any
     status: Any
 
 
 def _lbfgs_direction(g, S, Y, rho, stored, history):
-    """Two-loop recursion; slot (stored - 1) % m holds the newest pair."""
-    newest = (stored - 1) % history
-
-    def backward(i, carry):
-        q, alpha = carry
-        j = (newest - i) % history
-        use = i < stored
-        a = jnp.where(use, rho[j] * jnp.vdot(S[j], q), 0)
-        return q - a * Y[j], alpha.at[j].set(a)
-
-    q, alpha = lax.fori_loop(0, history, backward, (g, jnp.zeros_like(rho)))
-    sy = jnp.vdot(S[newest], Y[newest])
-    yy = jnp.vdot(Y[newest], Y[newest])
-    gamma = jnp.where(stored > 0, sy / jnp.where(yy > 0, yy, 1), 1)
-    r = gamma * q
-
-    def forward(i, r):
-        j = (newest - (history - 1 - i)) % history
-        use = (history - 1 - i) < stored
+    """Two-loop recursion over a rolling memory: row m-1 is the newest pair and
+    the last ``min(stored, m)`` rows are in use. The loops are unrolled (m is
+    static), which lets XLA fuse them."""
+    alphas = [None] * history
+    q = g
+    for j in range(history - 1, -1, -1):
+        use = (history - j) <= stored
+        alphas[j] = jnp.where(use, rho[j] * jnp.vdot(S[j], q), 0)
+        q = q - alphas[j] * Y[j]
+    sy = jnp.vdot(S[-1], Y[-1])
+    yy = jnp.vdot(Y[-1], Y[-1])
+    r = jnp.where(stored > 0, sy / jnp.where(yy > 0, yy, 1), 1) * q
+    for j in range(history):
+        use = (history - j) <= stored
         b = rho[j] * jnp.vdot(Y[j], r)
-        return r + jnp.where(use, alpha[j] - b, 0) * S[j]
-
-    return -lax.fori_loop(0, history, forward, r)
+        r = r + jnp.where(use, alphas[j] - b, 0) * S[j]
+    return -r
 
 
 def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()):
@@ -247,6 +256,7 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
     dtype = x0.dtype
     m = cfg.history if cfg.solver == "lbfgs" else 1
     n = x0.shape[0]
+    stall = cfg.stall_iterations or (1000 if dtype == jnp.float32 else 5000)
     f0, g0 = value_and_grad(x0)
     start_ok = jnp.isfinite(f0) & jnp.all(jnp.isfinite(g0))
     status0 = jnp.where(start_ok, -1, int(Status.NONFINITE))
@@ -257,7 +267,8 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
         slope=jnp.zeros((), dtype),
         S=jnp.zeros((m, n), dtype), Y=jnp.zeros((m, n), dtype),
         rho=jnp.zeros((m,), dtype), stored=jnp.int32(0),
-        failed_once=jnp.array(False), iterations=jnp.int32(0), n_evals=jnp.int32(1),
+        failed_once=jnp.array(False), best_grad=jnp.max(jnp.abs(g0)), best_f=f0,
+        since_best=jnp.int32(0), iterations=jnp.int32(0), n_evals=jnp.int32(1),
         status=jnp.int32(status0))
 
     def cond(s: _State):
@@ -286,12 +297,15 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
         sk, yk = x_new - s.x, g_new - s.g
         sy = jnp.vdot(sk, yk)
         if cfg.solver == "lbfgs":
-            slot = s.stored % m
-            store = ok & (sy > 1e3 * jnp.finfo(dtype).eps * jnp.vdot(yk, yk))
-            S = jnp.where(store, s.S.at[slot].set(sk), s.S)
-            Y = jnp.where(store, s.Y.at[slot].set(yk), s.Y)
-            rho = jnp.where(store, s.rho.at[slot].set(1 / jnp.where(store, sy, 1)), s.rho)
-            stored = jnp.where(ok, s.stored + store.astype(jnp.int32), 0)  # failure: drop the memory
+            # Keep a pair only with clearly positive curvature along s (a
+            # scale-free test: s.y against |s| |y|).
+            sy_floor = 100 * jnp.finfo(dtype).eps * jnp.sqrt(jnp.vdot(sk, sk) * jnp.vdot(yk, yk))
+            store = ok & (sy > sy_floor)
+            roll = lambda buf, new: jnp.where(store, jnp.concatenate([buf[1:], new[None]]), buf)
+            S, Y = roll(s.S, sk), roll(s.Y, yk)
+            rho = roll(s.rho, 1 / jnp.where(store, sy, 1))
+            stored = jnp.where(ok, jnp.minimum(s.stored + store.astype(jnp.int32), m), 0)
+            # (a failed line search drops the memory)
             direction = s.direction
         else:
             S, Y, rho = s.S, s.Y, s.rho
@@ -303,14 +317,22 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
 
         max_grad = jnp.max(jnp.abs(g_new))
         iterations = s.iterations + 1
+        roundoff = 200 * jnp.finfo(dtype).eps * (jnp.abs(s.best_f) + 1)
+        improved = (max_grad < s.best_grad) | (f_new < s.best_f - roundoff)
+        since_best = jnp.where(improved, 0, s.since_best + 1)
+        stalled = (since_best >= stall) | (ok & jnp.all(x_new == s.x))
         status = jnp.where(
             ok & (max_grad <= cfg.tol), int(Status.CONVERGED),
             jnp.where(~ok & s.failed_once, int(Status.LINESEARCH_FAILED),
-                      jnp.where(iterations >= cfg.max_iterations,
-                                int(Status.MAX_ITERATIONS), -1)))
+                      jnp.where(stalled, int(Status.STALLED),
+                                jnp.where(iterations >= cfg.max_iterations,
+                                          int(Status.MAX_ITERATIONS), -1))))
         return _State(
             x=x_new, f=f_new, g=g_new, direction=direction, step=step, slope=slope,
             S=S, Y=Y, rho=rho, stored=jnp.int32(stored), failed_once=~ok,
+            best_grad=jnp.minimum(s.best_grad, max_grad),
+            best_f=jnp.where(f_new < s.best_f - roundoff, f_new, s.best_f),
+            since_best=jnp.int32(since_best),
             iterations=iterations, n_evals=s.n_evals + evals,
             status=jnp.int32(status))
 

@@ -1,16 +1,17 @@
-"""Test configuration: float64 JAX for the tests (the package itself does not set it).
+"""Test configuration: float64 JAX and strict dtype promotion, for the tests only.
 
-Dtype promotion stays "standard" globally: with
-``jax.config.update("jax_numpy_dtype_promotion", "strict")`` the solver fails in
-``adhesive_shell/optim.py``, ``minimise`` (L-BFGS branch of ``body``),
-``stored = jnp.where(ok, s.stored + store, 0)``: int32 + bool has no strict
-promotion path. The mesh and energy tests run under strict promotion locally
-(see the ``strict_promotion`` fixture), since that code is clean under it.
+The package itself sets neither (its docstring tells users to enable x64).
+Strict promotion turns any silent int/bool/float mixing in the package into an
+error. (An earlier optim.py failed under it at ``minimise``'s L-BFGS update,
+``s.stored + store``, int32 + bool; that line now casts.) The mesh and energy
+modules additionally request the ``strict_promotion`` fixture, so they stay
+strict even if the global setting below has to be relaxed for other modules.
 """
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

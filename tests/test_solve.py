@@ -51,7 +51,7 @@ def test_minimise_never_accepts_infeasible_point():
     out = minimise(vg, jnp.array([0.0]), SolverConfig(tol=1e-8, max_iterations=200))
     assert float(out.x[0]) < 1.0
     assert np.isfinite(float(out.value))
-    assert int(out.status) in (Status.LINESEARCH_FAILED, Status.MAX_ITERATIONS)
+    assert int(out.status) in (Status.LINESEARCH_FAILED, Status.STALLED, Status.MAX_ITERATIONS)
 
 
 def test_figure2_points_converge_and_classify(figure2_batch, paper_mesh):
