@@ -14,18 +14,19 @@ Definitions (all lengths in sigma; ``L0`` is the mesh's mean spring length):
   the paper's inset: how much height the shell has lost). On a mesh without
   beads at both poles, 2R is replaced by the undeformed mesh's own height, so
   that the undeformed shell has H = 0 exactly.
-* Contact: bead i is in contact when ``z_i - z_min <= CONTACT_TOL * L0``: within
-  a tenth of a spring of the lowest bead. (Not "inside the well": the long
-  range z^-3 attraction of all N beads presses the contact beads deep into the
-  repulsive core, to z ~ 1.0 sigma against the well minimum at 1.17, so a
-  threshold on absolute height would count most of a sphere's bottom.)
+* Contact: bead i is in contact when ``z_i < 2^(2/9) sigma``, the minimum of
+  the adhesion well: below it the substrate pushes the bead up. Because the
+  z^-3 attraction reaches the whole shell (R = 0.75 sigma), its pull presses
+  the lowest beads deep into the repulsive core (to z ~ 1.0 sigma), so even a
+  nearly undeformed stiff sphere has a sizeable patch of beads in contact.
   Contact area: the beads' shares (a third of each adjacent triangle).
-* Ring or disc: the *centre lift* is the height of the shell's lowest point on
-  the vertical axis through the contact centroid (the lowest bead within one
-  spring of that axis) above the lowest contact bead. A buckled shell has its
-  inverted cap lifted off the substrate inside the contact ring. The contact
-  is a ring when the centre lift exceeds ``CONTACT_TOL * L0``, i.e. when the
-  centre is not itself in contact.
+* Ring or disc: the *centre* of the bottom is the lowest bead within one
+  spring length of the vertical axis through the shell's centre of mass. The
+  contact is a ring when some beads are in contact but the centre is not
+  (``z_centre >= 2^(2/9) sigma``): the inverted cap of a buckled shell is
+  lifted off the substrate inside the contact ring. ``centre_lift`` is
+  ``z_centre - z_min``. This uses the geometry, not a height threshold alone,
+  and needs no tolerance beyond the well's own minimum.
 * Shape class: (a) "sphere" when ``H < SPHERE_H * L0`` (flattened by less
   than a quarter of a spring: no row of beads is flattened); otherwise (b)
   "disc" unless the contact is a ring; a ring is (c) "ring", or (d) "polygon"
@@ -50,12 +51,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import geometry
+from .energy import WELL_HEIGHT
 
 __all__ = ["inertia_tensor", "asphericity", "indentation", "contact", "ridge_spectrum",
            "classify", "observe", "effective_thickness", "SHAPE_CLASSES",
-           "CONTACT_TOL", "SPHERE_H", "POLYGON_FRACTION"]
+           "SPHERE_H", "POLYGON_FRACTION"]
 
-CONTACT_TOL = 0.1
 SPHERE_H = 0.25
 POLYGON_FRACTION = 0.5
 SHAPE_CLASSES = {"a": "sphere", "b": "disc", "c": "ring", "d": "polygon"}
@@ -100,24 +101,22 @@ def contact(x, mesh, sigma=1.0):
     """Contact analysis of one shape.
 
     Returns a dict: ``mask`` (N,) bool, ``n_contact``, ``area`` (sigma^2),
-    ``radius`` (largest xy distance of a contact bead from the contact centroid),
+    ``radius`` (largest xy distance of a contact bead from the centre axis),
     ``centre_lift`` (sigma) and ``is_ring``.
     """
     x = np.asarray(x, dtype=np.float64)
     L0 = float(np.mean(np.asarray(mesh.rest_lengths)))
-    tol = CONTACT_TOL * L0
     z = x[:, 2]
-    mask = z - z.min() <= tol
-    if not mask.any():
-        return dict(mask=mask, n_contact=0, area=0.0, radius=0.0, centre_lift=0.0,
-                    is_ring=False)
-    areas = np.asarray(geometry.bead_areas(x, np.asarray(mesh.faces)))
-    centre = x[mask, :2].mean(axis=0)
-    rxy = np.linalg.norm(x[:, :2] - centre, axis=1)
+    well = WELL_HEIGHT * float(sigma)
+    mask = z < well
+    rxy = np.linalg.norm(x[:, :2] - x[:, :2].mean(axis=0), axis=1)
     on_axis = rxy <= L0
-    lift = float(z[on_axis].min() - z[mask].min()) if on_axis.any() else 0.0
+    z_centre = float(z[on_axis].min()) if on_axis.any() else float(z.min())
+    areas = np.asarray(geometry.bead_areas(x, np.asarray(mesh.faces)))
     return dict(mask=mask, n_contact=int(mask.sum()), area=float(areas[mask].sum()),
-                radius=float(rxy[mask].max()), centre_lift=lift, is_ring=lift > tol)
+                radius=float(rxy[mask].max()) if mask.any() else 0.0,
+                centre_lift=z_centre - float(z.min()),
+                is_ring=bool(mask.any() and z_centre >= well))
 
 
 @functools.lru_cache(maxsize=None)

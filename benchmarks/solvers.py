@@ -178,7 +178,7 @@ def jaxopt_solve(history=10):
 
 
 class Backend:
-    def __init__(self, name, solve=None, ours=None, stop="max|g| <= tol"):
+    def __init__(self, name, solve=None, ours=None, stop="max\\|g\\| <= tol"):
         self.name = name
         self.stops = {0: stop, 1: "iteration cap", 2: "line search failed" if ours else "other"}
         self._ours = ours  # (solver, history) for adhesive_shell.relax
@@ -211,9 +211,14 @@ def backends():
         Backend("optax.lbfgs (m=10), jax.grad of E", optax_solve(10, fast_grad=False)),
         Backend("optx.LBFGS (m=10)", optx_solve("lbfgs"), stop="Cauchy y/f test"),
         Backend("optx.NonlinearCG", optx_solve("cg"), stop="Cauchy y/f test"),
-        Backend("jaxopt.LBFGS (m=10)", jaxopt_solve(10), stop="l2 |g| <= tol"),
+        Backend("jaxopt.LBFGS (m=10)", jaxopt_solve(10), stop="l2 \\|g\\| <= tol"),
     ]
     return out
+
+
+#: Batched runs are slow on 2 cores; time only the backends worth batching.
+BATCHED = ("ours lbfgs m=5", "ours lbfgs m=10", "ours lbfgs m=20", "optax.lbfgs (m=10)",
+           "optx.LBFGS (m=10)", "jaxopt.LBFGS (m=10)")
 
 
 # --------------------------------------------------------------------------- measuring

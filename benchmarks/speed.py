@@ -80,6 +80,20 @@ def main():
         per = median_time(loop, repeats=7) / reps
         lines.append(f"| {name} | {per * 1e6:.0f} |")
         print(lines[-1], flush=True)
+    # float32: where does round-off put a floor under max |grad E|?
+    pts = a.Params.create(C_s=[q[1] for q in FIGURE2_POINTS], C_b=[q[2] for q in FIGURE2_POINTS])
+    ref = a.relax(pts, mesh)
+    r32 = a.relax(pts, mesh, dtype="float32", tol=1e-4)
+    lines += ["", "float32, batched, tol = 1e-4 (below the floor: each run stops STALLED where "
+              "max |grad E| stops improving); errors against the float64 run of the same point:", "",
+              "| point | status | iterations | final max abs grad | rel. error E_tot | abs. error H/R | abs. error Delta |",
+              "|---|---|---|---|---|---|---|"]
+    for i, (label, cs, cb) in enumerate(FIGURE2_POINTS):
+        o, o_ref = a.observe(r32[i], mesh), a.observe(ref[i], mesh)
+        lines.append(f"| {label} ({cs:g}, {cb:g}) | {a.Status(o['status']).name} | {o['iterations']} | "
+                     f"{o['max_grad']:.1e} | {abs(o['E_tot'] / o_ref['E_tot'] - 1):.1e} | "
+                     f"{abs(o['H_over_R'] - o_ref['H_over_R']):.1e} | {abs(o['Delta'] - o_ref['Delta']):.1e} |")
+        print(lines[-1], flush=True)
     path = os.path.join(os.path.dirname(__file__), "speed.md")
     with open(path, "w") as f:
         f.write("\n".join(lines) + "\n")

@@ -51,21 +51,28 @@ def test_indentation_of_a_squashed_sphere(mesh):
 
 
 def test_contact_of_a_flattened_and_an_inverted_bottom(mesh):
-    R = 0.75
-    x = np.asarray(mesh.rest_positions).copy()
-    cut = -0.6  # flatten the cap below z = -0.6: a disc of radius sqrt(R^2 - 0.36) = 0.45
-    disc = x.copy()
-    disc[:, 2] = np.maximum(disc[:, 2], cut)
+    R, plane, well = 0.75, 1.0, a.WELL_HEIGHT
+    rest = np.asarray(mesh.rest_positions)
+    # Flatten the cap of a sphere whose bottom is 0.15 below the plane z = 1:
+    # a flat disc of radius sqrt(R^2 - (R - 0.15)^2) = 0.45 at z = 1, and beads
+    # up to z = 2^(2/9) are in contact (a spherical zone above the disc).
+    disc = rest + [0.0, 0.0, plane - 0.15 + R]
+    disc[:, 2] = np.maximum(disc[:, 2], plane)
     c = obs.contact(disc, mesh)
-    assert not c["is_ring"] and c["centre_lift"] == 0.0
-    assert abs(c["radius"] - 0.45) < mesh.mean_spring_length
-    np.testing.assert_allclose(c["area"], np.pi * 0.45 ** 2, rtol=0.15)
-    # Mirror the cap about the cut plane: an inverted cap, touching in a ring.
-    ring = x.copy()
-    below = ring[:, 2] < cut
-    ring[below, 2] = 2 * cut - ring[below, 2]
+    assert not c["is_ring"] and abs(c["centre_lift"]) < 1e-12
+    np.testing.assert_array_equal(c["mask"], disc[:, 2] < well)
+    zone = 2 * np.pi * R * (well - plane)
+    np.testing.assert_allclose(c["area"], np.pi * 0.45 ** 2 + zone, rtol=0.1)
+    assert abs(c["radius"] - np.sqrt(R ** 2 - (R - 0.15 - (well - plane)) ** 2)) < mesh.mean_spring_length
+    # A cap 0.3 deep mirrored about the plane: an inverted cap whose centre,
+    # at z = 1.3, is above the well, touching in a ring of radius 0.6.
+    ring = rest + [0.0, 0.0, plane - 0.3 + R]
+    below = ring[:, 2] < plane
+    ring[below, 2] = 2 * plane - ring[below, 2]
     c = obs.contact(ring, mesh)
-    assert c["is_ring"] and c["centre_lift"] > 0.1
+    assert c["is_ring"]
+    np.testing.assert_allclose(c["centre_lift"], 0.3, atol=0.02)
+    assert not c["mask"][np.linalg.norm(ring[:, :2], axis=1) < 0.3].any()
 
 
 def test_effective_thickness_at_the_papers_critical_point(mesh):
