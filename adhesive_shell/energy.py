@@ -34,7 +34,6 @@ Equations (Tamura, Komura, Kato):
 from __future__ import annotations
 
 import dataclasses
-import numbers
 from typing import Any
 
 import jax

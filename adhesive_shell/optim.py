@@ -38,7 +38,6 @@ import dataclasses
 import enum
 from typing import Any, Callable, NamedTuple
 
-import jax
 import jax.numpy as jnp
 from jax import lax
 

@@ -8,18 +8,13 @@ iterations). Equal E_tot across orientations means the shell ends in the same
 state; the lowest bead's coordination tells where on the lattice it rests.
 """
 
-import os
-import sys
 
-import jax
+import _report  # noqa: F401  (float64, package on sys.path)
 
-jax.config.update("jax_enable_x64", True)
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-import adhesive_shell as a  # noqa: E402
-from adhesive_shell.figures import FIGURE2_POINTS  # noqa: E402
+import adhesive_shell as a
+from adhesive_shell.figures import FIGURE2_POINTS
 
 
 def main():
@@ -40,10 +35,7 @@ def main():
                          f"{float(r.E_tot[i]):.4f} | {int(r.iterations[i])} | {bool(r.converged[i])} | "
                          f"{degree[lowest]} |")
             print(lines[-1], flush=True)
-    path = os.path.join(os.path.dirname(__file__), "orientation.md")
-    with open(path, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    print("wrote", path)
+    _report.write_markdown("orientation.md", lines)
 
 
 if __name__ == "__main__":

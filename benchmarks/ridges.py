@@ -9,17 +9,12 @@ amplitude, and tabulates the shape class, ridge count k and E_tot of each run.
 """
 
 import collections
-import os
-import sys
 
-import jax
+import _report  # noqa: F401  (float64, package on sys.path)
 
-jax.config.update("jax_enable_x64", True)
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-import adhesive_shell as a  # noqa: E402
+import adhesive_shell as a
 
 CS, CB = 100.0, 1.1
 SEEDS = range(6)
@@ -59,10 +54,7 @@ def main():
         lines.append(f"| {letter} | {k} | {e:.4f} |")
     lines += ["", "Runs per orientation, class and ridges: " +
               ", ".join(f"{o}/{l}{k or ''}: {n}" for (o, l, k), n in sorted(counts.items()))]
-    path = os.path.join(os.path.dirname(__file__), "ridges.md")
-    with open(path, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    print("wrote", path)
+    _report.write_markdown("ridges.md", lines)
 
 
 if __name__ == "__main__":

@@ -13,18 +13,14 @@ Measures, on this machine, after compilation, median of repeats:
 import os
 import platform
 import statistics
-import sys
 import time
 
+import _report  # noqa: F401  (float64, package on sys.path)
 import jax
 
-jax.config.update("jax_enable_x64", True)
 
-import numpy as np  # noqa: E402
-
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-import adhesive_shell as a  # noqa: E402
-from adhesive_shell.figures import FIGURE2_POINTS  # noqa: E402
+import adhesive_shell as a
+from adhesive_shell.figures import FIGURE2_POINTS
 
 
 def median_time(fn, repeats=5):
@@ -94,10 +90,7 @@ def main():
                      f"{o['max_grad']:.1e} | {abs(o['E_tot'] / o_ref['E_tot'] - 1):.1e} | "
                      f"{abs(o['H_over_R'] - o_ref['H_over_R']):.1e} | {abs(o['Delta'] - o_ref['Delta']):.1e} |")
         print(lines[-1], flush=True)
-    path = os.path.join(os.path.dirname(__file__), "speed.md")
-    with open(path, "w") as f:
-        f.write("\n".join(lines) + "\n")
-    print("wrote", path)
+    _report.write_markdown("speed.md", lines)
 
 
 if __name__ == "__main__":

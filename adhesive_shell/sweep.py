@@ -1,0 +1,186 @@
+"""Phase diagrams: relax a whole (C_s, C_b) grid in one jitted call.
+
+Contract
+--------
+``phase_diagram(cs_values, cb_values, protocol=...)`` returns a
+:class:`PhaseDiagram` whose arrays are laid out on the grid, shape
+``(len(cs_values), len(cb_values))``, with the axes in the order given. Three
+protocols, each one jitted computation over the whole grid:
+
+* ``"fresh"``: every point relaxed from the same perturbed sphere (the seed's
+  start), vmapped over the whole grid.
+* ``"down"``: continuation in decreasing C_b. The largest C_b starts from the
+  perturbed sphere; each smaller C_b starts from the previous one's minimum
+  (``lax.scan`` over C_b, ``vmap`` over C_s). Follows the spherical/disc branch.
+* ``"up"``: continuation in increasing C_b, started from the state relaxed
+  (from the perturbed sphere) at the smallest C_b: the buckled branch.
+
+The start's perturbation is the same at every grid point. A point that did not
+converge keeps ``converged = False`` in the result; no observable is hidden or
+interpolated.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .energy import PAPER_SCENE, Params, Scene
+from .mesh import Mesh, icosphere
+from .observables import asphericity, classify, indentation
+from .optim import SolverConfig
+from .solve import (DEFAULT_PERTURBATION, _relax_flat, default_tol, initial_positions,
+                    resolve_dtype)
+
+__all__ = ["PROTOCOLS", "PhaseDiagram", "phase_diagram", "parse_values"]
+
+PROTOCOLS = ("fresh", "down", "up")
+FIELDS = ("E_s", "E_b", "W", "E_tot", "Delta", "H_over_R", "converged", "status",
+          "iterations", "n_evals", "max_grad")
+
+
+@dataclasses.dataclass
+class PhaseDiagram:
+    """Observables on a (C_s, C_b) grid for one protocol.
+
+    Attributes:
+      C_s: (S,) stretching constants (grid axis 0), C_b: (B,) bending (axis 1).
+      protocol: "fresh", "down" or "up".
+      data: name -> (S, B) array: E_s, E_b, W, E_tot, Delta, H_over_R,
+        converged, status, iterations, n_evals, max_grad, shape_class (str),
+        ridges.
+      positions: (S, B, N, 3) relaxed positions when asked for, else None.
+    """
+
+    C_s: np.ndarray
+    C_b: np.ndarray
+    protocol: str
+    data: dict
+    positions: np.ndarray | None = None
+
+    def __getitem__(self, name):
+        return self.data[name]
+
+
+def parse_values(text: str, name: str) -> np.ndarray:
+    """Parse "1,2,3" or "start:stop:step" (inclusive) into a float array."""
+    text = str(text).strip()
+    try:
+        if ":" in text:
+            parts = [float(p) for p in text.split(":")]
+            if len(parts) != 3:
+                raise ValueError
+            start, stop, step = parts
+            if not step > 0 or not np.isfinite([start, stop, step]).all() or stop < start:
+                raise ValueError
+            n = int(np.floor((stop - start) / step + 1e-9)) + 1
+            values = start + step * np.arange(n)
+        else:
+            values = np.array([float(p) for p in text.split(",") if p.strip()])
+    except ValueError:
+        raise ValueError(f"{name} must be a comma list or start:stop:step with step > 0 "
+                         f"and stop >= start, got {name}={text!r}") from None
+    if values.size == 0:
+        raise ValueError(f"{name} is empty: {text!r}")
+    return values
+
+
+def _check_axis(values, name):
+    arr = np.asarray(values, dtype=np.float64).reshape(-1)
+    if arr.size == 0:
+        raise ValueError(f"{name} must not be empty")
+    bad = ~np.isfinite(arr) | (arr <= 0)
+    if bad.any():
+        raise ValueError(f"{name} values must be finite and > 0, got {arr[bad][0]!r}")
+    return arr
+
+
+@functools.partial(jax.jit, static_argnames=("mesh", "scene", "config", "direction"))
+def _continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config, direction):
+    """lax.scan over C_b (in the given order), vmap over C_s. Returns relaxations
+    stacked (B, S, ...)."""
+    del direction  # only part of the cache key, for readable profiles
+
+    def step(x, cb):
+        p = Params(C_s=cs, C_b=jnp.full_like(cs, cb), eps=jnp.full_like(cs, eps),
+                   sigma=jnp.full_like(cs, sigma))
+        r = _relax_flat(p, x, mesh, scene, config)
+        return r.positions, r
+
+    _, out = jax.lax.scan(step, x_start, cb_order)
+    return out
+
+
+def phase_diagram(cs_values, cb_values, protocol: str = "fresh", *, mesh: Mesh | None = None,
+                  scene: Scene = PAPER_SCENE, eps: float = 1.0, sigma: float = 1.0,
+                  seed: int = 0, perturbation: float = DEFAULT_PERTURBATION,
+                  keep_positions: bool = False, solver: str = "lbfgs",
+                  tol: float | None = None, max_iterations: int = 20000, dtype=None,
+                  **solver_options) -> PhaseDiagram:
+    """The shape of the shell on a (C_s, C_b) grid, for one protocol.
+
+    Args:
+      cs_values: (S,) C_s/eps values (> 0).
+      cb_values: (B,) C_b/eps values (> 0); "down" and "up" follow them in
+        decreasing and increasing order whatever order they are given in.
+      protocol: "fresh", "down" or "up" (module docstring).
+      mesh: default ``icosphere(9, 0.75)``.
+      keep_positions: also return the relaxed positions, (S, B, N, 3).
+      Other arguments as :func:`~adhesive_shell.solve.relax`.
+
+    Returns:
+      :class:`PhaseDiagram` with every array of shape (S, B).
+    """
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {PROTOCOLS}, got protocol={protocol!r}")
+    cs = _check_axis(cs_values, "C_s")
+    cb = _check_axis(cb_values, "C_b")
+    Params.create(1.0, 1.0, eps, sigma)  # validates eps and sigma
+    dt = resolve_dtype(dtype)
+    mesh = icosphere(9, 0.75) if mesh is None else mesh
+    config = SolverConfig(solver=solver, tol=default_tol(dt) if tol is None else float(tol),
+                          max_iterations=int(max_iterations), **solver_options)
+    x0 = initial_positions(mesh, seed, perturbation, sigma)
+    m = mesh.astype(dt)
+    S, B = len(cs), len(cb)
+
+    if protocol == "fresh":
+        grid = Params(C_s=np.repeat(cs, B), C_b=np.tile(cb, S), eps=np.full(S * B, eps),
+                      sigma=np.full(S * B, sigma)).astype(dt)
+        starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S * B,) + x0.shape)
+        out = _relax_flat(grid, starts, m, scene, config)
+        out = jax.tree_util.tree_map(lambda a: a.reshape((S, B) + a.shape[1:]), out)
+    else:
+        order = np.argsort(-cb if protocol == "down" else cb, kind="stable")
+        starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S,) + x0.shape)
+        if protocol == "up":
+            # The buckled branch's seed: a fresh relaxation at the smallest C_b.
+            first = Params(C_s=cs, C_b=np.full(S, cb[order[0]]), eps=np.full(S, eps),
+                           sigma=np.full(S, sigma)).astype(dt)
+            starts = _relax_flat(first, starts, m, scene, config).positions
+        stacked = _continuation(jnp.asarray(cs, dt), jnp.asarray(cb[order], dt), starts,
+                                jnp.asarray(eps, dt), jnp.asarray(sigma, dt), m, scene,
+                                config, protocol)
+        inverse = np.argsort(order)
+        out = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1)[:, inverse], stacked)
+
+    positions = np.asarray(out.positions, dtype=np.float64)
+    data = {name: np.asarray(v) for name, v in out.energies.items()}
+    data["E_tot"] = np.asarray(out.E_tot)
+    data["Delta"] = np.asarray(asphericity(out.positions))
+    data["H_over_R"] = np.asarray(indentation(out.positions, float(np.asarray(mesh.radius)),
+                                              mesh.rest_height))
+    for name in ("converged", "status", "iterations", "n_evals", "max_grad"):
+        data[name] = np.asarray(getattr(out, name))
+    letters = np.empty((S, B), dtype="<U1")
+    ridges = np.zeros((S, B), dtype=np.int32)
+    for i in range(S):
+        for j in range(B):
+            letters[i, j], ridges[i, j], _ = classify(positions[i, j], mesh, sigma)
+    data["shape_class"], data["ridges"] = letters, ridges
+    return PhaseDiagram(C_s=cs, C_b=cb, protocol=protocol, data=data,
+                        positions=positions if keep_positions else None)
