@@ -1,0 +1,86 @@
+"""Phase-diagram protocols on a small mesh: layout, continuation, flags, bad input."""
+
+import numpy as np
+import pytest
+
+import adhesive_shell as a
+from adhesive_shell.sweep import phase_diagram, parse_values
+
+CS = [100.0, 300.0]
+CB = [9.0, 2.0, 5.0]  # deliberately unsorted: results follow the given order
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return a.icosphere(3, 0.75)
+
+
+@pytest.fixture(scope="module")
+def diagrams(tiny):
+    return {p: phase_diagram(CS, CB, p, mesh=tiny, keep_positions=True)
+            for p in ("fresh", "down", "up")}
+
+
+def test_layout_follows_the_given_axes(diagrams):
+    for pd in diagrams.values():
+        np.testing.assert_array_equal(pd.C_s, CS)
+        np.testing.assert_array_equal(pd.C_b, CB)
+        for name in ("E_s", "E_b", "W", "E_tot", "Delta", "H_over_R", "converged",
+                     "iterations", "max_grad", "shape_class", "ridges"):
+            assert pd[name].shape == (2, 3), name
+        assert pd.positions.shape == (2, 3, 92, 3)
+        assert pd["converged"].all()
+
+
+def test_grid_point_equals_single_relaxation(diagrams, tiny):
+    pd = diagrams["fresh"]
+    r = a.relax(a.Params.create(CS[1], CB[2]), tiny)
+    np.testing.assert_allclose(pd["E_tot"][1, 2], float(r.E_tot), rtol=1e-10)
+    np.testing.assert_allclose(pd["Delta"][1, 2], float(a.asphericity(r.positions)), atol=1e-8)
+
+
+def test_continuation_starts_where_it_says(diagrams):
+    fresh, down, up = diagrams["fresh"], diagrams["down"], diagrams["up"]
+    # "down" starts at the largest C_b (9, index 0) from the same perturbed sphere.
+    np.testing.assert_allclose(down["E_tot"][:, 0], fresh["E_tot"][:, 0], rtol=1e-10)
+    # "up" starts from the fresh minimum at the smallest C_b (2, index 1): that
+    # point is relaxed already, so its continuation step takes no iteration.
+    np.testing.assert_allclose(up["E_tot"][:, 1], fresh["E_tot"][:, 1], rtol=1e-10)
+    assert (up["iterations"][:, 1] == 0).all()
+    # Every continued point is a minimum of its own (C_s, C_b): E_tot recomputed.
+    for pd in (down, up):
+        for i, cs in enumerate(CS):
+            for j, cb in enumerate(CB):
+                e = a.PAPER_SCENE.energy(pd.positions[i, j], a.Params.create(cs, cb),
+                                         a.icosphere(3, 0.75))
+                np.testing.assert_allclose(float(e), pd["E_tot"][i, j], rtol=1e-12)
+
+
+def test_unconverged_points_are_flagged(tiny):
+    pd = phase_diagram([150.0], [1.0, 9.0], "down", mesh=tiny, max_iterations=3)
+    assert not pd["converged"].any()
+    assert (pd["iterations"] == 3).all()
+
+
+@pytest.mark.parametrize("text, expected", [("1:3:0.5", [1, 1.5, 2, 2.5, 3]),
+                                            ("100,300,500", [100, 300, 500]),
+                                            ("1:12:0.5", np.arange(1, 12.01, 0.5))])
+def test_parse_values(text, expected):
+    np.testing.assert_allclose(parse_values(text, "cb"), expected)
+
+
+@pytest.mark.parametrize("text", ["1:3", "3:1:0.5", "1:3:0", "a,b", "", "1:3:-1"])
+def test_parse_values_rejects(text):
+    with pytest.raises(ValueError, match="cb"):
+        parse_values(text, "cb")
+
+
+@pytest.mark.parametrize("kwargs, match", [(dict(protocol="sideways"), "protocol"),
+                                           (dict(cs_values=[-1.0]), "C_s"),
+                                           (dict(cb_values=[np.nan]), "C_b"),
+                                           (dict(eps=-1.0), "eps")])
+def test_bad_input(tiny, kwargs, match):
+    args = dict(cs_values=[100.0], cb_values=[2.0], protocol="fresh", mesh=tiny)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        phase_diagram(**args)
