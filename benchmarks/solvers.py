@@ -44,9 +44,11 @@ they only add minutes).
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from importlib import metadata
@@ -117,10 +119,11 @@ check_batched = jax.jit(jax.vmap(check))
 
 
 # --------------------------------------------------------------------------- solvers
-# Each third-party solve is (params, x0) -> (x, iterations, evaluations, stop code).
+# Each factory takes the iteration cap and returns a third-party solve
+# (params, x0) -> (x, iterations, evaluations, stop code).
 # Stop codes: 0 own test met, 1 iteration cap, 2 stopped for another reason.
 
-def optax_solve(memory=10, fast_grad=True):
+def optax_solve(max_iterations, memory=10, fast_grad=True):
     def solve(p, x0):
         energy = energy_fast if fast_grad else energy_autodiff
         fun = lambda x: energy(x, p)  # noqa: E731
@@ -138,67 +141,75 @@ def optax_solve(memory=10, fast_grad=True):
             _, state, _ = carry
             k = otu.tree_get(state, "count")
             g = otu.tree_get(state, "grad")
-            return (k == 0) | ((k < MAX_ITERATIONS) & (jnp.max(jnp.abs(g)) > TOL))
+            return (k == 0) | ((k < max_iterations) & (jnp.max(jnp.abs(g)) > TOL))
 
         state = opt.init(x0)
         evals0 = jnp.ones((), otu.tree_get(state, "num_linesearch_steps").dtype)
         x, state, evals = jax.lax.while_loop(keep_going, step, (x0, state, evals0))
         k = otu.tree_get(state, "count")
-        return x, k, evals, jnp.where(k >= MAX_ITERATIONS, 1, 0)
+        return x, k, evals, jnp.where(k >= max_iterations, 1, 0)
 
     return solve
 
 
-def optx_solve(kind):
+def optx_solve(max_iterations, kind="lbfgs"):
     def solve(p, x0):
         if kind == "lbfgs":
             solver = optx.LBFGS(rtol=OPTX_TOL, atol=OPTX_TOL)
         else:
             solver = optx.NonlinearCG(rtol=OPTX_TOL, atol=OPTX_TOL)
         sol = optx.minimise(lambda y, args: energy_fast(y, args), solver, x0, args=p,
-                            max_steps=MAX_ITERATIONS, throw=False)
+                            max_steps=max_iterations, throw=False)
         steps = sol.stats["num_steps"]
         ok = sol.result == optx.RESULTS.successful
         # One fg call per step (jax.linearize of the custom_jvp), plus the first.
-        return sol.value, steps, steps + 1, jnp.where(ok, 0, jnp.where(steps >= MAX_ITERATIONS, 1, 2))
+        return sol.value, steps, steps + 1, jnp.where(ok, 0, jnp.where(steps >= max_iterations, 1, 2))
 
     return solve
 
 
-def jaxopt_solve(history=10):
+def jaxopt_solve(max_iterations, history=10):
     def solve(p, x0):
-        solver = jaxopt.LBFGS(fun=fg_flat, value_and_grad=True, maxiter=MAX_ITERATIONS,
+        solver = jaxopt.LBFGS(fun=fg_flat, value_and_grad=True, maxiter=max_iterations,
                               tol=TOL, history_size=history, implicit_diff=False)
         res = solver.run(x0, p)
         st = res.state
         evals = jnp.maximum(st.num_fun_eval, st.num_grad_eval)
-        return res.params, st.iter_num, evals, jnp.where(st.iter_num >= MAX_ITERATIONS, 1, 0)
+        return res.params, st.iter_num, evals, jnp.where(st.iter_num >= max_iterations, 1, 0)
 
     return solve
 
 
 class Backend:
-    def __init__(self, name, solve=None, ours=None, stop="max\\|g\\| <= tol"):
+    def __init__(self, name, factory=None, ours=None, stop="max\\|g\\| <= tol"):
         self.name = name
-        self.stops = {0: stop, 1: "iteration cap", 2: "line search failed" if ours else "other"}
+        if ours:  # relax's status codes
+            self.stops = {int(k): k.name.lower().replace("_", " ") for k in a.optim.Status}
+            self.stops[0] = stop
+        else:
+            self.stops = {0: stop, 1: "iteration cap", 2: "other"}
         self._ours = ours  # (solver, history) for adhesive_shell.relax
-        if solve is not None:
-            self._single = jax.jit(solve)
-            self._batched = jax.jit(jax.vmap(solve, in_axes=(0, None)))
+        self._factory = factory  # max_iterations -> solve(params, x0)
+        self._jitted = {}
 
-    def run(self, params):
+    def _fns(self, max_iterations):
+        if max_iterations not in self._jitted:
+            solve = self._factory(max_iterations)
+            self._jitted[max_iterations] = (jax.jit(solve),
+                                            jax.jit(jax.vmap(solve, in_axes=(0, None))))
+        return self._jitted[max_iterations]
+
+    def run(self, params, max_iterations=MAX_ITERATIONS):
         """-> (x (..., 3N), iterations, evals, stop code); blocks until done."""
         if self._ours is not None:
             solver, m = self._ours
             r = a.relax(params, MESH, solver=solver, tol=TOL, history=m,
-                        max_iterations=MAX_ITERATIONS)
+                        max_iterations=max_iterations)
             x = r.positions.reshape(r.positions.shape[:-2] + (-1,))
-            stop = jnp.where(r.converged, 0, jnp.where(r.iterations >= MAX_ITERATIONS, 1, 2))
-            out = (x, r.iterations, r.n_evals, stop)
-        elif np.ndim(params.C_s) == 0:
-            out = self._single(params, X0)
+            out = (x, r.iterations, r.n_evals, r.status)
         else:
-            out = self._batched(params, X0)
+            single, batched = self._fns(max_iterations)
+            out = (single if np.ndim(params.C_s) == 0 else batched)(params, X0)
         return jax.block_until_ready(out)
 
 
@@ -206,19 +217,29 @@ def backends():
     out = [Backend(f"ours lbfgs m={m}", ours=("lbfgs", m)) for m in (3, 5, 10, 20)]
     out.append(Backend("ours cg", ours=("cg", 5)))
     out += [
-        Backend("optax.lbfgs (m=10)", optax_solve(10)),
-        Backend("optax.lbfgs m=5", optax_solve(5)),
-        Backend("optax.lbfgs (m=10), jax.grad of E", optax_solve(10, fast_grad=False)),
-        Backend("optx.LBFGS (m=10)", optx_solve("lbfgs"), stop="Cauchy y/f test"),
-        Backend("optx.NonlinearCG", optx_solve("cg"), stop="Cauchy y/f test"),
-        Backend("jaxopt.LBFGS (m=10)", jaxopt_solve(10), stop="l2 \\|g\\| <= tol"),
+        Backend("optax.lbfgs (m=10)", functools.partial(optax_solve, memory=10)),
+        Backend("optax.lbfgs m=5", functools.partial(optax_solve, memory=5)),
+        Backend("optax.lbfgs (m=10), jax.grad of E",
+                functools.partial(optax_solve, memory=10, fast_grad=False)),
+        Backend("optx.LBFGS (m=10)", functools.partial(optx_solve, kind="lbfgs"),
+                stop="Cauchy y/f test"),
+        Backend("optx.NonlinearCG", functools.partial(optx_solve, kind="cg"),
+                stop="Cauchy y/f test"),
+        Backend("jaxopt.LBFGS (m=10)", functools.partial(jaxopt_solve, history=10),
+                stop="l2 \\|g\\| <= tol"),
     ]
     return out
 
 
-#: Batched runs are slow on 2 cores; time only the backends worth batching.
+#: Batched runs are slow on 2 cores; run to convergence only these backends.
+#: (jaxopt is left out: vmapped, one iteration costs ~100x a single one, so the
+#: run takes minutes; the fixed-iteration probe below measures it.)
 BATCHED = ("ours lbfgs m=5", "ours lbfgs m=10", "ours lbfgs m=20", "optax.lbfgs (m=10)",
-           "optx.LBFGS (m=10)", "jaxopt.LBFGS (m=10)")
+           "optx.LBFGS (m=10)")
+#: Fixed-iteration probe of the cost of vmapping: these backends, PROBE_ITERATIONS each
+#: (no point converges that early, so every member does the same number of iterations).
+PROBED = BATCHED + ("jaxopt.LBFGS (m=10)",)
+PROBE_ITERATIONS = 100
 
 
 # --------------------------------------------------------------------------- measuring
@@ -229,11 +250,12 @@ def timed(fn):
     return out, time.perf_counter() - t
 
 
-def measure(backend, params):
-    out, first = timed(lambda: backend.run(params))
-    times = [timed(lambda: backend.run(params))[1] for _ in range(REPEATS)]
+def measure(backend, params, max_iterations=MAX_ITERATIONS):
+    run = lambda: backend.run(params, max_iterations)  # noqa: E731
+    out, first = timed(run)
+    times = [timed(run)[1] for _ in range(REPEATS)]
     if statistics.median(times) < 0.5:  # short runs are noisier on a shared machine
-        times += [timed(lambda: backend.run(params))[1] for _ in range(2)]
+        times += [timed(run)[1] for _ in range(2)]
     return out, first, statistics.median(times)
 
 
@@ -267,6 +289,13 @@ def main(argv=None):
     print(f"problem: icosphere(9, 0.75), N={N}, 3N={3 * N}, float64, seed-0 start; "
           f"target max|grad E| <= {TOL:g}, cap {MAX_ITERATIONS} iterations; "
           f"time = median of {REPEATS} (of 5 when under 0.5 s) after a warm-up call")
+    try:
+        rev = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True,
+                             text=True, cwd=os.path.dirname(os.path.abspath(__file__)),
+                             check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        rev = "unknown"
+    print(f"adhesive_shell: git {rev} (solver: adhesive_shell.optim)")
     print(f"load average at start (1, 5, 15 min): {', '.join(f'{v:.1f}' for v in os.getloadavg())}\n")
 
     rows = []  # (backend, point, conv, it, ev, maxg, E, t, compile, stop)
@@ -320,6 +349,37 @@ def main(argv=None):
                   f"{int(conv.sum())}/{len(points)} | {its} | {de:.1e} | {fmt_compile(first - t)} |",
                   flush=True)
             print(f"  [{time.perf_counter() - t_start:6.1f}s] batched {b.name}",
+                  file=sys.stderr, flush=True)
+
+        print(f"\nCost of vmapping at equal work: every backend run for {PROBE_ITERATIONS} iterations "
+              "(no point converges that early), the 4 points one after another vs in one "
+              "vmapped call; the first row is one energy+gradient evaluation (fg):\n")
+        print("| backend | 4 singles s | batched s | batched/singles | ms per member-iteration, "
+              "single -> batched |")
+        print("|---|---|---|---|---|")
+        fg1 = jax.jit(fg_flat)
+        fgb = jax.jit(jax.vmap(fg_flat, in_axes=(None, 0)))
+        singles_p = [a.Params.create(C_s=cs, C_b=cb) for cs, cb in points]
+
+        def fg_singles():
+            for q in singles_p:
+                jax.block_until_ready(fg1(X0, q))
+
+        fg_singles()
+        jax.block_until_ready(fgb(X0, P))
+        reps = 200
+        t1 = statistics.median(timed(fg_singles)[1] for _ in range(reps))
+        tb = statistics.median(timed(lambda: jax.block_until_ready(fgb(X0, P)))[1]
+                               for _ in range(reps))
+        print(f"| fg (one evaluation) | {t1:.2e} | {tb:.2e} | {tb / t1:.2f} | "
+              f"{1e3 * t1 / len(points):.3f} -> {1e3 * tb / len(points):.3f} |")
+        work = PROBE_ITERATIONS * len(points)
+        for b in (b for b in bks if b.name in PROBED):
+            t1 = sum(measure(b, q, PROBE_ITERATIONS)[2] for q in singles_p)
+            tb = measure(b, P, PROBE_ITERATIONS)[2]
+            print(f"| {b.name} | {t1:.3f} | {tb:.3f} | {tb / t1:.2f} | "
+                  f"{1e3 * t1 / work:.3f} -> {1e3 * tb / work:.3f} |", flush=True)
+            print(f"  [{time.perf_counter() - t_start:6.1f}s] probe {b.name}",
                   file=sys.stderr, flush=True)
 
     print(f"\nload average at end (1, 5, 15 min): {', '.join(f'{v:.1f}' for v in os.getloadavg())}")
