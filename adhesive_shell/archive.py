@@ -41,7 +41,7 @@ import tempfile
 
 import numpy as np
 
-__all__ = ["FORMAT_VERSION", "save_shell", "load_shell"]
+__all__ = ["FORMAT_VERSION", "save_shell", "load_shell", "write_npz_atomic"]
 
 FORMAT_VERSION = 1
 
@@ -65,13 +65,18 @@ def save_shell(path, relaxation, mesh, observables: dict, **meta) -> None:
     for key, value in r.energies.items():
         record[key] = float(value)
     record.update(meta)
-    record = {k: np.asarray(v) for k, v in record.items()}
+    write_npz_atomic(path, **record)
+
+
+def write_npz_atomic(path, **arrays) -> None:
+    """``np.savez`` to a temporary file beside ``path``, then rename it into
+    place: a reader (or a rerun after a kill) never sees a partial file."""
     directory = os.path.dirname(os.path.abspath(path))
     os.makedirs(directory, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".npz", dir=directory)
     os.close(fd)
     try:
-        np.savez(tmp, **record)
+        np.savez(tmp, **{k: np.asarray(v) for k, v in arrays.items()})
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

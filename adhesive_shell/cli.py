@@ -1,4 +1,4 @@
-"""Command line: ``adhesive-shell relax`` and ``adhesive-shell figure2``.
+"""Command line: ``adhesive-shell relax``, ``figure2`` and ``phase-diagram``.
 
 Bad input (a negative constant, nu < 1, an unknown solver...) ends the program
 with a one-line message naming the value and exit status 2, before anything is
@@ -11,6 +11,8 @@ import argparse
 import json
 import os
 import sys
+
+import numpy as np
 
 __all__ = ["main"]
 
@@ -50,6 +52,16 @@ def _parser():
     p = sub.add_parser("relax", help="relax one shell; writes shell.npz and side/bottom views")
     _add_model_options(p)
     p = sub.add_parser("figure2", help="the paper's Figure 2: the four shape classes")
+    _add_model_options(p, relax_point=False)
+    p = sub.add_parser("phase-diagram", help="observables on a (C_s, C_b) grid -> DIR/phase.npz")
+    p.add_argument("--cs", required=True, help="C_s values: a,b,c or start:stop:step (inclusive)")
+    p.add_argument("--cb", required=True, help="C_b values: a,b,c or start:stop:step (inclusive)")
+    p.add_argument("--protocol", default="down", choices=("fresh", "down", "up"))
+    p.add_argument("--eps", type=_finite_float, default=1.0)
+    p.add_argument("--sigma", type=_finite_float, default=1.0)
+    p.add_argument("--rows-per-chunk", type=int, default=1,
+                   help="C_s rows per saved chunk (a rerun resumes from finished chunks)")
+    p.add_argument("--positions", action="store_true", help="also store relaxed positions")
     _add_model_options(p, relax_point=False)
     return parser
 
@@ -148,10 +160,33 @@ def _cmd_figure2(args):
     return 0 if all(p["converged"] for p in panels) else 1
 
 
+def _cmd_phase_diagram(args):
+    from .sweep import parse_values, phase_diagram, save_phase
+
+    cs = parse_values(args.cs, "--cs")
+    cb = parse_values(args.cb, "--cb")
+    mesh, options = _setup(args)
+    diagram = phase_diagram(cs, cb, args.protocol, mesh=mesh, eps=args.eps, sigma=args.sigma,
+                            seed=args.seed, keep_positions=args.positions, out_dir=args.out,
+                            rows_per_chunk=args.rows_per_chunk, **options)
+    path = os.path.join(args.out, "phase.npz")
+    save_phase(path, diagram, eps=args.eps, sigma=args.sigma, seed=args.seed, nu=args.nu,
+               radius=args.radius, orientation=args.orientation, **options)
+    conv = diagram["converged"]
+    print(f"{args.protocol}: {conv.sum()}/{conv.size} grid points converged; wrote {path}")
+    if not conv.all():
+        bad = np.argwhere(~conv)
+        print("not converged at (C_s, C_b): " + ", ".join(
+            f"({cs[i]:g}, {cb[j]:g})" for i, j in bad[:20]) + (" ..." if len(bad) > 20 else ""))
+    return 0 if conv.all() else 1
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    commands = {"relax": _cmd_relax, "figure2": _cmd_figure2,
+                "phase-diagram": _cmd_phase_diagram}
     try:
-        return {"relax": _cmd_relax, "figure2": _cmd_figure2}[args.command](args)
+        return commands[args.command](args)
     except ValueError as err:
         print(f"adhesive-shell: error: {err}", file=sys.stderr)
         return 2

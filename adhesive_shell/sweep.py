@@ -24,11 +24,16 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
+import os
+import sys
+import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .archive import write_npz_atomic
 from .energy import PAPER_SCENE, Params, Scene
 from .mesh import Mesh, icosphere
 from .observables import asphericity, classify, indentation
@@ -36,7 +41,7 @@ from .optim import SolverConfig
 from .solve import (DEFAULT_PERTURBATION, _relax_flat, default_tol, initial_positions,
                     resolve_dtype)
 
-__all__ = ["PROTOCOLS", "PhaseDiagram", "phase_diagram", "parse_values"]
+__all__ = ["PROTOCOLS", "PhaseDiagram", "phase_diagram", "parse_values", "save_phase"]
 
 PROTOCOLS = ("fresh", "down", "up")
 FIELDS = ("E_s", "E_b", "W", "E_tot", "Delta", "H_over_R", "converged", "status",
@@ -115,39 +120,10 @@ def _continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config, direct
     return out
 
 
-def phase_diagram(cs_values, cb_values, protocol: str = "fresh", *, mesh: Mesh | None = None,
-                  scene: Scene = PAPER_SCENE, eps: float = 1.0, sigma: float = 1.0,
-                  seed: int = 0, perturbation: float = DEFAULT_PERTURBATION,
-                  keep_positions: bool = False, solver: str = "lbfgs",
-                  tol: float | None = None, max_iterations: int = 20000, dtype=None,
-                  **solver_options) -> PhaseDiagram:
-    """The shape of the shell on a (C_s, C_b) grid, for one protocol.
-
-    Args:
-      cs_values: (S,) C_s/eps values (> 0).
-      cb_values: (B,) C_b/eps values (> 0); "down" and "up" follow them in
-        decreasing and increasing order whatever order they are given in.
-      protocol: "fresh", "down" or "up" (module docstring).
-      mesh: default ``icosphere(9, 0.75)``.
-      keep_positions: also return the relaxed positions, (S, B, N, 3).
-      Other arguments as :func:`~adhesive_shell.solve.relax`.
-
-    Returns:
-      :class:`PhaseDiagram` with every array of shape (S, B).
-    """
-    if protocol not in PROTOCOLS:
-        raise ValueError(f"protocol must be one of {PROTOCOLS}, got protocol={protocol!r}")
-    cs = _check_axis(cs_values, "C_s")
-    cb = _check_axis(cb_values, "C_b")
-    Params.create(1.0, 1.0, eps, sigma)  # validates eps and sigma
-    dt = resolve_dtype(dtype)
-    mesh = icosphere(9, 0.75) if mesh is None else mesh
-    config = SolverConfig(solver=solver, tol=default_tol(dt) if tol is None else float(tol),
-                          max_iterations=int(max_iterations), **solver_options)
-    x0 = initial_positions(mesh, seed, perturbation, sigma)
+def _compute_rows(cs, cb, protocol, mesh, scene, eps, sigma, x0, dt, config):
+    """All observables for the grid rows ``cs`` (S,) x ``cb`` (B,): one jitted call."""
     m = mesh.astype(dt)
     S, B = len(cs), len(cb)
-
     if protocol == "fresh":
         grid = Params(C_s=np.repeat(cs, B), C_b=np.tile(cb, S), eps=np.full(S * B, eps),
                       sigma=np.full(S * B, sigma)).astype(dt)
@@ -182,5 +158,104 @@ def phase_diagram(cs_values, cb_values, protocol: str = "fresh", *, mesh: Mesh |
         for j in range(B):
             letters[i, j], ridges[i, j], _ = classify(positions[i, j], mesh, sigma)
     data["shape_class"], data["ridges"] = letters, ridges
+    data["positions"] = positions
+    return data
+
+
+def _run_key(**settings) -> str:
+    """A digest of everything that determines a sweep's numbers."""
+    text = repr(sorted((k, np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
+                       for k, v in settings.items()))
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def phase_diagram(cs_values, cb_values, protocol: str = "fresh", *, mesh: Mesh | None = None,
+                  scene: Scene = PAPER_SCENE, eps: float = 1.0, sigma: float = 1.0,
+                  seed: int = 0, perturbation: float = DEFAULT_PERTURBATION,
+                  keep_positions: bool = False, solver: str = "lbfgs",
+                  tol: float | None = None, max_iterations: int = 20000, dtype=None,
+                  out_dir=None, rows_per_chunk: int = 1, progress=None,
+                  **solver_options) -> PhaseDiagram:
+    """The shape of the shell on a (C_s, C_b) grid, for one protocol.
+
+    Args:
+      cs_values: (S,) C_s/eps values (> 0).
+      cb_values: (B,) C_b/eps values (> 0); "down" and "up" follow them in
+        decreasing and increasing order whatever order they are given in.
+      protocol: "fresh", "down" or "up" (module docstring).
+      mesh: default ``icosphere(9, 0.75)``.
+      keep_positions: also return the relaxed positions, (S, B, N, 3).
+      out_dir: if given, each chunk of ``rows_per_chunk`` C_s rows is written to
+        ``out_dir/chunks/`` as soon as it is done, and a rerun with the same
+        arguments loads the finished chunks instead of recomputing them; a
+        killed sweep loses only the chunk in flight. Chunk files carry a digest
+        of every setting, so a rerun with other arguments never mixes them in.
+      progress: a callable ``progress(done, total, message)``; default: a line
+        on stderr per chunk when ``out_dir`` is given, silence otherwise.
+      Other arguments as :func:`~adhesive_shell.solve.relax`.
+
+    Returns:
+      :class:`PhaseDiagram` with every array of shape (S, B).
+    """
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {PROTOCOLS}, got protocol={protocol!r}")
+    cs = _check_axis(cs_values, "C_s")
+    cb = _check_axis(cb_values, "C_b")
+    Params.create(1.0, 1.0, eps, sigma)  # validates eps and sigma
+    if isinstance(rows_per_chunk, bool) or not isinstance(rows_per_chunk, int) or rows_per_chunk < 1:
+        raise ValueError(f"rows_per_chunk must be an integer >= 1, got {rows_per_chunk!r}")
+    dt = resolve_dtype(dtype)
+    mesh = icosphere(9, 0.75) if mesh is None else mesh
+    config = SolverConfig(solver=solver, tol=default_tol(dt) if tol is None else float(tol),
+                          max_iterations=int(max_iterations), **solver_options)
+    x0 = initial_positions(mesh, seed, perturbation, sigma)
+    if progress is None:
+        progress = _stderr_progress if out_dir is not None else (lambda *a: None)
+
+    chunks = [cs[i:i + rows_per_chunk] for i in range(0, len(cs), rows_per_chunk)]
+    key = _run_key(protocol=protocol, cs=cs, cb=cb, eps=float(eps), sigma=float(sigma),
+                   seed=seed, perturbation=float(perturbation), mesh=mesh.digest,
+                   scene=repr(scene), config=repr(config), dtype=dt.name, rows=rows_per_chunk)
+    parts = []
+    start = time.perf_counter()
+    for k, rows in enumerate(chunks):
+        path = None if out_dir is None else os.path.join(out_dir, "chunks", f"{key}-{k:04d}.npz")
+        if path is not None and os.path.exists(path):
+            with np.load(path, allow_pickle=False) as f:
+                if str(f["key"]) == key:
+                    parts.append({n: f[n] for n in f.files if n != "key"})
+                    progress(k + 1, len(chunks), f"chunk {k + 1}/{len(chunks)} loaded from {path}")
+                    continue
+        data = _compute_rows(rows, cb, protocol, mesh, scene, eps, sigma, x0, dt, config)
+        if path is not None:
+            write_npz_atomic(path, key=np.asarray(key), C_s=rows, C_b=cb, protocol=protocol, **data)
+            data = {**data, "C_s": rows, "C_b": cb, "protocol": np.asarray(protocol)}
+        parts.append(data)
+        n_ok = int(np.sum(data["converged"]))
+        progress(k + 1, len(chunks), f"chunk {k + 1}/{len(chunks)} (C_s={', '.join(f'{v:g}' for v in rows)}) "
+                 f"done: {n_ok}/{data['converged'].size} converged, "
+                 f"{time.perf_counter() - start:.1f} s elapsed")
+
+    names = [n for n in parts[0] if n not in ("C_s", "C_b", "protocol")]
+    data = {n: np.concatenate([p[n] for p in parts], axis=0) for n in names}
+    positions = data.pop("positions")
     return PhaseDiagram(C_s=cs, C_b=cb, protocol=protocol, data=data,
                         positions=positions if keep_positions else None)
+
+
+def _stderr_progress(done, total, message):
+    width = 24
+    filled = int(width * done / total)
+    print(f"[{'#' * filled}{'.' * (width - filled)}] {message}", file=sys.stderr, flush=True)
+
+
+def save_phase(path, diagram: PhaseDiagram, **meta) -> None:
+    """Write ``DIR/phase.npz``: axes ``C_s`` (S,), ``C_b`` (B,), ``protocol``, and one
+    (S, B) array per observable (E_s, E_b, W, E_tot, Delta, H_over_R, converged,
+    status, iterations, n_evals, max_grad, shape_class, ridges), plus ``positions``
+    (S, B, N, 3) when the diagram kept them. Written atomically."""
+    arrays = dict(diagram.data)
+    if diagram.positions is not None:
+        arrays["positions"] = diagram.positions
+    write_npz_atomic(path, C_s=diagram.C_s, C_b=diagram.C_b, protocol=np.asarray(diagram.protocol),
+                 **arrays, **{k: np.asarray(v) for k, v in meta.items()})

@@ -84,3 +84,62 @@ def test_bad_input(tiny, kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         phase_diagram(**args)
+
+
+_KILL_AFTER_FIRST_CHUNK = """
+import os, signal, sys
+import jax
+jax.config.update("jax_enable_x64", True)
+import adhesive_shell as a
+from adhesive_shell.sweep import phase_diagram
+
+def progress(done, total, message):
+    if done == 1:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+phase_diagram([100.0, 200.0, 300.0], [2.0, 6.0], "down", mesh=a.icosphere(2, 0.75),
+              out_dir=sys.argv[1], progress=progress)
+"""
+
+
+def test_killed_sweep_resumes_and_loses_only_the_chunk_in_flight(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "sweep"
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
+    proc = subprocess.run([sys.executable, "-c", _KILL_AFTER_FIRST_CHUNK, str(out)], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == -9, proc.stderr  # SIGKILL, after chunk 1 was written
+    saved = sorted((out / "chunks").glob("*.npz"))
+    assert len(saved) == 1
+    messages = []
+    mesh = a.icosphere(2, 0.75)
+    resumed = phase_diagram([100.0, 200.0, 300.0], [2.0, 6.0], "down", mesh=mesh, out_dir=out,
+                            progress=lambda d, t, m: messages.append(m))
+    assert "loaded" in messages[0] and all("loaded" not in m for m in messages[1:])
+    assert len(sorted((out / "chunks").glob("*.npz"))) == 3
+    fresh = phase_diagram([100.0, 200.0, 300.0], [2.0, 6.0], "down", mesh=mesh)
+    for name in ("E_tot", "H_over_R", "Delta", "converged"):
+        np.testing.assert_array_equal(resumed[name], fresh[name])
+    # Other arguments never pick up these chunks.
+    messages.clear()
+    phase_diagram([100.0, 200.0, 300.0], [2.0, 6.0], "down", mesh=mesh, out_dir=out, seed=1,
+                  progress=lambda d, t, m: messages.append(m))
+    assert all("loaded" not in m for m in messages)
+
+
+def test_cli_phase_diagram_writes_grid(tmp_path):
+    from adhesive_shell import cli
+
+    out = tmp_path / "pd"
+    rc = cli.main(["phase-diagram", "--cs", "100,300", "--cb", "2:6:2", "--nu", "2",
+                   "--protocol", "fresh", "--out", str(out)])
+    with np.load(out / "phase.npz") as d:
+        np.testing.assert_array_equal(d["C_s"], [100.0, 300.0])
+        np.testing.assert_array_equal(d["C_b"], [2.0, 4.0, 6.0])
+        for name in ("E_s", "E_b", "W", "E_tot", "Delta", "H_over_R", "converged"):
+            assert d[name].shape == (2, 3)
+        assert rc == (0 if d["converged"].all() else 1)
+        assert str(d["protocol"]) == "fresh"
