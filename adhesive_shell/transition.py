@@ -1,0 +1,144 @@
+"""The buckling transition from two continuation branches (SPEC section 3).
+
+Contract
+--------
+``branch_transition(cb, down, up)`` takes one C_s row of the "down" and "up"
+protocols (dicts of (B,) arrays on the same C_b axis) and returns the
+coexistence range, the transition C_b* and the jumps there.
+``critical_point(rows)`` estimates where the jump vanishes from several rows.
+
+Definitions:
+
+* The two branches *differ* at a C_b when both converged there and their H/R
+  differ by more than ``DIFFER_H`` (1e-3; converged states of one branch agree
+  to ~1e-6). The coexistence range is [min, max] of the C_b where they differ.
+* The transition C_b* is where E_tot(down) - E_tot(up) changes sign inside the
+  coexistence range, by linear interpolation between the neighbouring grid
+  points (the crossing of the two free-energy branches).
+* Jumps at C_b*: each observable of the up branch minus the down branch, both
+  linearly interpolated to C_b*.
+* The transition is discontinuous in a row when the branches differ somewhere;
+  continuous otherwise.
+* Critical point: mean-field scaling, jump(H/R)^2 linear in C_s, fitted by least
+  squares over the discontinuous rows; C_s,c is where the fit reaches zero,
+  with its standard error propagated from the fit covariance. C_b,c and
+  (H/R)_c come from straight-line fits of C_b* and of the mean H/R at C_b*
+  against C_s, evaluated at C_s,c.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["DIFFER_H", "branch_transition", "critical_point"]
+
+DIFFER_H = 1e-3
+OBSERVABLES = ("H_over_R", "Delta", "E_s", "E_b", "W", "E_tot")
+
+
+def _interp(cb, values, x, j):
+    """Linear interpolation of values between grid points j and j + 1 at x."""
+    t = (x - cb[j]) / (cb[j + 1] - cb[j])
+    return float(values[j] + t * (values[j + 1] - values[j]))
+
+
+def branch_transition(cb, down: dict, up: dict) -> dict:
+    """Coexistence and transition along one C_s row.
+
+    Args:
+      cb: (B,) increasing C_b values.
+      down, up: dicts with (B,) arrays "H_over_R", "Delta", "E_s", "E_b", "W",
+        "E_tot", "converged" for the two protocols.
+
+    Returns:
+      dict with ``discontinuous`` (bool), ``coexistence`` ((lo, hi) or None),
+      ``cb_star`` (float or None), ``jumps`` (observable -> up minus down at
+      C_b*, or None), ``H_at_transition`` (mean of the branches at C_b*), and
+      ``reason`` when C_b* could not be located.
+    """
+    cb = np.asarray(cb, dtype=float)
+    if np.any(np.diff(cb) <= 0):
+        raise ValueError("cb must be strictly increasing")
+    ok = np.asarray(down["converged"], bool) & np.asarray(up["converged"], bool)
+    differ = ok & (np.abs(np.asarray(up["H_over_R"]) - np.asarray(down["H_over_R"])) > DIFFER_H)
+    out = dict(discontinuous=bool(differ.any()), coexistence=None, cb_star=None, jumps=None,
+               H_at_transition=None, reason=None)
+    if not differ.any():
+        out["reason"] = "branches agree everywhere: no coexistence on this grid"
+        return out
+    out["coexistence"] = (float(cb[differ].min()), float(cb[differ].max()))
+    dE = np.asarray(down["E_tot"]) - np.asarray(up["E_tot"])
+    crossing = None
+    for j in range(len(cb) - 1):
+        if differ[j] and differ[j + 1] and np.sign(dE[j]) != np.sign(dE[j + 1]):
+            crossing = j
+            break
+    if crossing is None:
+        out["reason"] = ("E_tot of the branches does not cross inside the coexistence range "
+                         "on this grid (refine C_b or widen it)")
+        return out
+    j = crossing
+    x = float(cb[j] - dE[j] * (cb[j + 1] - cb[j]) / (dE[j + 1] - dE[j]))
+    out["cb_star"] = x
+    out["jumps"] = {name: _interp(cb, up[name], x, j) - _interp(cb, down[name], x, j)
+                    for name in OBSERVABLES}
+    out["H_at_transition"] = 0.5 * (_interp(cb, up["H_over_R"], x, j)
+                                    + _interp(cb, down["H_over_R"], x, j))
+    return out
+
+
+def _line_fit(x, y):
+    """Least-squares y = a x + b; returns (a, b, covariance 2x2)."""
+    A = np.stack([x, np.ones_like(x)], axis=1)
+    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+    dof = max(len(x) - 2, 1)
+    resid = y - A @ coef
+    s2 = float(resid @ resid) / dof
+    cov = s2 * np.linalg.inv(A.T @ A)
+    return coef[0], coef[1], cov
+
+
+def critical_point(cs, transitions) -> dict:
+    """Estimate the critical point from per-row :func:`branch_transition` results.
+
+    Args:
+      cs: (S,) C_s values of the rows.
+      transitions: list of S dicts from :func:`branch_transition`.
+
+    Returns:
+      dict with ``C_s``, ``C_b``, ``H_over_R`` and their ``*_std``, the rows used,
+      or ``reason`` (and NaN values) when fewer than two rows have a located
+      discontinuous transition. With exactly two rows the standard errors are
+      not defined (NaN).
+    """
+    cs = np.asarray(cs, dtype=float)
+    rows = [i for i, t in enumerate(transitions) if t["cb_star"] is not None
+            and abs(t["jumps"]["H_over_R"]) > 0]
+    nan = float("nan")
+    out = dict(C_s=nan, C_b=nan, H_over_R=nan, C_s_std=nan, C_b_std=nan, H_over_R_std=nan,
+               rows=[float(cs[i]) for i in rows], reason=None)
+    if len(rows) < 2:
+        out["reason"] = (f"need at least two C_s rows with a located discontinuous transition, "
+                         f"have {len(rows)}")
+        return out
+    x = cs[rows]
+    jump2 = np.array([transitions[i]["jumps"]["H_over_R"] ** 2 for i in rows])
+    a, b, cov = _line_fit(x, jump2)
+    if a <= 0:
+        out["reason"] = "the H/R jump does not shrink as C_s decreases: no critical point below"
+        return out
+    cs_c = -b / a
+    # d(cs_c) = [b / a^2, -1 / a] . d(a, b)
+    grad = np.array([b / a ** 2, -1 / a])
+    out["C_s"], out["C_s_std"] = float(cs_c), float(np.sqrt(grad @ cov @ grad))
+    for key, values in (("C_b", [transitions[i]["cb_star"] for i in rows]),
+                        ("H_over_R", [transitions[i]["H_at_transition"] for i in rows])):
+        sa, sb, scov = _line_fit(x, np.asarray(values))
+        out[key] = float(sa * cs_c + sb)
+        g = np.array([cs_c, 1.0])
+        var = g @ scov @ g + (sa * out["C_s_std"]) ** 2
+        out[key + "_std"] = float(np.sqrt(var))
+    if len(rows) == 2:
+        for key in ("C_s_std", "C_b_std", "H_over_R_std"):
+            out[key] = nan
+    return out

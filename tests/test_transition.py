@@ -1,0 +1,71 @@
+"""Transition analysis on synthetic branches with a known answer."""
+
+import numpy as np
+import pytest
+
+from adhesive_shell.transition import branch_transition, critical_point
+
+CB = np.arange(2.0, 10.01, 0.5)
+
+
+def _branches(cs, cs_c=210.0, cb_star=5.25, half_width=1.25, slope=0.02):
+    """Two branches crossing at cb_star with an H/R jump sqrt(2e-4 (cs - cs_c))."""
+    jump = np.sqrt(max(2e-4 * (cs - cs_c), 0.0))
+    h_disc = 0.10 + 0.01 * (10 - CB)
+    h_buck = h_disc + jump
+    coexist = np.abs(CB - cb_star) <= half_width if jump > 0 else np.zeros_like(CB, bool)
+    # down: disc above the lower spinodal; up: buckled below the upper spinodal.
+    down_h = np.where(CB >= cb_star - half_width, h_disc, h_buck) if jump > 0 else h_disc
+    up_h = np.where(CB <= cb_star + half_width, h_buck, h_disc) if jump > 0 else h_disc
+    e_disc = -300 - 5 * CB
+    e_buck = e_disc + slope * (CB - cb_star)  # lower than the disc below cb_star
+    branch = lambda h, on_buckled: {
+        "H_over_R": h, "Delta": 0.1 * h, "E_s": 10 + h, "E_b": 60 - h, "W": -400 + 0 * h,
+        "E_tot": np.where(on_buckled, e_buck, e_disc), "converged": np.ones_like(CB, bool)}
+    return branch(down_h, down_h != h_disc), branch(up_h, up_h != h_disc), coexist, jump
+
+
+def test_branch_transition_finds_crossing_and_jump():
+    down, up, coexist, jump = _branches(500.0)
+    t = branch_transition(CB, down, up)
+    assert t["discontinuous"]
+    assert t["coexistence"] == (CB[coexist].min(), CB[coexist].max())
+    np.testing.assert_allclose(t["cb_star"], 5.25, rtol=1e-12)
+    np.testing.assert_allclose(t["jumps"]["H_over_R"], jump, rtol=1e-12)
+    np.testing.assert_allclose(t["jumps"]["E_tot"], 0.0, atol=1e-12)  # branches cross
+    np.testing.assert_allclose(t["jumps"]["E_s"], jump, rtol=1e-12)
+    np.testing.assert_allclose(t["jumps"]["E_b"], -jump, rtol=1e-12)
+
+
+def test_continuous_row_has_no_transition():
+    down, up, _, _ = _branches(150.0)
+    t = branch_transition(CB, down, up)
+    assert not t["discontinuous"] and t["cb_star"] is None and t["reason"]
+
+
+def test_unconverged_points_do_not_count_as_coexistence():
+    down, up, coexist, _ = _branches(500.0)
+    down["converged"] = down["converged"] & ~coexist
+    t = branch_transition(CB, down, up)
+    assert not t["discontinuous"]
+
+
+def test_critical_point_recovers_mean_field_onset():
+    cs = np.array([300.0, 500.0, 700.0, 900.0])
+    rows = [branch_transition(CB, *_branches(c)[:2]) for c in cs]
+    cp = critical_point(cs, rows)
+    np.testing.assert_allclose(cp["C_s"], 210.0, rtol=1e-9)
+    np.testing.assert_allclose(cp["C_b"], 5.25, rtol=1e-9)
+    assert cp["C_s_std"] < 1e-6 and cp["reason"] is None
+
+
+def test_critical_point_needs_two_rows():
+    rows = [branch_transition(CB, *_branches(500.0)[:2])]
+    cp = critical_point([500.0], rows)
+    assert np.isnan(cp["C_s"]) and "two" in cp["reason"]
+
+
+def test_unsorted_cb_rejected():
+    down, up, _, _ = _branches(500.0)
+    with pytest.raises(ValueError, match="increasing"):
+        branch_transition(CB[::-1], down, up)
