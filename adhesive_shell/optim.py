@@ -8,7 +8,10 @@ Contract
 :data:`STATUS_MESSAGES`), iterations, gradient evaluations and the final
 ``max |g|``. It is pure JAX (``lax.while_loop``), so it runs inside ``jax.jit``
 and under ``jax.vmap``; a batched member that has converged is frozen while the
-others go on, so batched and unbatched runs give the same answers.
+others go on. Batched and unbatched runs reach the same minimum where it is
+unique (E_tot to ~1e-10), but their iterates are not bitwise equal (XLA's
+arithmetic differs in the last bit with and without a batch axis), so where
+several minima lie close together they can end in different ones.
 
 Why our own loop rather than optax / optimistix / jaxopt: measured in
 ``benchmarks/solvers.md``. Two properties matter here. (1) The line search

@@ -14,7 +14,8 @@ Definitions:
   to ~1e-6). The coexistence range is [min, max] of the C_b where they differ.
 * The transition C_b* is where E_tot(down) - E_tot(up) changes sign inside the
   coexistence range, by linear interpolation between the neighbouring grid
-  points (the crossing of the two free-energy branches).
+  points (the crossing of the two free-energy branches). Where they cross more
+  than once (several minima), the crossing with the largest H/R gap is taken.
 * Jumps at C_b*: each observable of the up branch minus the down branch, both
   linearly interpolated to C_b*.
 * The transition is discontinuous in a row when the branches differ somewhere;
@@ -68,11 +69,13 @@ def branch_transition(cb, down: dict, up: dict) -> dict:
         return out
     out["coexistence"] = (float(cb[differ].min()), float(cb[differ].max()))
     dE = np.asarray(down["E_tot"]) - np.asarray(up["E_tot"])
-    crossing = None
-    for j in range(len(cb) - 1):
-        if differ[j] and differ[j + 1] and np.sign(dE[j]) != np.sign(dE[j + 1]):
-            crossing = j
-            break
+    h_gap = np.abs(np.asarray(up["H_over_R"]) - np.asarray(down["H_over_R"]))
+    crossings = [j for j in range(len(cb) - 1)
+                 if differ[j] and differ[j + 1] and np.sign(dE[j]) != np.sign(dE[j + 1])]
+    # Several minima can make the branches cross more than once (e.g. between
+    # polygon states at small C_b); the buckling transition is the crossing
+    # with the largest gap in H/R.
+    crossing = max(crossings, key=lambda j: h_gap[j] + h_gap[j + 1]) if crossings else None
     if crossing is None:
         out["reason"] = ("E_tot of the branches does not cross inside the coexistence range "
                          "on this grid (refine C_b or widen it)")
