@@ -120,29 +120,56 @@ def _continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config, direct
     return out
 
 
+def _shard_batch(tree, size):
+    """Pad the leading (batch) axis of every leaf to a multiple of the device
+    count and shard it across the devices (a no-op on one device).
+
+    Padding repeats the last member; callers slice the result back to ``size``.
+    Multi-host: call ``jax.distributed.initialize()`` first, and
+    ``jax.devices()`` spans every host's devices.
+    """
+    devices = jax.devices()
+    if len(devices) == 1:
+        return tree
+    pad = (-size) % len(devices)
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
+    spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+
+    def place(a):
+        a = jnp.asarray(a)
+        if pad:
+            a = jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)])
+        return jax.device_put(a, spec)
+
+    return jax.tree_util.tree_map(place, tree)
+
+
 def _compute_rows(cs, cb, protocol, mesh, scene, eps, sigma, x0, dt, config):
-    """All observables for the grid rows ``cs`` (S,) x ``cb`` (B,): one jitted call."""
+    """All observables for the grid rows ``cs`` (S,) x ``cb`` (B,): one jitted call,
+    its batch sharded across the devices when there are several."""
     m = mesh.astype(dt)
     S, B = len(cs), len(cb)
     if protocol == "fresh":
         grid = Params(C_s=np.repeat(cs, B), C_b=np.tile(cb, S), eps=np.full(S * B, eps),
                       sigma=np.full(S * B, sigma)).astype(dt)
         starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S * B,) + x0.shape)
+        grid, starts = _shard_batch((grid, starts), S * B)
         out = _relax_flat(grid, starts, m, scene, config)
-        out = jax.tree_util.tree_map(lambda a: a.reshape((S, B) + a.shape[1:]), out)
+        out = jax.tree_util.tree_map(lambda a: a[:S * B].reshape((S, B) + a.shape[1:]), out)
     else:
         order = np.argsort(-cb if protocol == "down" else cb, kind="stable")
         starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S,) + x0.shape)
+        cs_b, starts = _shard_batch((jnp.asarray(cs, dt), starts), S)
         if protocol == "up":
             # The buckled branch's seed: a fresh relaxation at the smallest C_b.
-            first = Params(C_s=cs, C_b=np.full(S, cb[order[0]]), eps=np.full(S, eps),
-                           sigma=np.full(S, sigma)).astype(dt)
+            first = Params(C_s=cs_b, C_b=jnp.full_like(cs_b, cb[order[0]]),
+                           eps=jnp.full_like(cs_b, eps), sigma=jnp.full_like(cs_b, sigma))
             starts = _relax_flat(first, starts, m, scene, config).positions
-        stacked = _continuation(jnp.asarray(cs, dt), jnp.asarray(cb[order], dt), starts,
+        stacked = _continuation(cs_b, jnp.asarray(cb[order], dt), starts,
                                 jnp.asarray(eps, dt), jnp.asarray(sigma, dt), m, scene,
                                 config, protocol)
         inverse = np.argsort(order)
-        out = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1)[:, inverse], stacked)
+        out = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1)[:S, inverse], stacked)
 
     positions = np.asarray(out.positions, dtype=np.float64)
     data = {name: np.asarray(v) for name, v in out.energies.items()}

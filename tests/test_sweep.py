@@ -143,3 +143,40 @@ def test_cli_phase_diagram_writes_grid(tmp_path):
             assert d[name].shape == (2, 3)
         assert rc == (0 if d["converged"].all() else 1)
         assert str(d["protocol"]) == "fresh"
+
+
+_FOUR_DEVICES = """
+import json, os, sys
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+import adhesive_shell as a
+from adhesive_shell import sweep
+assert len(jax.devices()) == 4
+placed = sweep._shard_batch(jnp.zeros((6, 3)), 6)
+assert placed.shape == (8, 3) and len(placed.sharding.device_set) == 4
+out = {}
+for protocol in ("fresh", "down", "up"):
+    pd = sweep.phase_diagram([100.0, 200.0, 300.0], [2.0, 6.0], protocol, mesh=a.icosphere(3, 0.75))
+    out[protocol] = {k: pd[k].tolist() for k in ("E_tot", "H_over_R", "converged")}
+print(json.dumps(out))
+"""
+
+
+def test_four_devices_shard_the_grid_and_agree_with_one(tiny):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(os.path.dirname(__file__)))
+    proc = subprocess.run([sys.executable, "-c", _FOUR_DEVICES], env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    sharded = json.loads(proc.stdout.strip().splitlines()[-1])
+    for protocol, values in sharded.items():
+        single = phase_diagram([100.0, 200.0, 300.0], [2.0, 6.0], protocol, mesh=tiny)
+        assert np.all(values["converged"]) and single["converged"].all()
+        np.testing.assert_allclose(values["E_tot"], single["E_tot"], rtol=1e-10)
+        np.testing.assert_allclose(values["H_over_R"], single["H_over_R"], atol=1e-7)
