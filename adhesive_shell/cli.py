@@ -53,6 +53,10 @@ def _parser():
     _add_model_options(p)
     p = sub.add_parser("figure2", help="the paper's Figure 2: the four shape classes")
     _add_model_options(p, relax_point=False)
+    p = sub.add_parser("figure4", help="the paper's Figure 4: energies across the transition")
+    p.add_argument("--cs", type=_finite_float, default=300.0, help="C_s (default 300)")
+    p.add_argument("--cb", default="2:10:0.5", help="C_b values (default 2:10:0.5)")
+    _add_model_options(p, relax_point=False)
     p = sub.add_parser("phase-diagram", help="observables on a (C_s, C_b) grid -> DIR/phase.npz")
     p.add_argument("--cs", required=True, help="C_s values: a,b,c or start:stop:step (inclusive)")
     p.add_argument("--cb", required=True, help="C_b values: a,b,c or start:stop:step (inclusive)")
@@ -160,6 +164,38 @@ def _cmd_figure2(args):
     return 0 if all(p["converged"] for p in panels) else 1
 
 
+def _cmd_figure4(args):
+    from .energy import Params
+    from .sweep import parse_values
+
+    cb = parse_values(args.cb, "--cb")
+    Params.create(args.cs, 1.0)
+    mesh, options = _setup(args)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .figures import draw_figure4, figure4
+
+    result = figure4(args.cs, cb, mesh, out_dir=args.out, seed=args.seed, **options)
+    draw_figure4(result).savefig(os.path.join(args.out, "figure4.png"), dpi=130)
+    t = result["transition"]
+    record = {"C_s": args.cs, "C_b": cb.tolist(), "transition": t,
+              **{f"{p}_{k}": result[p][k][0].tolist() for p in ("down", "up")
+                 for k in ("E_s", "E_b", "W", "E_tot", "H_over_R", "Delta", "converged")},
+              **{f"{p}_shape_class": result[p]["shape_class"][0].tolist() for p in ("down", "up")}}
+    with open(os.path.join(args.out, "figure4.json"), "w") as f:
+        json.dump(record, f, indent=1)
+    if t["cb_star"] is None:
+        print(f"C_s={args.cs:g}: no transition located ({t['reason']})")
+    else:
+        jumps = ", ".join(f"{k} {v:+.4g}" for k, v in t["jumps"].items())
+        print(f"C_s={args.cs:g}: transition at C_b*={t['cb_star']:.3f}, coexistence "
+              f"{t['coexistence']}; jumps (up - down): {jumps}")
+    print(f"wrote {args.out}/figure4.png, figure4.json")
+    ok = all(result[p]["converged"].all() for p in ("down", "up"))
+    return 0 if ok else 1
+
+
 def _cmd_phase_diagram(args):
     from .sweep import parse_values, phase_diagram, save_phase
 
@@ -183,7 +219,7 @@ def _cmd_phase_diagram(args):
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    commands = {"relax": _cmd_relax, "figure2": _cmd_figure2,
+    commands = {"relax": _cmd_relax, "figure2": _cmd_figure2, "figure4": _cmd_figure4,
                 "phase-diagram": _cmd_phase_diagram}
     try:
         return commands[args.command](args)

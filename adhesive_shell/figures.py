@@ -1,4 +1,5 @@
-"""The paper's figures, computed: Figure 2 (the four shape classes).
+"""The paper's figures, computed: Figure 2 (the four shape classes) and
+Figure 4 (the energies across the buckling transition at C_s = 300).
 
 ``figure2(...)`` relaxes the paper's four points in one batched call and
 returns their observables; ``draw_figure2`` lays them out as the paper does
@@ -20,7 +21,8 @@ from .mesh import icosphere
 from .observables import observe
 from .solve import relax
 
-__all__ = ["FIGURE2_POINTS", "FIGURE2_CLASSES", "figure2", "draw_figure2"]
+__all__ = ["FIGURE2_POINTS", "FIGURE2_CLASSES", "figure2", "draw_figure2", "branches",
+           "figure4", "draw_figure4"]
 
 #: (label, C_s, C_b) of the paper's Figure 2.
 FIGURE2_POINTS = (("(a)", 1000.0, 1000.0), ("(b)", 150.0, 9.0), ("(c)", 150.0, 2.0),
@@ -74,5 +76,57 @@ def draw_figure2(panels, meshes):
         draw_view(axes[1, col], p["positions"], faces, "bottom")
     axes[0, 0].set_ylabel("side view")
     axes[1, 0].set_ylabel("bottom view")
+    fig.tight_layout()
+    return fig
+
+
+def branches(cs_values, cb_values, mesh, out_dir=None, **options):
+    """The "down" and "up" continuation branches on one grid, with the transition
+    analysis of every C_s row. Returns ``(down, up, transitions)``."""
+    from .sweep import phase_diagram
+    from .transition import branch_transition
+
+    cb = np.sort(np.asarray(cb_values, dtype=float))
+    runs = {}
+    for protocol in ("down", "up"):
+        sub = None if out_dir is None else f"{out_dir}/{protocol}"
+        runs[protocol] = phase_diagram(cs_values, cb, protocol, mesh=mesh, out_dir=sub, **options)
+    down, up = runs["down"], runs["up"]
+    transitions = [branch_transition(cb, {k: v[i] for k, v in down.data.items()},
+                                     {k: v[i] for k, v in up.data.items()})
+                   for i in range(len(down.C_s))]
+    return down, up, transitions
+
+
+def figure4(cs: float = 300.0, cb_values=None, mesh=None, out_dir=None, **options):
+    """E_s, E_b, W and E_tot against C_b at one C_s on both branches (the
+    paper's Figure 4: C_s = 300, transition near C_b* = 5)."""
+    cb = np.arange(2.0, 10.001, 0.5) if cb_values is None else np.asarray(cb_values, float)
+    mesh = icosphere(9, 0.75) if mesh is None else mesh
+    down, up, transitions = branches([cs], cb, mesh, out_dir=out_dir, **options)
+    return dict(C_s=float(cs), down=down, up=up, transition=transitions[0])
+
+
+def draw_figure4(result):
+    """Matplotlib Figure: each energy on both branches, C_b* dashed."""
+    import matplotlib.pyplot as plt
+
+    down, up, t = result["down"], result["up"], result["transition"]
+    fig, axes = plt.subplots(2, 2, figsize=(8, 6), sharex=True)
+    for ax, name in zip(axes.ravel(), ("E_s", "E_b", "W", "E_tot")):
+        for diagram, style, label in ((down, "o-", "down (from the sphere)"),
+                                      (up, "s--", "up (from the buckled state)")):
+            ok = diagram["converged"][0]
+            ax.plot(diagram.C_b[ok], diagram[name][0][ok], style, ms=3, label=label)
+            if not ok.all():
+                ax.plot(diagram.C_b[~ok], diagram[name][0][~ok], "rx", label="not converged")
+        if t["cb_star"] is not None:
+            ax.axvline(t["cb_star"], color="k", ls=":", lw=1)
+        ax.set_ylabel(name)
+    for ax in axes[1]:
+        ax.set_xlabel("$C_b/\\epsilon$")
+    star = "none found" if t["cb_star"] is None else f"{t['cb_star']:.2f}"
+    fig.suptitle(f"$C_s$ = {result['C_s']:g}: transition $C_b^*$ = {star} (dotted)", fontsize=10)
+    axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
     return fig

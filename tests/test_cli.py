@@ -45,3 +45,19 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, text):
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and text in lines[0], proc.stderr
     assert not (tmp_path / "x" / "shell.npz").exists()
+
+
+def test_figure4_writes_branches_and_transition(tmp_path):
+    import json
+
+    out = tmp_path / "f4"
+    rc = cli.main(["figure4", "--nu", "2", "--cb", "2:6:2", "--out", str(out)])
+    assert (out / "figure4.png").stat().st_size > 0
+    record = json.loads((out / "figure4.json").read_text())
+    assert record["C_b"] == [2.0, 4.0, 6.0]
+    for branch in ("down", "up"):
+        assert len(record[f"{branch}_E_tot"]) == 3
+    t = record["transition"]
+    assert set(t) >= {"discontinuous", "coexistence", "cb_star", "jumps", "reason"}
+    assert (t["cb_star"] is None) == (t["reason"] is not None)
+    assert rc == (0 if all(record["down_converged"] + record["up_converged"]) else 1)
