@@ -79,7 +79,9 @@ class SolverConfig:
       tol: convergence when max_i |g_i| <= tol (absolute; eps/sigma units).
       max_iterations: iteration limit (one line search per iteration).
       history: L-BFGS memory length m (5: benchmarks/solvers.md).
-      max_step: largest move of any coordinate in one step (sigma units).
+      max_step: largest move of any coordinate in the first trial step of a line
+        search (sigma units); the search may expand past it (by 4x per trial)
+        while the slope stays steep, and never accepts an infeasible point.
       max_linesearch: evaluations allowed in one line search.
       c1, c2: Armijo and curvature constants (c2 defaults: 0.9 L-BFGS, 0.1 CG).
       stall_iterations: stop (status STALLED) when for this many iterations
