@@ -9,9 +9,14 @@ coexistence range, the transition C_b* and the jumps there.
 
 Definitions:
 
-* The two branches *differ* at a C_b when both converged there and their H/R
-  differ by more than ``DIFFER_H`` (1e-3; converged states of one branch agree
-  to ~1e-6). The coexistence range is [min, max] of the C_b where they differ.
+* The two branches *coexist* at a C_b when both converged there, one is a
+  disc (class b) and the other buckled (class c or d), and their H/R differ by
+  more than ``DIFFER_H`` (1e-3). The class condition is what makes this the
+  *buckling* transition the paper describes (between shapes b and c): two
+  discs can also differ, e.g. when a shell that rolled while buckled
+  unbuckles with its contact on a five-fold defect instead of six-fold lattice
+  (seen at C_s = 300 on the "up" branch), and that is not buckling. The
+  coexistence range is [min, max] of the C_b where they coexist.
 * The transition C_b* is where E_tot(down) - E_tot(up) changes sign inside the
   coexistence range, by linear interpolation between the neighbouring grid
   points (the crossing of the two free-energy branches). Where they cross more
@@ -49,7 +54,7 @@ def branch_transition(cb, down: dict, up: dict) -> dict:
     Args:
       cb: (B,) increasing C_b values.
       down, up: dicts with (B,) arrays "H_over_R", "Delta", "E_s", "E_b", "W",
-        "E_tot", "converged" for the two protocols.
+        "E_tot", "converged", "shape_class" for the two protocols.
 
     Returns:
       dict with ``discontinuous`` (bool), ``coexistence`` ((lo, hi) or None),
@@ -61,11 +66,17 @@ def branch_transition(cb, down: dict, up: dict) -> dict:
     if np.any(np.diff(cb) <= 0):
         raise ValueError("cb must be strictly increasing")
     ok = np.asarray(down["converged"], bool) & np.asarray(up["converged"], bool)
-    differ = ok & (np.abs(np.asarray(up["H_over_R"]) - np.asarray(down["H_over_R"])) > DIFFER_H)
+    disc_d = np.asarray(down["shape_class"]) == "b"
+    disc_u = np.asarray(up["shape_class"]) == "b"
+    buckled_d = np.isin(np.asarray(down["shape_class"]), ["c", "d"])
+    buckled_u = np.isin(np.asarray(up["shape_class"]), ["c", "d"])
+    differ = ok & ((disc_d & buckled_u) | (buckled_d & disc_u))
+    differ &= np.abs(np.asarray(up["H_over_R"]) - np.asarray(down["H_over_R"])) > DIFFER_H
     out = dict(discontinuous=bool(differ.any()), coexistence=None, cb_star=None, jumps=None,
                H_at_transition=None, reason=None)
     if not differ.any():
-        out["reason"] = "branches agree everywhere: no coexistence on this grid"
+        out["reason"] = ("no C_b where one branch is a disc and the other buckled: "
+                         "no coexistence on this grid")
         return out
     out["coexistence"] = (float(cb[differ].min()), float(cb[differ].max()))
     dE = np.asarray(down["E_tot"]) - np.asarray(up["E_tot"])

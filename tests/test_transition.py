@@ -21,7 +21,8 @@ def _branches(cs, cs_c=210.0, cb_star=5.25, half_width=1.25, slope=0.02):
     e_buck = e_disc + slope * (CB - cb_star)  # lower than the disc below cb_star
     branch = lambda h, on_buckled: {
         "H_over_R": h, "Delta": 0.1 * h, "E_s": 10 + h, "E_b": 60 - h, "W": -400 + 0 * h,
-        "E_tot": np.where(on_buckled, e_buck, e_disc), "converged": np.ones_like(CB, bool)}
+        "E_tot": np.where(on_buckled, e_buck, e_disc), "converged": np.ones_like(CB, bool),
+        "shape_class": np.where(on_buckled, "c", "b")}
     return branch(down_h, down_h != h_disc), branch(up_h, up_h != h_disc), coexist, jump
 
 
@@ -63,6 +64,13 @@ def test_critical_point_needs_two_rows():
     rows = [branch_transition(CB, *_branches(500.0)[:2])]
     cp = critical_point([500.0], rows)
     assert np.isnan(cp["C_s"]) and "two" in cp["reason"]
+
+
+def test_two_different_discs_are_not_coexistence():
+    down, up, _, _ = _branches(500.0)
+    up["shape_class"] = np.full(len(CB), "b")  # up differs in H/R but is a disc too
+    t = branch_transition(CB, down, up)
+    assert not t["discontinuous"] and "disc" in t["reason"]
 
 
 def test_unsorted_cb_rejected():
