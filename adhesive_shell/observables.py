@@ -21,12 +21,15 @@ Definitions (all lengths in sigma; ``L0`` is the mesh's mean spring length):
   nearly undeformed stiff sphere has a sizeable patch of beads in contact.
   Contact area: the beads' shares (a third of each adjacent triangle).
 * Ring or disc: the *centre* of the bottom is the lowest bead within one
-  spring length of the vertical axis through the shell's centre of mass. The
-  contact is a ring when some beads are in contact but the centre is not
-  (``z_centre >= 2^(2/9) sigma``): the inverted cap of a buckled shell is
-  lifted off the substrate inside the contact ring. ``centre_lift`` is
-  ``z_centre - z_min``. This uses the geometry, not a height threshold alone,
-  and needs no tolerance beyond the well's own minimum.
+  spring length of the vertical axis through the shell's centre of mass, and
+  ``centre_lift = z_centre - z_min``. The contact is a ring when the centre is
+  lifted above the lowest (contact) beads by more than ``RING_LIFT * L0``, a
+  tenth of a spring: the inverted cap of a buckled shell rises inside the
+  contact ring. This is geometry, not the contact threshold: the repulsive
+  core is 1.6 springs deep, and a shallow inverted cap can have its centre
+  lifted by a whole spring while still inside it (seen at C_s = 300,
+  C_b = 4.8 on the "up" branch), so "the centre is not in contact" would call
+  such a buckled shell a disc.
 * Shape class: (a) "sphere" when ``H < SPHERE_H * L0`` (flattened by less
   than a quarter of a spring: no row of beads is flattened); otherwise (b)
   "disc" unless the contact is a ring; a ring is (c) "ring", or (d) "polygon"
@@ -55,9 +58,10 @@ from .energy import WELL_HEIGHT
 
 __all__ = ["inertia_tensor", "asphericity", "indentation", "contact", "ridge_spectrum",
            "classify", "observe", "effective_thickness", "SHAPE_CLASSES",
-           "SPHERE_H", "POLYGON_FRACTION"]
+           "SPHERE_H", "RING_LIFT", "POLYGON_FRACTION"]
 
 SPHERE_H = 0.25
+RING_LIFT = 0.1
 POLYGON_FRACTION = 0.5
 SHAPE_CLASSES = {"a": "sphere", "b": "disc", "c": "ring", "d": "polygon"}
 _HARMONICS = tuple(range(2, 9))
@@ -112,11 +116,11 @@ def contact(x, mesh, sigma=1.0):
     rxy = np.linalg.norm(x[:, :2] - x[:, :2].mean(axis=0), axis=1)
     on_axis = rxy <= L0
     z_centre = float(z[on_axis].min()) if on_axis.any() else float(z.min())
+    lift = z_centre - float(z.min())
     areas = np.asarray(geometry.bead_areas(x, np.asarray(mesh.faces)))
     return dict(mask=mask, n_contact=int(mask.sum()), area=float(areas[mask].sum()),
                 radius=float(rxy[mask].max()) if mask.any() else 0.0,
-                centre_lift=z_centre - float(z.min()),
-                is_ring=bool(mask.any() and z_centre >= well))
+                centre_lift=lift, is_ring=bool(mask.any() and lift > RING_LIFT * L0))
 
 
 @functools.lru_cache(maxsize=None)

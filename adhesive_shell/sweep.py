@@ -171,21 +171,28 @@ def _compute_rows(cs, cb, protocol, mesh, scene, eps, sigma, x0, dt, config):
         inverse = np.argsort(order)
         out = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1)[:S, inverse], stacked)
 
-    positions = np.asarray(out.positions, dtype=np.float64)
     data = {name: np.asarray(v) for name, v in out.energies.items()}
     data["E_tot"] = np.asarray(out.E_tot)
-    data["Delta"] = np.asarray(asphericity(out.positions))
-    data["H_over_R"] = np.asarray(indentation(out.positions, float(np.asarray(mesh.radius)),
-                                              mesh.rest_height))
     for name in ("converged", "status", "iterations", "n_evals", "max_grad"):
         data[name] = np.asarray(getattr(out, name))
+    data["positions"] = np.asarray(out.positions, dtype=np.float64)
+    return data
+
+
+def _observe_rows(data, mesh, sigma):
+    """Shape observables from the stored positions. Computed on assembly, not
+    stored in chunks, so resumed chunks always get the current definitions."""
+    positions = data["positions"]
+    S, B = positions.shape[:2]
+    data["Delta"] = np.asarray(asphericity(positions))
+    data["H_over_R"] = np.asarray(indentation(positions, float(np.asarray(mesh.radius)),
+                                              mesh.rest_height))
     letters = np.empty((S, B), dtype="<U1")
     ridges = np.zeros((S, B), dtype=np.int32)
     for i in range(S):
         for j in range(B):
             letters[i, j], ridges[i, j], _ = classify(positions[i, j], mesh, sigma)
     data["shape_class"], data["ridges"] = letters, ridges
-    data["positions"] = positions
     return data
 
 
@@ -265,6 +272,7 @@ def phase_diagram(cs_values, cb_values, protocol: str = "fresh", *, mesh: Mesh |
 
     names = [n for n in parts[0] if n not in ("C_s", "C_b", "protocol")]
     data = {n: np.concatenate([p[n] for p in parts], axis=0) for n in names}
+    data = _observe_rows(data, mesh, sigma)
     positions = data.pop("positions")
     return PhaseDiagram(C_s=cs, C_b=cb, protocol=protocol, data=data,
                         positions=positions if keep_positions else None)
