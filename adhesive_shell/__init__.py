@@ -15,6 +15,9 @@ What a user needs:
 * ``Scene`` and the terms ``Stretching``, ``Bending``, ``Adhesion``: what acts on
   the shell; ``PAPER_SCENE`` is the paper's.
 * ``initial_positions(mesh, seed)``: the documented perturbed-sphere start.
+* ``phase_diagram(cs_values, cb_values, protocol)``: a (C_s, C_b) grid in one jitted
+  call per chunk ("fresh", "down", "up"); ``adhesive_shell.transition`` analyses
+  the two branches (coexistence, C_b*, jumps, critical point).
 
 Float64 needs ``jax.config.update("jax_enable_x64", True)`` before use; without
 it everything runs in float32 (with a looser default tolerance).
@@ -27,6 +30,7 @@ from .observables import (asphericity, classify, contact, effective_thickness,
                           indentation, inertia_tensor, observe)
 from .optim import STATUS_MESSAGES, SolverConfig, Status, minimise
 from .solve import Relaxation, default_tol, initial_positions, relax
+from .sweep import PhaseDiagram, phase_diagram
 
 __version__ = "0.1.0"
 
@@ -35,5 +39,5 @@ __all__ = [
     "Scene", "Stretching", "adhesion_potential", "Mesh", "icosphere", "asphericity",
     "classify", "contact", "effective_thickness", "indentation", "inertia_tensor",
     "observe", "STATUS_MESSAGES", "SolverConfig", "Status", "minimise", "Relaxation",
-    "default_tol", "initial_positions", "relax",
+    "default_tol", "initial_positions", "relax", "PhaseDiagram", "phase_diagram",
 ]
