@@ -9,8 +9,10 @@ coexistence range, the transition C_b* and the jumps there.
 
 Definitions:
 
-* The two branches *coexist* at a C_b when both converged there, one is a
-  disc (class b) and the other buckled (class c or d), and their H/R differ by
+* The two branches *coexist* at a C_b when both converged there, one is
+  unbuckled (class a or b: a stiff shell's flattened bottom can be shallower
+  than the sphere/disc threshold) and the other buckled (class c or d), and
+  their H/R differ by
   more than ``DIFFER_H`` (1e-3). The class condition is what makes this the
   *buckling* transition the paper describes (between shapes b and c): two
   discs can also differ, e.g. when a shell that rolled while buckled
@@ -66,8 +68,8 @@ def branch_transition(cb, down: dict, up: dict) -> dict:
     if np.any(np.diff(cb) <= 0):
         raise ValueError("cb must be strictly increasing")
     ok = np.asarray(down["converged"], bool) & np.asarray(up["converged"], bool)
-    disc_d = np.asarray(down["shape_class"]) == "b"
-    disc_u = np.asarray(up["shape_class"]) == "b"
+    disc_d = np.isin(np.asarray(down["shape_class"]), ["a", "b"])
+    disc_u = np.isin(np.asarray(up["shape_class"]), ["a", "b"])
     buckled_d = np.isin(np.asarray(down["shape_class"]), ["c", "d"])
     buckled_u = np.isin(np.asarray(up["shape_class"]), ["c", "d"])
     differ = ok & ((disc_d & buckled_u) | (buckled_d & disc_u))
@@ -75,7 +77,7 @@ def branch_transition(cb, down: dict, up: dict) -> dict:
     out = dict(discontinuous=bool(differ.any()), coexistence=None, cb_star=None, jumps=None,
                H_at_transition=None, reason=None)
     if not differ.any():
-        out["reason"] = ("no C_b where one branch is a disc and the other buckled: "
+        out["reason"] = ("no C_b where one branch is unbuckled and the other buckled: "
                          "no coexistence on this grid")
         return out
     out["coexistence"] = (float(cb[differ].min()), float(cb[differ].max()))

@@ -70,7 +70,14 @@ def test_two_different_discs_are_not_coexistence():
     down, up, _, _ = _branches(500.0)
     up["shape_class"] = np.full(len(CB), "b")  # up differs in H/R but is a disc too
     t = branch_transition(CB, down, up)
-    assert not t["discontinuous"] and "disc" in t["reason"]
+    assert not t["discontinuous"] and "unbuckled" in t["reason"]
+
+
+def test_sphere_against_buckled_is_coexistence():
+    down, up, coexist, _ = _branches(500.0)
+    down["shape_class"] = np.where(down["shape_class"] == "b", "a", down["shape_class"])
+    t = branch_transition(CB, down, up)
+    assert t["discontinuous"] and t["coexistence"] == (CB[coexist].min(), CB[coexist].max())
 
 
 def test_unsorted_cb_rejected():
