@@ -165,11 +165,9 @@ def _cmd_figure2(args):
 
 
 def _cmd_figure4(args):
-    from .energy import Params
     from .sweep import parse_values
 
     cb = parse_values(args.cb, "--cb")
-    Params.create(args.cs, 1.0)
     mesh, options = _setup(args)
     import matplotlib
 

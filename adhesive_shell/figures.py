@@ -108,7 +108,7 @@ def figure4(cs: float = 300.0, cb_values=None, mesh=None, out_dir=None, **option
 
 
 def draw_figure4(result):
-    """Matplotlib Figure: each energy on both branches, C_b* dashed."""
+    """Matplotlib Figure: each energy on both branches, C_b* dotted."""
     import matplotlib.pyplot as plt
 
     down, up, t = result["down"], result["up"], result["transition"]

@@ -133,7 +133,9 @@ def _regular_polygon_harmonic(k: int) -> float:
     return float(np.abs(np.sum(r * np.exp(1j * k * theta))) / np.sum(r))
 
 
+@functools.lru_cache(maxsize=8)
 def _rest_hinge_energy(mesh):
+    # Meshes hash by content; a phase diagram classifies every grid point on one mesh.
     x = np.asarray(mesh.rest_positions, dtype=np.float64)
     return _hinge_energy(x, mesh)
 

@@ -94,21 +94,22 @@ def parse_values(text: str, name: str) -> np.ndarray:
     return values
 
 
-def _check_axis(values, name):
-    arr = np.asarray(values, dtype=np.float64).reshape(-1)
-    if arr.size == 0:
-        raise ValueError(f"{name} must not be empty")
-    bad = ~np.isfinite(arr) | (arr <= 0)
-    if bad.any():
-        raise ValueError(f"{name} values must be finite and > 0, got {arr[bad][0]!r}")
-    return arr
+def _grid_axes(cs_values, cb_values, eps, sigma):
+    """The grid axes as 1-d float arrays, validated together with eps and sigma
+    by :meth:`Params.create` (one rule for every constant, one error message)."""
+    cs = np.asarray(cs_values, dtype=np.float64).reshape(-1)
+    cb = np.asarray(cb_values, dtype=np.float64).reshape(-1)
+    for name, axis in (("C_s", cs), ("C_b", cb)):
+        if axis.size == 0:
+            raise ValueError(f"{name} must not be empty")
+    Params.create(C_s=cs[:, None], C_b=cb[None, :], eps=eps, sigma=sigma)
+    return cs, cb
 
 
-@functools.partial(jax.jit, static_argnames=("mesh", "scene", "config", "direction"))
-def _continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config, direction):
+@functools.partial(jax.jit, static_argnames=("mesh", "scene", "config"))
+def _continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config):
     """lax.scan over C_b (in the given order), vmap over C_s. Returns relaxations
     stacked (B, S, ...)."""
-    del direction  # only part of the cache key, for readable profiles
 
     def step(x, cb):
         p = Params(C_s=cs, C_b=jnp.full_like(cs, cb), eps=jnp.full_like(cs, eps),
@@ -167,7 +168,7 @@ def _compute_rows(cs, cb, protocol, mesh, scene, eps, sigma, x0, dt, config):
             starts = _relax_flat(first, starts, m, scene, config).positions
         stacked = _continuation(cs_b, jnp.asarray(cb[order], dt), starts,
                                 jnp.asarray(eps, dt), jnp.asarray(sigma, dt), m, scene,
-                                config, protocol)
+                                config)
         inverse = np.argsort(order)
         out = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1)[:S, inverse], stacked)
 
@@ -233,9 +234,7 @@ def phase_diagram(cs_values, cb_values, protocol: str = "fresh", *, mesh: Mesh |
     """
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol must be one of {PROTOCOLS}, got protocol={protocol!r}")
-    cs = _check_axis(cs_values, "C_s")
-    cb = _check_axis(cb_values, "C_b")
-    Params.create(1.0, 1.0, eps, sigma)  # validates eps and sigma
+    cs, cb = _grid_axes(cs_values, cb_values, eps, sigma)
     if isinstance(rows_per_chunk, bool) or not isinstance(rows_per_chunk, int) or rows_per_chunk < 1:
         raise ValueError(f"rows_per_chunk must be an integer >= 1, got {rows_per_chunk!r}")
     dt = resolve_dtype(dtype)
