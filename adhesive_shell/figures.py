@@ -81,16 +81,14 @@ def draw_figure2(panels, meshes):
 
 
 def branches(cs_values, cb_values, mesh, out_dir=None, **options):
-    """The "down" and "up" continuation branches on one grid, with the transition
-    analysis of every C_s row. Returns ``(down, up, transitions)``."""
-    from .sweep import phase_diagram
+    """The "down" and "up" continuation branches on one grid (one jitted call
+    per chunk of C_s rows), with the transition analysis of every C_s row.
+    Returns ``(down, up, transitions)``."""
+    from .sweep import phase_diagrams
     from .transition import branch_transition
 
     cb = np.sort(np.asarray(cb_values, dtype=float))
-    runs = {}
-    for protocol in ("down", "up"):
-        sub = None if out_dir is None else f"{out_dir}/{protocol}"
-        runs[protocol] = phase_diagram(cs_values, cb, protocol, mesh=mesh, out_dir=sub, **options)
+    runs = phase_diagrams(cs_values, cb, ("down", "up"), mesh=mesh, out_dir=out_dir, **options)
     down, up = runs["down"], runs["up"]
     transitions = [branch_transition(cb, {k: v[i] for k, v in down.data.items()},
                                      {k: v[i] for k, v in up.data.items()})

@@ -12,8 +12,19 @@ protocols, each one jitted computation over the whole grid:
 * ``"down"``: continuation in decreasing C_b. The largest C_b starts from the
   perturbed sphere; each smaller C_b starts from the previous one's minimum
   (``lax.scan`` over C_b, ``vmap`` over C_s). Follows the spherical/disc branch.
-* ``"up"``: continuation in increasing C_b, started from the state relaxed
-  (from the perturbed sphere) at the smallest C_b: the buckled branch.
+* ``"up"``: continuation in increasing C_b, started from the buckled state
+  that the "down" continuation reached at the smallest C_b (so computing "up"
+  runs "down" first, in the same jitted call): the buckled branch.
+
+Why "up" starts from the end of "down" and not from a fresh relaxation at the
+smallest C_b: a buckled shell has several nearby minima (the ring or polygon
+centred on different lattice sites, after rolling), and a fresh start at the
+smallest C_b lands in one that depends on that C_b. Its continuation then ends
+at a C_b that depends on the grid (at C_s = 300 the ring lost stability at
+C_b = 4.4 from a fresh start at 3.0, at 5.7 from a fresh start at 3.6). The end
+of "down" is the buckled state continuously connected to the disc it came
+from; continued upwards it gives C_b* = 4.972-4.974 at C_s = 300 on the grids
+3:7:0.2, 2:12:0.25, 3:6:0.1 and 2:8:0.1 alike (README, "Phase diagrams").
 
 The start's perturbation is the same at every grid point. A point that did not
 converge keeps ``converged = False`` in the result; no observable is hidden or
@@ -41,7 +52,8 @@ from .optim import SolverConfig
 from .solve import (DEFAULT_PERTURBATION, _relax_flat, default_tol, initial_positions,
                     resolve_dtype)
 
-__all__ = ["PROTOCOLS", "PhaseDiagram", "phase_diagram", "parse_values", "save_phase"]
+__all__ = ["PROTOCOLS", "PhaseDiagram", "phase_diagram", "phase_diagrams", "parse_values",
+           "save_phase"]
 
 PROTOCOLS = ("fresh", "down", "up")
 FIELDS = ("E_s", "E_b", "W", "E_tot", "Delta", "H_over_R", "converged", "status",
@@ -106,10 +118,12 @@ def _grid_axes(cs_values, cb_values, eps, sigma):
     return cs, cb
 
 
-@functools.partial(jax.jit, static_argnames=("mesh", "scene", "config"))
-def _continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config):
-    """lax.scan over C_b (in the given order), vmap over C_s. Returns relaxations
-    stacked (B, S, ...)."""
+@functools.partial(jax.jit, static_argnames=("mesh", "scene", "config", "with_up"))
+def _hysteresis(cs, cb_decreasing, x_start, eps, sigma, mesh, scene, config, with_up):
+    """The "down" continuation (lax.scan over decreasing C_b, vmap over C_s) and,
+    when ``with_up``, the "up" one back over the same C_b from where "down"
+    ended. Returns the two relaxations stacked (B, S, ...) in scan order
+    (``up`` is None without ``with_up``)."""
 
     def step(x, cb):
         p = Params(C_s=cs, C_b=jnp.full_like(cs, cb), eps=jnp.full_like(cs, eps),
@@ -117,8 +131,9 @@ def _continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config):
         r = _relax_flat(p, x, mesh, scene, config)
         return r.positions, r
 
-    _, out = jax.lax.scan(step, x_start, cb_order)
-    return out
+    end, down = jax.lax.scan(step, x_start, cb_decreasing)
+    up = jax.lax.scan(step, end, cb_decreasing[::-1])[1] if with_up else None
+    return down, up
 
 
 def _shard_batch(tree, size):
@@ -145,39 +160,44 @@ def _shard_batch(tree, size):
     return jax.tree_util.tree_map(place, tree)
 
 
-def _compute_rows(cs, cb, protocol, mesh, scene, eps, sigma, x0, dt, config):
-    """All observables for the grid rows ``cs`` (S,) x ``cb`` (B,): one jitted call,
-    its batch sharded across the devices when there are several."""
-    m = mesh.astype(dt)
-    S, B = len(cs), len(cb)
-    if protocol == "fresh":
-        grid = Params(C_s=np.repeat(cs, B), C_b=np.tile(cb, S), eps=np.full(S * B, eps),
-                      sigma=np.full(S * B, sigma)).astype(dt)
-        starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S * B,) + x0.shape)
-        grid, starts = _shard_batch((grid, starts), S * B)
-        out = _relax_flat(grid, starts, m, scene, config)
-        out = jax.tree_util.tree_map(lambda a: a[:S * B].reshape((S, B) + a.shape[1:]), out)
-    else:
-        order = np.argsort(-cb if protocol == "down" else cb, kind="stable")
-        starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S,) + x0.shape)
-        cs_b, starts = _shard_batch((jnp.asarray(cs, dt), starts), S)
-        if protocol == "up":
-            # The buckled branch's seed: a fresh relaxation at the smallest C_b.
-            first = Params(C_s=cs_b, C_b=jnp.full_like(cs_b, cb[order[0]]),
-                           eps=jnp.full_like(cs_b, eps), sigma=jnp.full_like(cs_b, sigma))
-            starts = _relax_flat(first, starts, m, scene, config).positions
-        stacked = _continuation(cs_b, jnp.asarray(cb[order], dt), starts,
-                                jnp.asarray(eps, dt), jnp.asarray(sigma, dt), m, scene,
-                                config)
-        inverse = np.argsort(order)
-        out = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1)[:S, inverse], stacked)
-
+def _unpack(out):
+    """Relaxations laid out on the grid -> dict of numpy arrays."""
     data = {name: np.asarray(v) for name, v in out.energies.items()}
     data["E_tot"] = np.asarray(out.E_tot)
     for name in ("converged", "status", "iterations", "n_evals", "max_grad"):
         data[name] = np.asarray(getattr(out, name))
     data["positions"] = np.asarray(out.positions, dtype=np.float64)
     return data
+
+
+def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config):
+    """Solver outputs for the grid rows ``cs`` (S,) x ``cb`` (B,) for each of
+    ``protocols``: {protocol: {name: (S, B, ...) array}}. "fresh" is one jitted
+    call; "down" and "up" together are another. The batch is sharded across
+    the devices when there are several."""
+    m = mesh.astype(dt)
+    S, B = len(cs), len(cb)
+    result = {}
+    if "fresh" in protocols:
+        grid = Params(C_s=np.repeat(cs, B), C_b=np.tile(cb, S), eps=np.full(S * B, eps),
+                      sigma=np.full(S * B, sigma)).astype(dt)
+        starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S * B,) + x0.shape)
+        grid, starts = _shard_batch((grid, starts), S * B)
+        out = _relax_flat(grid, starts, m, scene, config)
+        result["fresh"] = _unpack(jax.tree_util.tree_map(
+            lambda a: a[:S * B].reshape((S, B) + a.shape[1:]), out))
+    if "down" in protocols or "up" in protocols:
+        order = np.argsort(-cb, kind="stable")
+        starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S,) + x0.shape)
+        cs_b, starts = _shard_batch((jnp.asarray(cs, dt), starts), S)
+        down, up = _hysteresis(cs_b, jnp.asarray(cb[order], dt), starts, jnp.asarray(eps, dt),
+                               jnp.asarray(sigma, dt), m, scene, config, "up" in protocols)
+        for name, stacked, positions in (("down", down, order), ("up", up, order[::-1])):
+            if name in protocols:
+                inverse = np.argsort(positions)
+                result[name] = _unpack(jax.tree_util.tree_map(
+                    lambda a: jnp.swapaxes(a, 0, 1)[:S, inverse], stacked))
+    return result
 
 
 def _observe_rows(data, mesh, sigma):
@@ -204,20 +224,42 @@ def _run_key(**settings) -> str:
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
-def phase_diagram(cs_values, cb_values, protocol: str = "fresh", *, mesh: Mesh | None = None,
-                  scene: Scene = PAPER_SCENE, eps: float = 1.0, sigma: float = 1.0,
-                  seed: int = 0, perturbation: float = DEFAULT_PERTURBATION,
-                  keep_positions: bool = False, solver: str = "lbfgs",
-                  tol: float | None = None, max_iterations: int = 20000, dtype=None,
-                  out_dir=None, rows_per_chunk: int = 1, progress=None,
-                  **solver_options) -> PhaseDiagram:
+def phase_diagram(cs_values, cb_values, protocol: str = "fresh", **options) -> PhaseDiagram:
     """The shape of the shell on a (C_s, C_b) grid, for one protocol.
 
     Args:
       cs_values: (S,) C_s/eps values (> 0).
       cb_values: (B,) C_b/eps values (> 0); "down" and "up" follow them in
         decreasing and increasing order whatever order they are given in.
-      protocol: "fresh", "down" or "up" (module docstring).
+      protocol: "fresh", "down" or "up" (module docstring). "up" computes the
+        "down" continuation too, since it starts where "down" ends; use
+        :func:`phase_diagrams` to keep both.
+      **options: as :func:`phase_diagrams`.
+
+    Returns:
+      :class:`PhaseDiagram` with every array of shape (S, B).
+
+    Example:
+      >>> pd = phase_diagram([100.0, 300.0], [2.0, 5.0, 9.0], "down")  # doctest: +SKIP
+      >>> pd["H_over_R"].shape
+      (2, 3)
+    """
+    return phase_diagrams(cs_values, cb_values, (protocol,), **options)[protocol]
+
+
+def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh | None = None,
+                   scene: Scene = PAPER_SCENE, eps: float = 1.0, sigma: float = 1.0,
+                   seed: int = 0, perturbation: float = DEFAULT_PERTURBATION,
+                   keep_positions: bool = False, solver: str = "lbfgs",
+                   tol: float | None = None, max_iterations: int = 20000, dtype=None,
+                   out_dir=None, rows_per_chunk: int = 1, progress=None,
+                   **solver_options) -> dict:
+    """Several protocols on one (C_s, C_b) grid, computed together: "down" and
+    "up" share one jitted call (the up branch starts where down ends).
+
+    Args:
+      cs_values, cb_values: the grid axes, as :func:`phase_diagram`.
+      protocols: a sequence of "fresh", "down", "up".
       mesh: default ``icosphere(9, 0.75)``.
       keep_positions: also return the relaxed positions, (S, B, N, 3).
       out_dir: if given, each chunk of ``rows_per_chunk`` C_s rows is written to
@@ -230,10 +272,14 @@ def phase_diagram(cs_values, cb_values, protocol: str = "fresh", *, mesh: Mesh |
       Other arguments as :func:`~adhesive_shell.solve.relax`.
 
     Returns:
-      :class:`PhaseDiagram` with every array of shape (S, B).
+      dict protocol -> :class:`PhaseDiagram`.
     """
-    if protocol not in PROTOCOLS:
-        raise ValueError(f"protocol must be one of {PROTOCOLS}, got protocol={protocol!r}")
+    if isinstance(protocols, str):
+        protocols = (protocols,)
+    protocols = tuple(dict.fromkeys(protocols))
+    bad = [p for p in protocols if p not in PROTOCOLS]
+    if bad or not protocols:
+        raise ValueError(f"protocol must be one of {PROTOCOLS}, got protocol={bad or protocols!r}")
     cs, cb = _grid_axes(cs_values, cb_values, eps, sigma)
     if isinstance(rows_per_chunk, bool) or not isinstance(rows_per_chunk, int) or rows_per_chunk < 1:
         raise ValueError(f"rows_per_chunk must be an integer >= 1, got {rows_per_chunk!r}")
@@ -246,9 +292,10 @@ def phase_diagram(cs_values, cb_values, protocol: str = "fresh", *, mesh: Mesh |
         progress = _stderr_progress if out_dir is not None else (lambda *a: None)
 
     chunks = [cs[i:i + rows_per_chunk] for i in range(0, len(cs), rows_per_chunk)]
-    key = _run_key(protocol=protocol, cs=cs, cb=cb, eps=float(eps), sigma=float(sigma),
-                   seed=seed, perturbation=float(perturbation), mesh=mesh.digest,
-                   scene=repr(scene), config=repr(config), dtype=dt.name, rows=rows_per_chunk)
+    key = _run_key(protocols=sorted(protocols), cs=cs, cb=cb, eps=float(eps),
+                   sigma=float(sigma), seed=seed, perturbation=float(perturbation),
+                   mesh=mesh.digest, scene=repr(scene), config=repr(config), dtype=dt.name,
+                   rows=rows_per_chunk)
     parts = []
     start = time.perf_counter()
     for k, rows in enumerate(chunks):
@@ -256,25 +303,28 @@ def phase_diagram(cs_values, cb_values, protocol: str = "fresh", *, mesh: Mesh |
         if path is not None and os.path.exists(path):
             with np.load(path, allow_pickle=False) as f:
                 if str(f["key"]) == key:
-                    parts.append({n: f[n] for n in f.files if n != "key"})
+                    parts.append({p: {n.split(".", 1)[1]: f[n] for n in f.files
+                                      if n.startswith(p + ".")} for p in protocols})
                     progress(k + 1, len(chunks), f"chunk {k + 1}/{len(chunks)} loaded from {path}")
                     continue
-        data = _compute_rows(rows, cb, protocol, mesh, scene, eps, sigma, x0, dt, config)
+        data = _compute_rows(rows, cb, protocols, mesh, scene, eps, sigma, x0, dt, config)
         if path is not None:
-            write_npz_atomic(path, key=np.asarray(key), C_s=rows, C_b=cb, protocol=protocol, **data)
-            data = {**data, "C_s": rows, "C_b": cb, "protocol": np.asarray(protocol)}
+            flat = {f"{p}.{n}": v for p, d in data.items() for n, v in d.items()}
+            write_npz_atomic(path, key=np.asarray(key), C_s=rows, C_b=cb, **flat)
         parts.append(data)
-        n_ok = int(np.sum(data["converged"]))
+        counts = ", ".join(f"{p} {int(np.sum(d['converged']))}/{d['converged'].size}"
+                           for p, d in data.items())
         progress(k + 1, len(chunks), f"chunk {k + 1}/{len(chunks)} (C_s={', '.join(f'{v:g}' for v in rows)}) "
-                 f"done: {n_ok}/{data['converged'].size} converged, "
-                 f"{time.perf_counter() - start:.1f} s elapsed")
+                 f"done: converged {counts}; {time.perf_counter() - start:.1f} s elapsed")
 
-    names = [n for n in parts[0] if n not in ("C_s", "C_b", "protocol")]
-    data = {n: np.concatenate([p[n] for p in parts], axis=0) for n in names}
-    data = _observe_rows(data, mesh, sigma)
-    positions = data.pop("positions")
-    return PhaseDiagram(C_s=cs, C_b=cb, protocol=protocol, data=data,
-                        positions=positions if keep_positions else None)
+    result = {}
+    for p in protocols:
+        data = {n: np.concatenate([part[p][n] for part in parts], axis=0) for n in parts[0][p]}
+        data = _observe_rows(data, mesh, sigma)
+        positions = data.pop("positions")
+        result[p] = PhaseDiagram(C_s=cs, C_b=cb, protocol=p, data=data,
+                                 positions=positions if keep_positions else None)
+    return result
 
 
 def _stderr_progress(done, total, message):

@@ -43,9 +43,9 @@ def test_continuation_starts_where_it_says(diagrams):
     fresh, down, up = diagrams["fresh"], diagrams["down"], diagrams["up"]
     # "down" starts at the largest C_b (9, index 0) from the same perturbed sphere.
     np.testing.assert_allclose(down["E_tot"][:, 0], fresh["E_tot"][:, 0], rtol=1e-10)
-    # "up" starts from the fresh minimum at the smallest C_b (2, index 1): that
+    # "up" starts where "down" ended, at the smallest C_b (2, index 1): that
     # point is relaxed already, so its continuation step takes no iteration.
-    np.testing.assert_allclose(up["E_tot"][:, 1], fresh["E_tot"][:, 1], rtol=1e-10)
+    np.testing.assert_array_equal(up["E_tot"][:, 1], down["E_tot"][:, 1])
     assert (up["iterations"][:, 1] == 0).all()
     # Every continued point is a minimum of its own (C_s, C_b): E_tot recomputed.
     for pd in (down, up):
@@ -180,3 +180,14 @@ def test_four_devices_shard_the_grid_and_agree_with_one(tiny):
         assert np.all(values["converged"]) and single["converged"].all()
         np.testing.assert_allclose(values["E_tot"], single["E_tot"], rtol=1e-10)
         np.testing.assert_allclose(values["H_over_R"], single["H_over_R"], atol=1e-7)
+
+
+def test_joint_protocols_equal_separate_runs(diagrams, tiny):
+    from adhesive_shell.sweep import phase_diagrams
+
+    joint = phase_diagrams(CS, CB, ("up", "down", "fresh"), mesh=tiny)
+    assert set(joint) == {"up", "down", "fresh"}
+    for protocol, pd in joint.items():
+        assert pd.protocol == protocol
+        np.testing.assert_array_equal(pd["E_tot"], diagrams[protocol]["E_tot"])
+        np.testing.assert_array_equal(pd["shape_class"], diagrams[protocol]["shape_class"])
