@@ -1,4 +1,5 @@
-"""Command line: ``adhesive-shell relax``, ``figure2`` and ``phase-diagram``.
+"""Command line: ``adhesive-shell relax``, ``figure2`` ... ``figure5``,
+``phase-diagram`` and ``reproduce``.
 
 Bad input (a negative constant, nu < 1, an unknown solver...) ends the program
 with a one-line message naming the value and exit status 2, before anything is
@@ -53,9 +54,22 @@ def _parser():
     _add_model_options(p)
     p = sub.add_parser("figure2", help="the paper's Figure 2: the four shape classes")
     _add_model_options(p, relax_point=False)
-    p = sub.add_parser("figure4", help="the paper's Figure 4: energies across the transition")
-    p.add_argument("--cs", type=_finite_float, default=300.0, help="C_s (default 300)")
-    p.add_argument("--cb", default="2:10:0.5", help="C_b values (default 2:10:0.5)")
+    for name, cs_default, what in (
+            ("figure3", "260:380:20", "Delta against C_b, both branches"),
+            ("figure4", "300", "energies across the transition, both branches"),
+            ("figure5", "100:900:200", "H/R against C_b, coexistence, critical point")):
+        p = sub.add_parser(name, help=f"the paper's {name.title()[:-1]} {name[-1]}: {what}")
+        p.add_argument("--cs", default=cs_default, help=f"C_s rows (default {cs_default})")
+        p.add_argument("--cb", default="2:12:0.25", help="C_b values (default 2:12:0.25)")
+        p.add_argument("--rows-per-chunk", type=int, default=1,
+                       help="C_s rows per saved chunk (a rerun resumes from finished chunks)")
+        _add_model_options(p, relax_point=False)
+    p = sub.add_parser("reproduce", help="Figures 2-5, summary.json and table.md (paper vs ours)")
+    p.add_argument("--cs", default=None, help="C_s rows (default: those of Figures 3 and 5 "
+                   "plus 50, 75, 150, 200 near the critical point)")
+    p.add_argument("--cb", default="2:12:0.25", help="C_b values (default 2:12:0.25)")
+    p.add_argument("--rows-per-chunk", type=int, default=1,
+                   help="C_s rows per saved chunk (default 1: fastest on CPU, see benchmarks)")
     _add_model_options(p, relax_point=False)
     p = sub.add_parser("phase-diagram", help="observables on a (C_s, C_b) grid -> DIR/phase.npz")
     p.add_argument("--cs", required=True, help="C_s values: a,b,c or start:stop:step (inclusive)")
@@ -164,33 +178,73 @@ def _cmd_figure2(args):
     return 0 if all(p["converged"] for p in panels) else 1
 
 
-def _cmd_figure4(args):
+def _branch_record(study, i):
+    """JSON-ready row i of a study: both branches' observables and the transition."""
+    from .reproduce import _clean
+
+    record = {"C_s": float(study["C_s"][i]), "C_b": study["C_b"].tolist(),
+              "transition": study["transitions"][i]}
+    for p in ("down", "up"):
+        for k in ("E_s", "E_b", "W", "E_tot", "H_over_R", "Delta", "converged", "shape_class"):
+            record[f"{p}_{k}"] = study[p][k][i].tolist()
+    return _clean(record)
+
+
+def _print_transitions(study):
+    for i, t in enumerate(study["transitions"]):
+        cs = study["C_s"][i]
+        if t["cb_star"] is None:
+            print(f"C_s={cs:g}: no transition located ({t['reason']})")
+        else:
+            jumps = ", ".join(f"{k} {v:+.4g}" for k, v in t["jumps"].items())
+            print(f"C_s={cs:g}: transition at C_b*={t['cb_star']:.3f}, coexistence "
+                  f"{t['coexistence']}; jumps (up - down): {jumps}")
+
+
+def _cmd_figure(args):
     from .sweep import parse_values
 
+    cs = parse_values(args.cs, "--cs")
     cb = parse_values(args.cb, "--cb")
     mesh, options = _setup(args)
     import matplotlib
 
     matplotlib.use("Agg")
-    from .figures import draw_figure4, figure4
+    from . import figures
 
-    result = figure4(args.cs, cb, mesh, out_dir=args.out, seed=args.seed, **options)
-    draw_figure4(result).savefig(os.path.join(args.out, "figure4.png"), dpi=130)
-    t = result["transition"]
-    record = {"C_s": args.cs, "C_b": cb.tolist(), "transition": t,
-              **{f"{p}_{k}": result[p][k][0].tolist() for p in ("down", "up")
-                 for k in ("E_s", "E_b", "W", "E_tot", "H_over_R", "Delta", "converged")},
-              **{f"{p}_shape_class": result[p]["shape_class"][0].tolist() for p in ("down", "up")}}
-    with open(os.path.join(args.out, "figure4.json"), "w") as f:
-        json.dump(record, f, indent=1)
-    if t["cb_star"] is None:
-        print(f"C_s={args.cs:g}: no transition located ({t['reason']})")
-    else:
-        jumps = ", ".join(f"{k} {v:+.4g}" for k, v in t["jumps"].items())
-        print(f"C_s={args.cs:g}: transition at C_b*={t['cb_star']:.3f}, coexistence "
-              f"{t['coexistence']}; jumps (up - down): {jumps}")
-    print(f"wrote {args.out}/figure4.png, figure4.json")
-    ok = all(result[p]["converged"].all() for p in ("down", "up"))
+    study = figures.branch_study(cs, cb, mesh, out_dir=args.out, seed=args.seed,
+                                 rows_per_chunk=args.rows_per_chunk, **options)
+    n = args.command[-1]
+    draw = getattr(figures, f"draw_figure{n}")
+    fig = draw(study, float(cs[0])) if n == "4" else draw(study, [float(v) for v in cs])
+    fig.savefig(os.path.join(args.out, f"figure{n}.png"), dpi=130)
+    record = {"rows": [_branch_record(study, i) for i in range(len(cs))]}
+    from .reproduce import _clean
+
+    record["critical_point"] = _clean(study["critical"])
+    with open(os.path.join(args.out, f"figure{n}.json"), "w") as f:
+        json.dump(record if n != "4" else record["rows"][0], f, indent=1)
+    _print_transitions(study)
+    print(f"wrote {args.out}/figure{n}.png, figure{n}.json")
+    return 0 if all(study[p]["converged"].all() for p in ("down", "up")) else 1
+
+
+def _cmd_reproduce(args):
+    from .figures import DEFAULT_CB
+    from .reproduce import REPRODUCE_CS, reproduce
+    from .sweep import parse_values
+
+    cs = REPRODUCE_CS if args.cs is None else parse_values(args.cs, "--cs")
+    cb = DEFAULT_CB if args.cb is None else parse_values(args.cb, "--cb")
+    _, options = _setup(args)
+    summary = reproduce(args.out, cs, cb, nu=args.nu, radius=args.radius,
+                        orientation=args.orientation, seed=args.seed,
+                        rows_per_chunk=args.rows_per_chunk, **options)
+    with open(os.path.join(args.out, "table.md")) as f:
+        print(f.read())
+    print(f"wrote {args.out}/figure2.png ... figure5.png, summary.json, table.md "
+          f"({summary['timings']['figure2_s'] + summary['timings']['branches_s']:.0f} s)")
+    ok = summary["figure2_converged"] and all(a == b for a, b in summary["converged"].values())
     return 0 if ok else 1
 
 
@@ -217,8 +271,9 @@ def _cmd_phase_diagram(args):
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    commands = {"relax": _cmd_relax, "figure2": _cmd_figure2, "figure4": _cmd_figure4,
-                "phase-diagram": _cmd_phase_diagram}
+    commands = {"relax": _cmd_relax, "figure2": _cmd_figure2, "figure3": _cmd_figure,
+                "figure4": _cmd_figure, "figure5": _cmd_figure,
+                "phase-diagram": _cmd_phase_diagram, "reproduce": _cmd_reproduce}
     try:
         return commands[args.command](args)
     except ValueError as err:

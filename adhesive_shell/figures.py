@@ -1,5 +1,13 @@
-"""The paper's figures, computed: Figure 2 (the four shape classes) and
-Figure 4 (the energies across the buckling transition at C_s = 300).
+"""The paper's figures, computed: Figure 2 (the four shape classes), Figure 3
+(Delta against C_b for C_s = 260 ... 380), Figure 4 (the energies across the
+buckling transition at C_s = 300), Figure 5 (H/R against C_b for C_s = 100 ...
+900, coexistence shaded, critical point marked).
+
+Figures 3-5 are drawn from one :func:`branch_study`: the "down" and "up"
+continuation branches on a (C_s, C_b) grid, the transition analysis of every
+row and the critical point estimated from all of them. ``reproduce`` computes
+one study over the union of the figures' rows (plus rows near the critical
+point) and draws all three from it.
 
 ``figure2(...)`` relaxes the paper's four points in one batched call and
 returns their observables; ``draw_figure2`` lays them out as the paper does
@@ -21,14 +29,23 @@ from .mesh import icosphere
 from .observables import observe
 from .solve import relax
 
-__all__ = ["FIGURE2_POINTS", "FIGURE2_CLASSES", "figure2", "draw_figure2", "branches",
-           "figure4", "draw_figure4"]
+__all__ = ["FIGURE2_POINTS", "FIGURE2_CLASSES", "FIGURE3_CS", "FIGURE5_CS", "CRITICAL_CS",
+           "DEFAULT_CB", "figure2", "draw_figure2", "branches", "branch_study", "figure4",
+           "draw_figure3", "draw_figure4", "draw_figure5"]
 
 #: (label, C_s, C_b) of the paper's Figure 2.
 FIGURE2_POINTS = (("(a)", 1000.0, 1000.0), ("(b)", 150.0, 9.0), ("(c)", 150.0, 2.0),
                   ("(d)", 100.0, 1.1))
 #: The classes the paper shows for them (d: a polygon with four ridges).
 FIGURE2_CLASSES = {"(a)": "a", "(b)": "b", "(c)": "c", "(d)": "d"}
+#: C_s rows of Figure 3 (the paper: "ranging from 260 to 380") and Figure 5.
+FIGURE3_CS = (260.0, 280.0, 300.0, 320.0, 340.0, 360.0, 380.0)
+FIGURE5_CS = (100.0, 300.0, 500.0, 700.0, 900.0)
+#: Extra rows between Figure 5's that locate the critical point (near 210).
+CRITICAL_CS = (50.0, 75.0, 150.0, 200.0)
+#: The C_b axis of Figures 3-5: C_b* is located by interpolating the branches'
+#: E_tot, which are smooth, so 0.25 gives the same C_b* at C_s = 300 as 0.1.
+DEFAULT_CB = tuple(np.round(np.arange(2.0, 12.0001, 0.25), 6))
 
 
 def figure2(nu: int = 9, radius: float = 0.75, seed: int = 0, orientation: str = "face",
@@ -96,35 +113,128 @@ def branches(cs_values, cb_values, mesh, out_dir=None, **options):
     return down, up, transitions
 
 
+def branch_study(cs_values, cb_values=DEFAULT_CB, mesh=None, out_dir=None, **options):
+    """Both continuation branches on a (C_s, C_b) grid, the transition of every
+    row and the critical point from all rows (:mod:`adhesive_shell.transition`).
+
+    Returns a dict: ``C_s`` (S,), ``C_b`` (B,), ``down`` and ``up``
+    (:class:`~adhesive_shell.sweep.PhaseDiagram`), ``transitions`` (S dicts),
+    ``critical`` (dict), ``mesh``.
+    """
+    from .transition import critical_point
+
+    mesh = icosphere(9, 0.75) if mesh is None else mesh
+    cs = np.asarray(cs_values, dtype=float)
+    down, up, transitions = branches(cs, cb_values, mesh, out_dir=out_dir, **options)
+    return dict(C_s=cs, C_b=down.C_b, down=down, up=up, transitions=transitions,
+                critical=critical_point(cs, transitions), mesh=mesh)
+
+
 def figure4(cs: float = 300.0, cb_values=None, mesh=None, out_dir=None, **options):
     """E_s, E_b, W and E_tot against C_b at one C_s on both branches (the
-    paper's Figure 4: C_s = 300, transition near C_b* = 5)."""
+    paper's Figure 4: C_s = 300, transition near C_b* = 5): a one-row study."""
     cb = np.arange(2.0, 10.001, 0.5) if cb_values is None else np.asarray(cb_values, float)
-    mesh = icosphere(9, 0.75) if mesh is None else mesh
-    down, up, transitions = branches([cs], cb, mesh, out_dir=out_dir, **options)
-    return dict(C_s=float(cs), down=down, up=up, transition=transitions[0])
+    return branch_study([cs], cb, mesh, out_dir=out_dir, **options)
 
 
-def draw_figure4(result):
+def _row(study, cs):
+    """Index of the row C_s = cs in a study (ValueError if it has none)."""
+    hits = np.flatnonzero(np.isclose(study["C_s"], cs))
+    if hits.size == 0:
+        raise ValueError(f"the study has no row C_s={cs:g} (rows: {study['C_s'].tolist()})")
+    return int(hits[0])
+
+
+_BRANCH_STYLE = (("down", "-", "down: continued from the sphere"),
+                 ("up", "--", "up: continued from the buckled state"))
+
+
+def _plot_branches(ax, study, i, name, color=None, label_prefix=""):
+    """One observable of row i on both branches; unconverged points as red x."""
+    for protocol, ls, label in _BRANCH_STYLE:
+        d = study[protocol]
+        ok = d["converged"][i]
+        y = np.where(ok, d[name][i], np.nan)
+        line, = ax.plot(d.C_b, y, ls, color=color, lw=1.2, marker="o" if ls == "-" else None,
+                        ms=2, label=f"{label_prefix}{label}")
+        color = line.get_color()
+        if not ok.all():
+            ax.plot(d.C_b[~ok], d[name][i][~ok], "rx", ms=5)
+    return color
+
+
+def draw_figure3(study, cs_values=FIGURE3_CS):
+    """Delta against C_b for the rows cs_values (the paper's Figure 3)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for cs in cs_values:
+        i = _row(study, cs)
+        color = _plot_branches(ax, study, i, "Delta", label_prefix=f"$C_s$={cs:g} ")
+        t = study["transitions"][i]
+        if t["cb_star"] is not None:
+            ax.axvline(t["cb_star"], color=color, ls=":", lw=0.8)
+    ax.set_yscale("log")
+    ax.set_xlabel("$C_b/\\epsilon$")
+    ax.set_ylabel("$\\Delta$")
+    ax.set_title("Asphericity; solid: down branch (from the sphere), dashed: up branch "
+                 "(from the buckled state);\nred x: not converged; dotted: $C_b^*$", fontsize=8)
+    handles, labels = ax.get_legend_handles_labels()
+    ax.legend(handles[::2], [lab.split(" down")[0] for lab in labels[::2]], fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def draw_figure4(study, cs: float = 300.0):
     """Matplotlib Figure: each energy on both branches, C_b* dotted."""
     import matplotlib.pyplot as plt
 
-    down, up, t = result["down"], result["up"], result["transition"]
+    i = _row(study, cs)
+    t = study["transitions"][i]
     fig, axes = plt.subplots(2, 2, figsize=(8, 6), sharex=True)
     for ax, name in zip(axes.ravel(), ("E_s", "E_b", "W", "E_tot")):
-        for diagram, style, label in ((down, "o-", "down (from the sphere)"),
-                                      (up, "s--", "up (from the buckled state)")):
-            ok = diagram["converged"][0]
-            ax.plot(diagram.C_b[ok], diagram[name][0][ok], style, ms=3, label=label)
-            if not ok.all():
-                ax.plot(diagram.C_b[~ok], diagram[name][0][~ok], "rx", label="not converged")
+        _plot_branches(ax, study, i, name, color="C0")
         if t["cb_star"] is not None:
             ax.axvline(t["cb_star"], color="k", ls=":", lw=1)
         ax.set_ylabel(name)
     for ax in axes[1]:
         ax.set_xlabel("$C_b/\\epsilon$")
     star = "none found" if t["cb_star"] is None else f"{t['cb_star']:.2f}"
-    fig.suptitle(f"$C_s$ = {result['C_s']:g}: transition $C_b^*$ = {star} (dotted)", fontsize=10)
+    fig.suptitle(f"$C_s$ = {cs:g}: transition $C_b^*$ = {star} (dotted); red x: not converged",
+                 fontsize=10)
     axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def draw_figure5(study, cs_values=FIGURE5_CS):
+    """H/R against C_b for the rows cs_values, coexistence shaded, the critical
+    point (from every row of the study) marked with its uncertainty."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for cs in cs_values:
+        i = _row(study, cs)
+        color = _plot_branches(ax, study, i, "H_over_R", label_prefix=f"$C_s$={cs:g} ")
+        t = study["transitions"][i]
+        if t["coexistence"] is not None:
+            lo, hi = t["coexistence"]
+            cb = study["C_b"]
+            inside = (cb >= lo) & (cb <= hi)
+            ax.fill_between(cb[inside], study["down"]["H_over_R"][i][inside],
+                            study["up"]["H_over_R"][i][inside], color=color, alpha=0.2, lw=0)
+    c = study["critical"]
+    if np.isfinite(c["C_s"]):
+        ax.errorbar([c["C_b"]], [c["H_over_R"]], xerr=[np.nan_to_num(c["C_b_std"])],
+                    yerr=[np.nan_to_num(c["H_over_R_std"])], fmt="ko", ms=6, capsize=3,
+                    label=f"critical point, $C_s$ = {c['C_s']:.0f} ± {c['C_s_std']:.0f}")
+    ax.set_xlabel("$C_b/\\epsilon$")
+    ax.set_ylabel("$H/R$")
+    ax.set_title("Indentation; solid: down branch (from the sphere), dashed: up branch "
+                 "(from the buckled state);\nshaded: coexistence (branches differ); red x: "
+                 "not converged", fontsize=8)
+    handles, labels = ax.get_legend_handles_labels()
+    keep = [k for k, lab in enumerate(labels) if " up:" not in lab]
+    ax.legend([handles[k] for k in keep], [labels[k].split(" down")[0] for k in keep], fontsize=7)
     fig.tight_layout()
     return fig

@@ -12,19 +12,23 @@ protocols, each one jitted computation over the whole grid:
 * ``"down"``: continuation in decreasing C_b. The largest C_b starts from the
   perturbed sphere; each smaller C_b starts from the previous one's minimum
   (``lax.scan`` over C_b, ``vmap`` over C_s). Follows the spherical/disc branch.
-* ``"up"``: continuation in increasing C_b, started from the buckled state
-  that the "down" continuation reached at the smallest C_b (so computing "up"
-  runs "down" first, in the same jitted call): the buckled branch.
+* ``"up"``: continuation in increasing C_b from the most stable state found
+  at the smallest C_b: the lower in E_tot of the state the "down"
+  continuation reached there and a fresh relaxation there. Computing "up"
+  therefore runs "down" first. ``data["start"]`` (S,) says which start each
+  row used ("down" or "fresh").
 
-Why "up" starts from the end of "down" and not from a fresh relaxation at the
-smallest C_b: a buckled shell has several nearby minima (the ring or polygon
-centred on different lattice sites, after rolling), and a fresh start at the
-smallest C_b lands in one that depends on that C_b. Its continuation then ends
-at a C_b that depends on the grid (at C_s = 300 the ring lost stability at
-C_b = 4.4 from a fresh start at 3.0, at 5.7 from a fresh start at 3.6). The end
-of "down" is the buckled state continuously connected to the disc it came
-from; continued upwards it gives C_b* = 4.972-4.974 at C_s = 300 on the grids
-3:7:0.2, 2:12:0.25, 3:6:0.1 and 2:8:0.1 alike (README, "Phase diagrams").
+Why that start: buckled shells have several minima, and the state the disc
+first snaps into is not the lowest. At C_s = 300 the disc of the "down"
+branch snaps at C_b = 4.0 into a shallow ring (H/R = 0.14, E_tot = -355.54);
+a deep ring (H/R = 0.20, E_tot = -359.41) exists at the same C_b, is reached by
+continuing "down" to C_b <= 3.8 or by a fresh start at 4.0, and survives up to
+C_b = 5.7, while the shallow ring disappears at 4.5. An "up" branch started in
+the shallow ring gives C_b* = 4.46, one started in the deep ring 4.97. Taking
+the lower of the two candidate starts puts "up" on the deep ring whichever C_b
+the grid starts at (tested: 4.0:6.0:0.25 and 3.5:6.5:0.5 agree), and at C_s =
+700 or 900, where "down" stays a sphere down to C_b = 2, on the buckled
+polygon a fresh start finds.
 
 The start's perturbation is the same at every grid point. A point that did not
 converge keeps ``converged = False`` in the result; no observable is hidden or
@@ -118,12 +122,11 @@ def _grid_axes(cs_values, cb_values, eps, sigma):
     return cs, cb
 
 
-@functools.partial(jax.jit, static_argnames=("mesh", "scene", "config", "with_up"))
-def _hysteresis(cs, cb_decreasing, x_start, eps, sigma, mesh, scene, config, with_up):
-    """The "down" continuation (lax.scan over decreasing C_b, vmap over C_s) and,
-    when ``with_up``, the "up" one back over the same C_b from where "down"
-    ended. Returns the two relaxations stacked (B, S, ...) in scan order
-    (``up`` is None without ``with_up``)."""
+@functools.partial(jax.jit, static_argnames=("mesh", "scene", "config"))
+def _continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config):
+    """lax.scan over C_b (in the given order), vmap over C_s. Returns the
+    relaxations stacked (B, S, ...) in scan order. "down" and "up" are the
+    same computation (one compilation) in opposite orders."""
 
     def step(x, cb):
         p = Params(C_s=cs, C_b=jnp.full_like(cs, cb), eps=jnp.full_like(cs, eps),
@@ -131,9 +134,7 @@ def _hysteresis(cs, cb_decreasing, x_start, eps, sigma, mesh, scene, config, wit
         r = _relax_flat(p, x, mesh, scene, config)
         return r.positions, r
 
-    end, down = jax.lax.scan(step, x_start, cb_decreasing)
-    up = jax.lax.scan(step, end, cb_decreasing[::-1])[1] if with_up else None
-    return down, up
+    return jax.lax.scan(step, x_start, cb_order)[1]
 
 
 def _shard_batch(tree, size):
@@ -190,14 +191,40 @@ def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config):
         order = np.argsort(-cb, kind="stable")
         starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S,) + x0.shape)
         cs_b, starts = _shard_batch((jnp.asarray(cs, dt), starts), S)
-        down, up = _hysteresis(cs_b, jnp.asarray(cb[order], dt), starts, jnp.asarray(eps, dt),
-                               jnp.asarray(sigma, dt), m, scene, config, "up" in protocols)
-        for name, stacked, positions in (("down", down, order), ("up", up, order[::-1])):
+        eps_, sigma_ = jnp.asarray(eps, dt), jnp.asarray(sigma, dt)
+        down = _continuation(cs_b, jnp.asarray(cb[order], dt), starts, eps_, sigma_, m, scene,
+                             config)
+        branches = [("down", down, order)]
+        if "up" in protocols:
+            up_start, source = _up_start(down, starts, cs_b, cb[order[-1]], S, m, scene, eps_,
+                                         sigma_, config)
+            up = _continuation(cs_b, jnp.asarray(cb[order[::-1]], dt), up_start, eps_, sigma_,
+                               m, scene, config)
+            branches.append(("up", up, order[::-1]))
+        for name, stacked, positions in branches:
             if name in protocols:
                 inverse = np.argsort(positions)
                 result[name] = _unpack(jax.tree_util.tree_map(
                     lambda a: jnp.swapaxes(a, 0, 1)[:S, inverse], stacked))
+        if "up" in protocols:
+            result["up"]["start"] = source
     return result
+
+
+def _up_start(down, sphere, cs_b, cb_min, S, mesh, scene, eps_, sigma_, config):
+    """Where the "up" branch starts, per C_s row: the lower in E_tot of two
+    minima at the smallest C_b, the state "down" reached there and a fresh
+    relaxation from the perturbed sphere (a converged one wins over one that
+    did not converge). Returns (positions, source) with source (S,) "down"
+    or "fresh". Why both: module docstring."""
+    end = jax.tree_util.tree_map(lambda a: a[-1], down)
+    p = Params(C_s=cs_b, C_b=jnp.full_like(cs_b, cb_min), eps=jnp.full_like(cs_b, eps_),
+               sigma=jnp.full_like(cs_b, sigma_))
+    fresh = _relax_flat(p, sphere, mesh, scene, config)
+    use_fresh = jnp.where(fresh.converged == end.converged, fresh.E_tot < end.E_tot,
+                          fresh.converged)
+    start = jnp.where(use_fresh[:, None, None], fresh.positions, end.positions)
+    return start, np.where(np.asarray(use_fresh[:S]), "fresh", "down")
 
 
 def _observe_rows(data, mesh, sigma):

@@ -27,11 +27,18 @@ Definitions:
   linearly interpolated to C_b*.
 * The transition is discontinuous in a row when the branches differ somewhere;
   continuous otherwise.
-* Critical point: mean-field scaling, jump(H/R)^2 linear in C_s, fitted by least
-  squares over the discontinuous rows; C_s,c is where the fit reaches zero,
-  with its standard error propagated from the fit covariance. C_b,c and
-  (H/R)_c come from straight-line fits of C_b* and of the mean H/R at C_b*
-  against C_s, evaluated at C_s,c.
+* Critical point: mean-field scaling, jump(H/R)^2 linear in C_s near the
+  critical point, fitted by least squares over the ``n_fit`` (default 3)
+  rows of smallest C_s that have a located transition; C_s,c is where the fit
+  reaches zero, with its standard error propagated from the fit covariance.
+  C_b,c and (H/R)_c come from straight-line fits of C_b* and of the mean H/R
+  at C_b* over the same rows, evaluated at C_s,c. Only the rows nearest the
+  onset are fitted because the scaling is a near-critical law: on the paper's
+  mesh the jump saturates and then varies non-monotonically above C_s ~ 300
+  (different buckled minima), which a fit over every row would mistake for
+  curvature of the law. ``bracket`` is model-free: the largest C_s below the
+  fitted rows whose branches do not differ (continuous) and the smallest C_s
+  whose branches do.
 """
 
 from __future__ import annotations
@@ -114,25 +121,37 @@ def _line_fit(x, y):
     return coef[0], coef[1], cov
 
 
-def critical_point(cs, transitions) -> dict:
+def critical_point(cs, transitions, n_fit: int = 3) -> dict:
     """Estimate the critical point from per-row :func:`branch_transition` results.
 
     Args:
       cs: (S,) C_s values of the rows.
       transitions: list of S dicts from :func:`branch_transition`.
+      n_fit: how many rows (those of smallest C_s with a located transition)
+        the mean-field fit uses; at least 2.
 
     Returns:
-      dict with ``C_s``, ``C_b``, ``H_over_R`` and their ``*_std``, the rows used,
-      or ``reason`` (and NaN values) when fewer than two rows have a located
-      discontinuous transition. With exactly two rows the standard errors are
-      not defined (NaN).
+      dict with ``C_s``, ``C_b``, ``H_over_R`` and their ``*_std``, ``rows``
+      (the C_s fitted), ``bracket`` ((continuous C_s or None, discontinuous
+      C_s) or None), and ``reason`` (and NaN values) when fewer than two rows
+      have a located discontinuous transition. With exactly two rows the
+      standard errors are not defined (NaN).
     """
+    if isinstance(n_fit, bool) or not isinstance(n_fit, int) or n_fit < 2:
+        raise ValueError(f"n_fit must be an integer >= 2, got n_fit={n_fit!r}")
     cs = np.asarray(cs, dtype=float)
-    rows = [i for i, t in enumerate(transitions) if t["cb_star"] is not None
-            and abs(t["jumps"]["H_over_R"]) > 0]
+    order = np.argsort(cs, kind="stable")
+    located = [int(i) for i in order if transitions[i]["cb_star"] is not None
+               and abs(transitions[i]["jumps"]["H_over_R"]) > 0]
+    rows = located[:n_fit]
     nan = float("nan")
     out = dict(C_s=nan, C_b=nan, H_over_R=nan, C_s_std=nan, C_b_std=nan, H_over_R_std=nan,
-               rows=[float(cs[i]) for i in rows], reason=None)
+               rows=[float(cs[i]) for i in rows], bracket=None, n_fit=n_fit, reason=None)
+    discontinuous = [int(i) for i in order if transitions[i]["discontinuous"]]
+    if discontinuous:
+        first = cs[discontinuous[0]]
+        below = [cs[i] for i in order if cs[i] < first and not transitions[i]["discontinuous"]]
+        out["bracket"] = (float(max(below)) if below else None, float(first))
     if len(rows) < 2:
         out["reason"] = (f"need at least two C_s rows with a located discontinuous transition, "
                          f"have {len(rows)}")

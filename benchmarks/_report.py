@@ -17,3 +17,22 @@ def write_markdown(name, lines):
     with open(path, "w") as f:
         f.write("\n".join(lines) + "\n")
     print("wrote", path)
+
+
+def write_section(name, title, lines):
+    """Replace (or append) the section whose heading contains ``title`` in
+    benchmarks/<name>, keeping the other sections: several scripts share
+    RESULTS.md."""
+    path = os.path.join(HERE, name)
+    text = open(path).read() if os.path.exists(path) else "# Benchmark results\n"
+    sections = text.split("\n## ")
+    head, rest = sections[0], sections[1:]
+    body = "\n".join(lines[1:] if lines[0].startswith("## ") else lines).strip("\n")
+    heading = lines[0][3:] if lines[0].startswith("## ") else title
+    new = f"{heading}\n{body}\n"
+    rest = [new if title in s.splitlines()[0] else s for s in rest]
+    if not any(title in s.splitlines()[0] for s in rest):
+        rest.append(new)
+    with open(path, "w") as f:
+        f.write("\n## ".join([head.rstrip("\n") + "\n"] + rest))
+    print("wrote", path)

@@ -58,6 +58,26 @@ def test_critical_point_recovers_mean_field_onset():
     np.testing.assert_allclose(cp["C_s"], 210.0, rtol=1e-9)
     np.testing.assert_allclose(cp["C_b"], 5.25, rtol=1e-9)
     assert cp["C_s_std"] < 1e-6 and cp["reason"] is None
+    assert cp["rows"] == [300.0, 500.0, 700.0]  # the three nearest the onset
+
+
+def test_critical_point_fits_only_rows_near_the_onset():
+    """Far rows where the jump no longer follows the law do not bias the fit;
+    the continuous row below brackets the onset."""
+    cs = np.array([150.0, 300.0, 400.0, 500.0, 900.0])
+    rows = [branch_transition(CB, *_branches(c)[:2]) for c in cs]
+    rows[-1]["jumps"] = dict(rows[-1]["jumps"], H_over_R=0.01)  # saturated, off the law
+    cp = critical_point(cs, rows)
+    np.testing.assert_allclose(cp["C_s"], 210.0, rtol=1e-9)
+    assert cp["bracket"] == (150.0, 300.0)
+    everything = critical_point(cs, rows, n_fit=4)
+    assert not abs(everything["C_s"] - 210.0) < 10  # a fit over every row: off, or none
+
+
+@pytest.mark.parametrize("n_fit", [1, 2.5, True])
+def test_critical_point_rejects_bad_n_fit(n_fit):
+    with pytest.raises(ValueError, match="n_fit"):
+        critical_point([300.0], [None], n_fit=n_fit)
 
 
 def test_critical_point_needs_two_rows():

@@ -1,0 +1,92 @@
+"""Figures 3-5 and ``reproduce``: files, summary contents, consistency with the
+study they come from. Physics of the transition on the paper's mesh: the
+transition C_b* does not depend on the C_b grid it is computed on."""
+
+import json
+
+import numpy as np
+import pytest
+
+import adhesive_shell as a
+from adhesive_shell import cli
+from adhesive_shell.figures import branch_study
+from adhesive_shell.reproduce import PAPER, markdown_table, reproduce, summarize
+from adhesive_shell.transition import branch_transition, critical_point
+
+
+@pytest.fixture(scope="module")
+def small_study():
+    return branch_study([200.0, 300.0, 500.0], [2.0, 4.0, 6.0, 8.0], a.icosphere(3, 0.75))
+
+
+def test_study_is_the_branches_and_their_analysis(small_study):
+    s = small_study
+    assert s["down"].protocol == "down" and s["up"].protocol == "up"
+    for i in range(3):
+        row = {p: {k: v[i] for k, v in s[p].data.items()} for p in ("down", "up")}
+        assert branch_transition(s["C_b"], row["down"], row["up"]) == s["transitions"][i]
+    expected = critical_point(s["C_s"], s["transitions"])
+    assert json.dumps(expected, default=str) == json.dumps(s["critical"], default=str)
+
+
+def test_summary_and_table(small_study):
+    summary = summarize(small_study)
+    assert summary["cb_star_cs300"] == small_study["transitions"][1]["cb_star"]
+    assert set(summary["critical_point"]) >= {"C_b", "H_over_R", "C_s", "C_b_std",
+                                              "H_over_R_std", "C_s_std"}
+    assert [r["C_s"] for r in summary["rows"]] == [200.0, 300.0, 500.0]
+    assert summary["converged"]["down"][1] == 12
+    json.dumps(summary, allow_nan=False)  # NaN never written: null instead
+    table = markdown_table(summary)
+    assert table.count("\n|") >= 6 and f"| {PAPER['cb_star_cs300']:g} |" in table
+
+
+@pytest.mark.parametrize("n", ["3", "5"])
+def test_figure_commands_write_png_and_json(tmp_path, n):
+    out = tmp_path / f"f{n}"
+    rc = cli.main([f"figure{n}", "--cs", "200,300", "--cb", "2:6:2", "--nu", "2",
+                   "--out", str(out)])
+    assert (out / f"figure{n}.png").stat().st_size > 0
+    record = json.loads((out / f"figure{n}.json").read_text())
+    assert [r["C_s"] for r in record["rows"]] == [200.0, 300.0]
+    assert "critical_point" in record
+    conv = all(all(r[f"{p}_converged"]) for r in record["rows"] for p in ("down", "up"))
+    assert rc == (0 if conv else 1)
+
+
+def test_reproduce_writes_everything(tmp_path):
+    out = tmp_path / "repro"
+    rows = [100.0, 300.0, 500.0, 700.0, 900.0] + [260.0, 280.0, 320.0, 340.0, 360.0, 380.0]
+    summary = reproduce(out, rows, [3.0, 6.0], nu=2)
+    for name in ("figure2.png", "figure3.png", "figure4.png", "figure5.png", "figure2.json",
+                 "summary.json", "table.md", "down.npz", "up.npz"):
+        assert (out / name).stat().st_size > 0, name
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["cb_star_cs300"] == summary["cb_star_cs300"]
+    assert set(on_disk["figure2_classes"]) == {"(a)", "(b)", "(c)", "(d)", "(d')"}
+    assert on_disk["settings"]["missing_rows"] == []
+    with np.load(out / "up.npz") as d:
+        assert d["E_tot"].shape == (11, 2) and str(d["protocol"]) == "up"
+    # A rerun resumes from the chunks instead of recomputing.
+    messages = []
+    reproduce(out, rows, [3.0, 6.0], nu=2, progress=lambda d, t, m: messages.append(m))
+    assert messages and all("loaded" in m for m in messages)
+
+
+def test_transition_does_not_depend_on_the_grid():
+    """Paper's mesh, C_s = 300: two C_b grids (steps 0.25 and 0.5, different
+    ends) give the same C_b* within 0.02. The grid from 4.0 ends right where
+    the disc snaps into a shallow ring; "up" must start from the deeper ring a
+    fresh relaxation finds there (lower E_tot), or it would cross at 4.46."""
+    mesh = a.icosphere(9, 0.75)
+    found, starts = [], []
+    for cb in (np.arange(4.0, 6.01, 0.25), np.arange(3.5, 6.51, 0.5)):
+        study = branch_study([300.0], cb, mesh)
+        assert study["down"]["converged"].all() and study["up"]["converged"].all()
+        t = study["transitions"][0]
+        assert t["discontinuous"] and t["cb_star"] is not None, t["reason"]
+        assert t["jumps"]["E_s"] > 0 and t["jumps"]["E_b"] > 0 and t["jumps"]["W"] < 0
+        found.append(t["cb_star"])
+        starts.append(str(study["up"]["start"][0]))
+    assert starts[0] == "fresh", starts
+    assert abs(found[0] - found[1]) < 0.02, found
