@@ -12,23 +12,28 @@ protocols, each one jitted computation over the whole grid:
 * ``"down"``: continuation in decreasing C_b. The largest C_b starts from the
   perturbed sphere; each smaller C_b starts from the previous one's minimum
   (``lax.scan`` over C_b, ``vmap`` over C_s). Follows the spherical/disc branch.
-* ``"up"``: continuation in increasing C_b from the most stable state found
-  at the smallest C_b: the lower in E_tot of the state the "down"
-  continuation reached there and a fresh relaxation there. Computing "up"
-  therefore runs "down" first. ``data["start"]`` (S,) says which start each
-  row used ("down" or "fresh").
+* ``"up"``: continuation in increasing C_b from a buckled state at the
+  smallest C_b, done twice: from the state the "down" continuation reached
+  there, and from a fresh relaxation there; at each C_b the branch is the
+  lower in E_tot of the two that are still buckled (class c or d; if
+  neither is, the lower of the two).
+  Computing "up" therefore runs "down" first. ``data["start"]`` (S, B) says
+  which continuation each point came from ("down" or "fresh").
 
-Why that start: buckled shells have several minima, and the state the disc
-first snaps into is not the lowest. At C_s = 300 the disc of the "down"
+Why two: buckled shells have several minima, and which one a continuation
+follows depends on where it starts. At C_s = 300 the disc of the "down"
 branch snaps at C_b = 4.0 into a shallow ring (H/R = 0.14, E_tot = -355.54);
-a deep ring (H/R = 0.20, E_tot = -359.41) exists at the same C_b, is reached by
-continuing "down" to C_b <= 3.8 or by a fresh start at 4.0, and survives up to
-C_b = 5.7, while the shallow ring disappears at 4.5. An "up" branch started in
-the shallow ring gives C_b* = 4.46, one started in the deep ring 4.97. Taking
-the lower of the two candidate starts puts "up" on the deep ring whichever C_b
-the grid starts at (tested: 4.0:6.0:0.25 and 3.5:6.5:0.5 agree), and at C_s =
-700 or 900, where "down" stays a sphere down to C_b = 2, on the buckled
-polygon a fresh start finds.
+a deep ring (H/R = 0.20, E_tot = -359.41) exists at the same C_b, is reached
+by continuing "down" to C_b <= 3.8 or by a fresh start at 4.0, and survives up
+to C_b = 5.7, while the shallow ring disappears at 4.5. An "up" branch in the
+shallow ring crosses the disc at C_b* = 4.46, one in the deep ring at 4.97.
+Neither start alone is always the deep one (a fresh start at C_b = 2 can land
+in a polygon that unfolds into the shallow ring; "down" can end in the
+shallow ring when the grid stops just below the snap), and at C_s = 700 and
+900 "down" stays a sphere down to C_b = 2, so only a fresh start is buckled
+at all. The transition is where the disc meets the lowest buckled state, so
+"up" takes the lower buckled one at every C_b (tested: the grids 4.0:6.0:0.25
+and 3.5:6.5:0.5 give the same C_b* at C_s = 300).
 
 The start's perturbation is the same at every grid point. A point that did not
 converge keeps ``converged = False`` in the result; no observable is hidden or
@@ -60,6 +65,9 @@ __all__ = ["PROTOCOLS", "PhaseDiagram", "phase_diagram", "phase_diagrams", "pars
            "save_phase"]
 
 PROTOCOLS = ("fresh", "down", "up")
+#: Bumped whenever what a chunk holds or how it is computed changes, so that
+#: chunks written by another version are recomputed, never mixed in.
+CHUNK_FORMAT = 2
 FIELDS = ("E_s", "E_b", "W", "E_tot", "Delta", "H_over_R", "converged", "status",
           "iterations", "n_evals", "max_grad")
 
@@ -196,35 +204,44 @@ def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config):
                              config)
         branches = [("down", down, order)]
         if "up" in protocols:
-            up_start, source = _up_start(down, starts, cs_b, cb[order[-1]], S, m, scene, eps_,
-                                         sigma_, config)
-            up = _continuation(cs_b, jnp.asarray(cb[order[::-1]], dt), up_start, eps_, sigma_,
-                               m, scene, config)
-            branches.append(("up", up, order[::-1]))
+            increasing = jnp.asarray(cb[order[::-1]], dt)
+            end = jax.tree_util.tree_map(lambda a: a[-1], down)
+            p_min = Params(C_s=cs_b, C_b=jnp.full_like(cs_b, cb[order[-1]]),
+                           eps=jnp.full_like(cs_b, eps_), sigma=jnp.full_like(cs_b, sigma_))
+            fresh_start = _relax_flat(p_min, starts, m, scene, config).positions
+            from_down = _continuation(cs_b, increasing, end.positions, eps_, sigma_, m, scene,
+                                      config)
+            from_fresh = _continuation(cs_b, increasing, fresh_start, eps_, sigma_, m, scene,
+                                       config)
+            branches += [("up", from_down, order[::-1]), ("up~fresh", from_fresh, order[::-1])]
         for name, stacked, positions in branches:
-            if name in protocols:
+            if name.split("~")[0] in protocols:
                 inverse = np.argsort(positions)
                 result[name] = _unpack(jax.tree_util.tree_map(
                     lambda a: jnp.swapaxes(a, 0, 1)[:S, inverse], stacked))
-        if "up" in protocols:
-            result["up"]["start"] = source
     return result
 
 
-def _up_start(down, sphere, cs_b, cb_min, S, mesh, scene, eps_, sigma_, config):
-    """Where the "up" branch starts, per C_s row: the lower in E_tot of two
-    minima at the smallest C_b, the state "down" reached there and a fresh
-    relaxation from the perturbed sphere (a converged one wins over one that
-    did not converge). Returns (positions, source) with source (S,) "down"
-    or "fresh". Why both: module docstring."""
-    end = jax.tree_util.tree_map(lambda a: a[-1], down)
-    p = Params(C_s=cs_b, C_b=jnp.full_like(cs_b, cb_min), eps=jnp.full_like(cs_b, eps_),
-               sigma=jnp.full_like(cs_b, sigma_))
-    fresh = _relax_flat(p, sphere, mesh, scene, config)
-    use_fresh = jnp.where(fresh.converged == end.converged, fresh.E_tot < end.E_tot,
-                          fresh.converged)
-    start = jnp.where(use_fresh[:, None, None], fresh.positions, end.positions)
-    return start, np.where(np.asarray(use_fresh[:S]), "fresh", "down")
+def _buckled_envelope(a, b):
+    """Point by point, the better of two observed "up" continuations: a
+    converged buckled state (class c or d) over anything else, then a
+    converged one over an unconverged one, then the lower E_tot. Buckled
+    first, because once one continuation has unbuckled onto the disc its E_tot
+    is the disc's and would hide the other's metastable buckled state.
+    Adds ``start`` (S, B): "down" where ``a`` won, "fresh" where ``b`` did."""
+    def rank(d):
+        buckled = np.isin(d["shape_class"], ["c", "d"]) & d["converged"]
+        return 2 * buckled.astype(int) + d["converged"].astype(int)
+
+    ra, rb = rank(a), rank(b)
+    use_b = (rb > ra) | ((rb == ra) & (b["E_tot"] < a["E_tot"]))
+    merged = {}
+    for name, va in a.items():
+        vb = b[name]
+        mask = use_b.reshape(use_b.shape + (1,) * (np.ndim(va) - use_b.ndim))
+        merged[name] = np.where(mask, vb, va)
+    merged["start"] = np.where(use_b, "fresh", "down")
+    return merged
 
 
 def _observe_rows(data, mesh, sigma):
@@ -319,7 +336,7 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         progress = _stderr_progress if out_dir is not None else (lambda *a: None)
 
     chunks = [cs[i:i + rows_per_chunk] for i in range(0, len(cs), rows_per_chunk)]
-    key = _run_key(protocols=sorted(protocols), cs=cs, cb=cb, eps=float(eps),
+    key = _run_key(chunk_format=CHUNK_FORMAT, protocols=sorted(protocols), cs=cs, cb=cb, eps=float(eps),
                    sigma=float(sigma), seed=seed, perturbation=float(perturbation),
                    mesh=mesh.digest, scene=repr(scene), config=repr(config), dtype=dt.name,
                    rows=rows_per_chunk)
@@ -330,8 +347,9 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         if path is not None and os.path.exists(path):
             with np.load(path, allow_pickle=False) as f:
                 if str(f["key"]) == key:
+                    stored = {n.split(".", 1)[0] for n in f.files if "." in n}
                     parts.append({p: {n.split(".", 1)[1]: f[n] for n in f.files
-                                      if n.startswith(p + ".")} for p in protocols})
+                                      if n.startswith(p + ".")} for p in stored})
                     progress(k + 1, len(chunks), f"chunk {k + 1}/{len(chunks)} loaded from {path}")
                     continue
         data = _compute_rows(rows, cb, protocols, mesh, scene, eps, sigma, x0, dt, config)
@@ -340,18 +358,23 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
             write_npz_atomic(path, key=np.asarray(key), C_s=rows, C_b=cb, **flat)
         parts.append(data)
         counts = ", ".join(f"{p} {int(np.sum(d['converged']))}/{d['converged'].size}"
-                           for p, d in data.items())
+                           for p, d in data.items() if p in protocols)
         progress(k + 1, len(chunks), f"chunk {k + 1}/{len(chunks)} (C_s={', '.join(f'{v:g}' for v in rows)}) "
                  f"done: converged {counts}; {time.perf_counter() - start:.1f} s elapsed")
 
     result = {}
     for p in protocols:
-        data = {n: np.concatenate([part[p][n] for part in parts], axis=0) for n in parts[0][p]}
-        data = _observe_rows(data, mesh, sigma)
+        data = _observe_rows(_concat(parts, p), mesh, sigma)
+        if p == "up":
+            data = _buckled_envelope(data, _observe_rows(_concat(parts, "up~fresh"), mesh, sigma))
         positions = data.pop("positions")
         result[p] = PhaseDiagram(C_s=cs, C_b=cb, protocol=p, data=data,
                                  positions=positions if keep_positions else None)
     return result
+
+
+def _concat(parts, name):
+    return {n: np.concatenate([part[name][n] for part in parts], axis=0) for n in parts[0][name]}
 
 
 def _stderr_progress(done, total, message):

@@ -12,8 +12,8 @@ N = 812. Grids of 16, 64 and 256 points (4x4, 8x8, 16x16) spanning C_s in
   in one call (lax.scan over C_b, vmap over C_s): what Figures 3-5 use.
 
 Times exclude compilation (each batch shape is compiled once beforehand and the
-compile time reported separately). The 16- and 64-point timings are medians of
-3 runs; the 256-point ones are single runs (each takes minutes).
+compile time reported separately). The 16-point timings are medians of 3 runs;
+the 64- and 256-point ones single runs (each takes minutes).
 """
 
 import os
@@ -44,7 +44,7 @@ def main():
     for side in (4, 8, 16):
         cs = np.linspace(100.0, 900.0, side)
         cb = np.linspace(2.0, 12.0, side)
-        repeats = 3 if side < 16 else 1
+        repeats = 3 if side == 4 else 1
         pts = [(c, b) for c in cs for b in cb]
 
         def loop():
@@ -56,13 +56,17 @@ def main():
         compile_single = time.perf_counter() - t
         t_loop, (ok_loop, it_loop) = timed(loop, repeats)
 
+        # Compile each batched shape on a stiff grid of the same shape and
+        # settings (the same executable; a stiff shell converges in a few
+        # iterations), so that the timed runs exclude compilation.
+        stiff = np.full(side, 1e4)
         t = time.perf_counter()
-        phase_diagram(cs, cb, "fresh", mesh=mesh, max_iterations=1)  # compile this shape
+        phase_diagram(stiff, stiff, "fresh", mesh=mesh)
         compile_fresh = time.perf_counter() - t
         t_fresh, fresh = timed(lambda: phase_diagram(cs, cb, "fresh", mesh=mesh), repeats)
 
         t = time.perf_counter()
-        phase_diagrams(cs, cb, ("down", "up"), mesh=mesh, max_iterations=1)
+        phase_diagrams(stiff, stiff + np.arange(side), ("down", "up"), mesh=mesh)
         compile_branches = time.perf_counter() - t
         t_br, br = timed(lambda: phase_diagrams(cs, cb, ("down", "up"), mesh=mesh), repeats)
 
@@ -80,7 +84,7 @@ def main():
              f"{os.cpu_count()} CPU cores, jax {jax.__version__}, backend "
              f"{jax.default_backend()}, float64, N = 812, L-BFGS m = 5, tol = 1e-6. Grid: "
              "C_s in [100, 900] x C_b in [2, 12], square. Times after compilation; medians of "
-             "3 runs for 16 and 64 points, one run for 256.", "",
+             "3 runs for 16 points, one run for 64 and 256.", "",
              "| points | loop s | fresh (vmap) s | loop / fresh | down+up (scan+vmap) s | "
              "s per point: loop / fresh / down+up | converged loop, fresh, down+up | "
              "iterations: loop total, fresh total, fresh max | compile s: single, fresh, "

@@ -76,8 +76,8 @@ def test_reproduce_writes_everything(tmp_path):
 def test_transition_does_not_depend_on_the_grid():
     """Paper's mesh, C_s = 300: two C_b grids (steps 0.25 and 0.5, different
     ends) give the same C_b* within 0.02. The grid from 4.0 ends right where
-    the disc snaps into a shallow ring; "up" must start from the deeper ring a
-    fresh relaxation finds there (lower E_tot), or it would cross at 4.46."""
+    the disc snaps into a shallow ring; "up" must take the deeper ring a fresh
+    relaxation finds there (lower E_tot), or it would cross at 4.46."""
     mesh = a.icosphere(9, 0.75)
     found, starts = [], []
     for cb in (np.arange(4.0, 6.01, 0.25), np.arange(3.5, 6.51, 0.5)):
@@ -87,6 +87,6 @@ def test_transition_does_not_depend_on_the_grid():
         assert t["discontinuous"] and t["cb_star"] is not None, t["reason"]
         assert t["jumps"]["E_s"] > 0 and t["jumps"]["E_b"] > 0 and t["jumps"]["W"] < 0
         found.append(t["cb_star"])
-        starts.append(str(study["up"]["start"][0]))
+        starts.append(str(study["up"]["start"][0, 0]))
     assert starts[0] == "fresh", starts
     assert abs(found[0] - found[1]) < 0.02, found

@@ -43,14 +43,15 @@ def test_continuation_starts_where_it_says(diagrams):
     fresh, down, up = diagrams["fresh"], diagrams["down"], diagrams["up"]
     # "down" starts at the largest C_b (9, index 0) from the same perturbed sphere.
     np.testing.assert_allclose(down["E_tot"][:, 0], fresh["E_tot"][:, 0], rtol=1e-10)
-    # "up" starts at the smallest C_b (2, index 1) from the lower of the "down"
-    # minimum and the fresh one there; that point is relaxed already, so its
-    # continuation step takes no iteration.
+    # "up" is continued from the "down" minimum and from the fresh one at the
+    # smallest C_b (2, index 1), the lower taken; there both are relaxed
+    # already, so that step takes no iteration.
     lower = np.minimum(down["E_tot"][:, 1], fresh["E_tot"][:, 1])
     np.testing.assert_allclose(up["E_tot"][:, 1], lower, rtol=1e-12)
     expected = np.where(fresh["E_tot"][:, 1] < down["E_tot"][:, 1], "fresh", "down")
     distinct = np.abs(fresh["E_tot"][:, 1] - down["E_tot"][:, 1]) > 1e-8 * np.abs(lower)
-    np.testing.assert_array_equal(up["start"][distinct], expected[distinct])
+    assert up["start"].shape == (2, 3)
+    np.testing.assert_array_equal(up["start"][:, 1][distinct], expected[distinct])
     assert (up["iterations"][:, 1] == 0).all()
     # Every continued point is a minimum of its own (C_s, C_b): E_tot recomputed.
     for pd in (down, up):
