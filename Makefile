@@ -25,6 +25,7 @@ bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e ".[bench]"
 	$(BIN)/python benchmarks/speed.py
 	$(BIN)/python benchmarks/solvers.py
+	$(BIN)/python benchmarks/batch.py
 
 clean:
 	rm -rf $(VENV) figures .pytest_cache

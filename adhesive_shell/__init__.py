@@ -16,8 +16,11 @@ What a user needs:
   the shell; ``PAPER_SCENE`` is the paper's.
 * ``initial_positions(mesh, seed)``: the documented perturbed-sphere start.
 * ``phase_diagram(cs_values, cb_values, protocol)``: a (C_s, C_b) grid in one jitted
-  call per chunk ("fresh", "down", "up"); ``adhesive_shell.transition`` analyses
-  the two branches (coexistence, C_b*, jumps, critical point).
+  call per chunk ("fresh", "down", "up"); ``phase_diagrams`` for several
+  protocols at once; ``adhesive_shell.transition`` analyses the two branches
+  (coexistence, C_b*, jumps, critical point).
+* ``adhesive_shell.figures.branch_study`` and ``adhesive_shell.reproduce.reproduce``:
+  the paper's Figures 2-5 and the paper-vs-ours table.
 
 Float64 needs ``jax.config.update("jax_enable_x64", True)`` before use; without
 it everything runs in float32 (with a looser default tolerance).
@@ -30,7 +33,7 @@ from .observables import (asphericity, classify, contact, effective_thickness,
                           indentation, inertia_tensor, observe)
 from .optim import STATUS_MESSAGES, SolverConfig, Status, minimise
 from .solve import Relaxation, default_tol, initial_positions, relax
-from .sweep import PhaseDiagram, phase_diagram
+from .sweep import PhaseDiagram, phase_diagram, phase_diagrams
 
 __version__ = "0.1.0"
 
@@ -40,4 +43,5 @@ __all__ = [
     "classify", "contact", "effective_thickness", "indentation", "inertia_tensor",
     "observe", "STATUS_MESSAGES", "SolverConfig", "Status", "minimise", "Relaxation",
     "default_tol", "initial_positions", "relax", "PhaseDiagram", "phase_diagram",
+    "phase_diagrams",
 ]

@@ -71,6 +71,7 @@ def _parser():
     p.add_argument("--rows-per-chunk", type=int, default=1,
                    help="C_s rows per saved chunk (default 1: fastest on CPU, see benchmarks)")
     _add_model_options(p, relax_point=False)
+    p.set_defaults(max_iterations=50000)  # snap steps need up to ~25000 (reproduce.py)
     p = sub.add_parser("phase-diagram", help="observables on a (C_s, C_b) grid -> DIR/phase.npz")
     p.add_argument("--cs", required=True, help="C_s values: a,b,c or start:stop:step (inclusive)")
     p.add_argument("--cb", required=True, help="C_b values: a,b,c or start:stop:step (inclusive)")

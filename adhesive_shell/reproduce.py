@@ -125,8 +125,9 @@ def markdown_table(summary) -> str:
     row("H/h at the critical point", PAPER["H_over_h_critical"], summary["H_over_h_critical"])
     for label, paper in PAPER["figure2_classes"].items():
         ours = summary.get("figure2_classes", {}).get(label, "not computed")
-        lines.append(f"| Figure 2{label} class | {paper} | {ours} | "
-                     f"{'same' if ours.split()[0] == paper.split()[0] else 'differs'} |")
+        verdict = ("same" if ours == paper else "same class, other ridge count"
+                   if ours.split()[0] == paper.split()[0] else "differs")
+        lines.append(f"| Figure 2{label} class | {paper} | {ours} | {verdict} |")
     if c.get("bracket"):
         lo, hi = c["bracket"]
         lines.append(f"| critical C_s bracket (continuous, discontinuous rows) | 210 | "
@@ -138,10 +139,16 @@ def markdown_table(summary) -> str:
 
 def reproduce(out_dir, cs_values=REPRODUCE_CS, cb_values=DEFAULT_CB, nu: int = 9,
               radius: float = 0.75, orientation: str = "face", seed: int = 0,
-              rows_per_chunk: int = 1, progress=None,
+              rows_per_chunk: int = 1, progress=None, max_iterations: int = 50000,
               **options) -> dict:
     """Figures 2-5, ``summary.json`` and ``table.md`` into ``out_dir`` (module
-    docstring). Returns the summary. ``options`` go to the solver (tol, dtype...)."""
+    docstring). Returns the summary. ``options`` go to the solver (tol, dtype...).
+
+    ``max_iterations`` defaults to 50000, not 20000: the continuation step
+    where the disc snaps into the ring takes up to ~25000 iterations
+    (C_s = 320-340, C_b = 3.5), and stopping it short would leave those points
+    flagged unconverged."""
+    options["max_iterations"] = max_iterations
     import matplotlib
 
     matplotlib.use("Agg")
