@@ -152,27 +152,30 @@ def _check_positions(x0, mesh: Mesh, scene: Scene) -> np.ndarray:
     return arr
 
 
+def _relax_one(p: Params, x_start, mesh: Mesh, scene: Scene, config: SolverConfig):
+    """One shell (scalar params, (N, 3) start), traceable: the body of every
+    relaxation in the package (batched by vmap, differentiated in implicit.py)."""
+    n = mesh.n_beads
+
+    def value_and_grad(flat):
+        x = flat.reshape(n, 3)
+        e, g = scene.value_and_grad(x, p, mesh)
+        ok = jnp.isfinite(e) & scene.feasible(x)
+        return jnp.where(ok, e, jnp.inf), g.reshape(-1)
+
+    out = minimise(value_and_grad, x_start.reshape(-1), config)
+    x = out.x.reshape(n, 3)
+    energies = scene.components(x, p, mesh)
+    return Relaxation(positions=x, energies=energies, E_tot=sum(energies.values()),
+                      converged=out.status == int(Status.CONVERGED),
+                      status=out.status, iterations=out.iterations,
+                      n_evals=out.n_evals, max_grad=out.max_grad, params=p)
+
+
 @functools.partial(jax.jit, static_argnames=("mesh", "scene", "config"))
 def _relax_flat(params: Params, x0, mesh: Mesh, scene: Scene, config: SolverConfig):
     """params: batch of shape (B,); x0: (B, N, 3)."""
-    n = mesh.n_beads
-
-    def one(p, x_start):
-        def value_and_grad(flat):
-            x = flat.reshape(n, 3)
-            e, g = scene.value_and_grad(x, p, mesh)
-            ok = jnp.isfinite(e) & scene.feasible(x)
-            return jnp.where(ok, e, jnp.inf), g.reshape(-1)
-
-        out = minimise(value_and_grad, x_start.reshape(-1), config)
-        x = out.x.reshape(n, 3)
-        energies = scene.components(x, p, mesh)
-        return Relaxation(positions=x, energies=energies, E_tot=sum(energies.values()),
-                          converged=out.status == int(Status.CONVERGED),
-                          status=out.status, iterations=out.iterations,
-                          n_evals=out.n_evals, max_grad=out.max_grad, params=p)
-
-    return jax.vmap(one)(params, x0)
+    return jax.vmap(lambda p, x: _relax_one(p, x, mesh, scene, config))(params, x0)
 
 
 def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCENE,

@@ -11,8 +11,9 @@ N = 812. Grids of 16, 64 and 256 points (4x4, 8x8, 16x16) spanning C_s in
 * down+up: ``phase_diagrams(..., ("down", "up"))``, both continuation branches
   in one call (lax.scan over C_b, vmap over C_s): what Figures 3-5 use.
 
-Times exclude compilation (each batch shape is compiled once beforehand and the
-compile time reported separately). The 16-point timings are medians of 3 runs;
+Times include one compilation of each batched program (jit caches by shape);
+its length, measured ahead of time with ``lower().compile()``, is reported
+beside them, and the single relaxation is compiled before the loop is timed. The 16-point timings are medians of 3 runs;
 the 64- and 256-point ones single runs (each takes minutes).
 """
 
@@ -38,6 +39,29 @@ def timed(fn, repeats):
     return statistics.median(times), out
 
 
+def compile_times(mesh, side):
+    """XLA compile time of the two batched programs for a side x side grid,
+    measured ahead of time (lower + compile); the timed calls below compile
+    again, so their times include one compilation each, this long."""
+    import jax.numpy as jnp
+
+    from adhesive_shell.optim import SolverConfig
+    from adhesive_shell.solve import _relax_flat
+    from adhesive_shell.sweep import _continuation
+
+    config = SolverConfig(solver="lbfgs", tol=1e-6, max_iterations=20000)
+    n = side * side
+    grid = a.Params.create(C_s=np.full(n, 300.0), C_b=np.full(n, 5.0)).astype(np.float64)
+    x = jnp.zeros((n, mesh.n_beads, 3))
+    t = time.perf_counter()
+    _relax_flat.lower(grid, x, mesh=mesh, scene=a.PAPER_SCENE, config=config).compile()
+    fresh = time.perf_counter() - t
+    t = time.perf_counter()
+    _continuation.lower(jnp.zeros(side), jnp.zeros(side), jnp.zeros((side, mesh.n_beads, 3)),
+                        1.0, 1.0, mesh=mesh, scene=a.PAPER_SCENE, config=config).compile()
+    return fresh, time.perf_counter() - t
+
+
 def main():
     mesh = a.icosphere(9, 0.75)
     rows = []
@@ -52,30 +76,19 @@ def main():
             return np.array([bool(r.converged) for r in out]), sum(int(r.iterations) for r in out)
 
         t = time.perf_counter()
-        a.relax(a.Params.create(cs[0], cb[0]), mesh)  # compile the single relaxation
-        compile_single = time.perf_counter() - t
+        a.relax(a.Params.create(cs[0], cb[0]), mesh)  # compile (and run) the single relaxation
+        first_single = time.perf_counter() - t
         t_loop, (ok_loop, it_loop) = timed(loop, repeats)
 
-        # Compile each batched shape on a stiff grid of the same shape and
-        # settings (the same executable; a stiff shell converges in a few
-        # iterations), so that the timed runs exclude compilation.
-        stiff = np.full(side, 1e4)
-        t = time.perf_counter()
-        phase_diagram(stiff, stiff, "fresh", mesh=mesh)
-        compile_fresh = time.perf_counter() - t
+        compile_fresh, compile_branches = compile_times(mesh, side)
         t_fresh, fresh = timed(lambda: phase_diagram(cs, cb, "fresh", mesh=mesh), repeats)
-
-        t = time.perf_counter()
-        phase_diagrams(stiff, stiff + np.arange(side), ("down", "up"), mesh=mesh)
-        compile_branches = time.perf_counter() - t
         t_br, br = timed(lambda: phase_diagrams(cs, cb, ("down", "up"), mesh=mesh), repeats)
-
         row = dict(points=side * side, t_loop=t_loop, t_fresh=t_fresh, t_branches=t_br,
                    ok_loop=int(ok_loop.sum()), ok_fresh=int(fresh["converged"].sum()),
                    ok_br=int(br["down"]["converged"].sum() + br["up"]["converged"].sum()),
                    it_loop=it_loop, it_fresh_max=int(fresh["iterations"].max()),
                    it_fresh_sum=int(fresh["iterations"].sum()),
-                   compile=(compile_single, compile_fresh, compile_branches), repeats=repeats)
+                   compile=(first_single, compile_fresh, compile_branches), repeats=repeats)
         rows.append(row)
         print(row, flush=True)
 
@@ -83,12 +96,16 @@ def main():
              f"Command: `python benchmarks/batch.py`. Machine: {platform.machine()}, "
              f"{os.cpu_count()} CPU cores, jax {jax.__version__}, backend "
              f"{jax.default_backend()}, float64, N = 812, L-BFGS m = 5, tol = 1e-6. Grid: "
-             "C_s in [100, 900] x C_b in [2, 12], square. Times after compilation; medians of "
-             "3 runs for 16 points, one run for 64 and 256.", "",
+             "C_s in [100, 900] x C_b in [2, 12], square. 16 points: medians of 3 runs, so "
+             "after compilation. 64 and 256 points: one run each, which includes one "
+             "compilation of each batched program (the compile column: XLA compile time of "
+             "that program alone, measured ahead of time). The loop is always timed after "
+             "its compilation (the first single call, compile + run, is in the compile "
+             "column; cached after the first row).", "",
              "| points | loop s | fresh (vmap) s | loop / fresh | down+up (scan+vmap) s | "
              "s per point: loop / fresh / down+up | converged loop, fresh, down+up | "
-             "iterations: loop total, fresh total, fresh max | compile s: single, fresh, "
-             "down+up |", "|---|---|---|---|---|---|---|---|---|"]
+             "iterations: loop total, fresh total, fresh max | compile s: first single call, "
+             "fresh, scan |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         n = r["points"]
         lines.append(
