@@ -64,6 +64,21 @@ def _parser():
         p.add_argument("--rows-per-chunk", type=int, default=1,
                        help="C_s rows per saved chunk (a rerun resumes from finished chunks)")
         _add_model_options(p, relax_point=False)
+    p = sub.add_parser("fit", help="fit C_s and C_b to a measured shape or to observables")
+    p.add_argument("shape", nargs="?", default=None,
+                   help="an .npy (or .txt/.csv) file with an (M, 3) array of surface points, "
+                        "sigma units, z from the substrate")
+    p.add_argument("--observables", default=None,
+                   help="fit observables instead: e.g. H_R=0.2,Delta=0.01,contact_radius=0.3 "
+                        "(value or value+-uncertainty)")
+    p.add_argument("--json", default=None, help="write the fit record (C_s, C_b, C_s_std, "
+                   "C_b_std, converged, loss, ...) to this path")
+    p.add_argument("--nu", type=int, default=9, help="model mesh frequency (default 9: N=812)")
+    p.add_argument("--radius", type=_finite_float, default=0.75)
+    p.add_argument("--eps", type=_finite_float, default=1.0)
+    p.add_argument("--sigma", type=_finite_float, default=1.0)
+    p.add_argument("--max-iterations", type=int, default=30,
+                   help="Levenberg-Marquardt iterations per start (default 30)")
     p = sub.add_parser("reproduce", help="Figures 2-5, summary.json and table.md (paper vs ours)")
     p.add_argument("--cs", default=None, help="C_s rows (default: those of Figures 3 and 5 "
                    "plus 50, 75, 150, 200 near the critical point)")
@@ -230,6 +245,75 @@ def _cmd_figure(args):
     return 0 if all(study[p]["converged"].all() for p in ("down", "up")) else 1
 
 
+_OBS_ALIASES = {"H_R": "H_over_R", "H/R": "H_over_R", "H_over_R": "H_over_R", "Delta": "Delta",
+                "contact_radius": "contact_radius", "r_c": "contact_radius"}
+
+
+def _parse_observables(text):
+    """"H_R=0.2,Delta=0.01+-0.001" -> {"H_over_R": 0.2, "Delta": (0.01, 0.001)}."""
+    out = {}
+    for item in (t.strip() for t in text.split(",") if t.strip()):
+        name, sep, value = item.partition("=")
+        if not sep or name.strip() not in _OBS_ALIASES:
+            raise ValueError(f"--observables: expected NAME=VALUE with NAME one of "
+                             f"{', '.join(sorted(_OBS_ALIASES))}, got {item!r}")
+        val, _, unc = value.partition("+-")
+        try:
+            out[_OBS_ALIASES[name.strip()]] = ((float(val), float(unc)) if unc else float(val))
+        except ValueError:
+            raise ValueError(f"--observables: not a number in {item!r}") from None
+    if not out:
+        raise ValueError("--observables is empty")
+    return out
+
+
+def _load_cloud(path):
+    if not os.path.isfile(path):
+        raise ValueError(f"shape file not found: {path!r}")
+    try:
+        if path.endswith(".npy"):
+            data = np.load(path, allow_pickle=False)
+        else:
+            data = np.loadtxt(path, delimiter="," if path.endswith(".csv") else None)
+    except (ValueError, OSError) as err:
+        raise ValueError(f"cannot read {path!r} as an (M, 3) array: {err}") from None
+    return data
+
+
+def _cmd_fit(args):
+    if (args.shape is None) == (args.observables is None):
+        raise ValueError("give either a shape file or --observables (not both)")
+    target = (_parse_observables(args.observables) if args.observables is not None
+              else _load_cloud(args.shape))
+    if args.max_iterations < 1:
+        raise ValueError(f"--max-iterations must be >= 1, got {args.max_iterations}")
+    from .fit import _check_target
+
+    _check_target(target)  # every check before anything is compiled
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from .fit import fit
+    from .mesh import icosphere
+
+    mesh = icosphere(args.nu, args.radius)
+    result = fit(target, mesh, eps=args.eps, sigma=args.sigma,
+                 max_iterations=args.max_iterations)
+    print(f"C_s = {result.C_s:.6g} +- {result.C_s_std:.2g}, C_b = {result.C_b:.6g} +- "
+          f"{result.C_b_std:.2g} (eps units); loss {result.loss:.3g}; "
+          f"{'converged' if result.converged else 'NOT CONVERGED'}: {result.message}")
+    for s in result.starts:
+        print(f"  start ({s['start_C_s']:g}, {s['start_C_b']:g}) -> ({s['C_s']:.4g}, "
+              f"{s['C_b']:.4g}), loss {s['loss']:.3g}{'' if s['converged'] else ' (not converged)'}")
+    if args.json:
+        from .reproduce import _clean
+
+        with open(args.json, "w") as f:
+            json.dump(_clean(result.as_dict()), f, indent=1)
+        print(f"wrote {args.json}")
+    return 0 if result.converged else 1
+
+
 def _cmd_reproduce(args):
     from .figures import DEFAULT_CB
     from .reproduce import REPRODUCE_CS, reproduce
@@ -274,7 +358,8 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     commands = {"relax": _cmd_relax, "figure2": _cmd_figure2, "figure3": _cmd_figure,
                 "figure4": _cmd_figure, "figure5": _cmd_figure,
-                "phase-diagram": _cmd_phase_diagram, "reproduce": _cmd_reproduce}
+                "phase-diagram": _cmd_phase_diagram, "reproduce": _cmd_reproduce,
+                "fit": _cmd_fit}
     try:
         return commands[args.command](args)
     except ValueError as err:

@@ -1,0 +1,448 @@
+"""Fit the elastic constants (C_s, C_b) to a measured shape, by gradients
+through the minimizer.
+
+Contract
+--------
+``fit(target, mesh, ...)`` returns a :class:`FitResult`: the fitted C_s and
+C_b (in units of eps) with standard errors, the loss, the loss history,
+whether the fit converged, and the result of every start. ``target`` is
+either
+
+* a point cloud: an (M, 3) array of measured surface points in sigma units,
+  z measured from the substrate, with any M, any translation in x and y, any
+  rotation about z, and noise; or
+* a dict of observables, any subset of ``H_over_R``, ``Delta`` and
+  ``contact_radius`` (each a value, or a ``(value, uncertainty)`` pair).
+
+Method. The model shape for log-parameters theta = (log C_s, log C_b) is the
+relaxed shell :func:`~adhesive_shell.implicit.equilibrium`; each trial step
+relaxes from the previous accepted minimum (the same branch) and, since a
+buckled shell has several minima, also from the seeded fresh start, which may
+reach the target's; the better fit is kept. The loss is a
+sum of squared residuals, minimised by Levenberg-Marquardt (damped
+Gauss-Newton) in theta: two parameters and a least-squares loss make
+Gauss-Newton steps far cheaper in relaxations than a first-order optax loop
+(each relaxation is the cost), and its curvature J^T J gives the
+uncertainties. The Jacobian J comes from implicit differentiation
+(:func:`~adhesive_shell.implicit.sensitivity`: two Hessian solves per
+iteration), never from back-propagating through the solver.
+
+* Point cloud residuals: the signed distance of each measured point to the
+  plane of its nearest model triangle (point-to-plane, as in ICP), over
+  sqrt(M), after moving the points by a pose: a rotation phi about z and a
+  translation (tx, ty). The pose is fitted together with the constants (q =
+  (log C_s, log C_b, phi, tx, ty)), starting from matched x/y centroids and
+  the best of 72 angles; nearest triangles are recomputed at every
+  iteration. Only measured-to-model distances enter, so a cloud that covers
+  part of the shell (the top surface an AFM sees) is fitted as it is. The
+  substrate is z = 0 in both, so there is no z translation.
+* Observable residuals: (model - target) / uncertainty; default uncertainty
+  1e-3 for H/R, 1e-2 Delta (relative) and 1e-2 sigma for the contact radius.
+
+Uncertainties: cov(q) = s^2 (J^T J)^-1 at the optimum (the pose included, so
+the constants' errors account for it), with s^2 the residual variance per
+degree of freedom for a point cloud, s^2 = 1 for observables with given
+uncertainties; C_std = C * std(log C). Where J^T J is
+singular (fewer informative observables than parameters; a class (a) sphere
+that barely deforms) the standard errors are infinite and the result says so.
+
+Starts: the loss is not convex across the buckling transition, so the fit
+starts from one point in each shape class (Figure 2's four points by
+default) and reports the best, with every start's final loss.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
+from .figures import FIGURE2_POINTS
+from .implicit import equilibrium, sensitivity
+from .mesh import Mesh, icosphere
+from .observables import asphericity, indentation
+
+__all__ = ["FitResult", "fit", "contact_radius", "OBSERVABLES",
+           "DEFAULT_UNCERTAINTY", "observable_values"]
+
+OBSERVABLES = ("H_over_R", "Delta", "contact_radius")
+#: Default uncertainty of each observable target: absolute for H/R and the
+#: contact radius (sigma), relative for Delta.
+DEFAULT_UNCERTAINTY = {"H_over_R": 1e-3, "Delta": 1e-2, "contact_radius": 1e-2}
+_RANGES = {"H_over_R": (0.0, 2.0), "Delta": (0.0, 1.0), "contact_radius": (0.0, np.inf)}
+_CONTACT_WIDTH = 0.01  # sigma: softness of "in the well" for the contact radius
+_CONTACT_POWER = 16.0
+
+
+def contact_radius(x, sigma=1.0):
+    """Differentiable contact radius (sigma): a power mean (p = 16) of the
+    beads' distances from the vertical axis through the centroid, weighted by
+    how far each bead is inside the well (sigmoid((2^(2/9) sigma - z) / 0.01
+    sigma)). Close to the largest distance of a bead in contact (the
+    ``radius`` of :func:`~adhesive_shell.observables.contact`), but smooth."""
+    x = jnp.asarray(x)
+    rho = jnp.sqrt(jnp.sum((x[:, :2] - jnp.mean(x[:, :2], axis=0)) ** 2, axis=1) + 1e-30)
+    w = jax.nn.sigmoid((WELL_HEIGHT * sigma - x[:, 2]) / (_CONTACT_WIDTH * sigma))
+    return (jnp.sum(w * rho ** _CONTACT_POWER) / (jnp.sum(w) + 1e-30)) ** (1 / _CONTACT_POWER)
+
+
+def observable_values(x, mesh: Mesh, sigma=1.0) -> dict:
+    """The fit's observables of a shape (N, 3): H/R, Delta, contact radius."""
+    R = float(np.asarray(mesh.radius))
+    return {"H_over_R": indentation(x, R, mesh.rest_height), "Delta": asphericity(x),
+            "contact_radius": contact_radius(x, sigma)}
+
+
+@dataclasses.dataclass
+class FitResult:
+    """C_s, C_b (eps units) and their standard errors; ``loss`` (sum of squared
+    residuals) and ``history`` (loss per accepted iteration) of the best start;
+    ``converged``; ``message``; ``starts``: per start its initial and final
+    constants, loss and convergence; ``positions``: the fitted shape."""
+
+    C_s: float
+    C_b: float
+    C_s_std: float
+    C_b_std: float
+    loss: float
+    converged: bool
+    message: str
+    history: list
+    starts: list
+    positions: np.ndarray | None = None
+
+    def as_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        out.pop("positions")
+        return out
+
+
+def _check_target(target):
+    """Validate a target; returns ("cloud", (M, 3) array) or ("observables", dict)."""
+    if isinstance(target, dict):
+        if not target:
+            raise ValueError("observable target is empty; give any of " + ", ".join(OBSERVABLES))
+        parsed = {}
+        for name, value in target.items():
+            if name not in OBSERVABLES:
+                raise ValueError(f"unknown observable {name!r}; known: {', '.join(OBSERVABLES)}")
+            val, unc = (value if isinstance(value, (tuple, list)) else (value, None))
+            val = float(val)
+            lo, hi = _RANGES[name]
+            if not np.isfinite(val) or not lo <= val <= hi:
+                raise ValueError(f"{name}={val!r} is outside its possible range [{lo}, {hi}]")
+            if unc is None:
+                unc = DEFAULT_UNCERTAINTY[name] * (max(val, 1e-6) if name == "Delta" else 1.0)
+            unc = float(unc)
+            if not np.isfinite(unc) or unc <= 0:
+                raise ValueError(f"uncertainty of {name} must be > 0, got {unc!r}")
+            parsed[name] = (val, unc)
+        return "observables", parsed
+    try:
+        cloud = np.asarray(target, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"target must be an (M, 3) array of numbers or a dict of observables, "
+                         f"got {type(target).__name__}") from None
+    if cloud.ndim != 2 or cloud.shape[1] != 3 or cloud.shape[0] < 3:
+        raise ValueError(f"a point-cloud target must have shape (M, 3) with M >= 3, "
+                         f"got {cloud.shape}")
+    if not np.isfinite(cloud).all():
+        i = int(np.argmax(~np.isfinite(cloud).all(axis=1)))
+        raise ValueError(f"point-cloud target has a non-finite point: row {i} = {cloud[i].tolist()}")
+    return "cloud", cloud
+
+
+class _Problem:
+    """A least-squares problem in q = (log C_s, log C_b, *pose).
+
+    ``residuals(x, pose, corr)``: the residual vector for shape x (N, 3);
+    ``correspond(x, pose)``: the correspondences held fixed for one step;
+    ``pose0(x)``: the initial pose; ``n_pose``: its length."""
+
+    n_pose = 0
+
+    def pose0(self, x):
+        return np.zeros(0)
+
+    def correspond(self, x, pose):
+        return None
+
+
+class _Observables(_Problem):
+    def __init__(self, data, mesh, sigma):
+        self.names = sorted(data)
+        self.values = jnp.asarray([data[n][0] for n in self.names])
+        self.scales = jnp.asarray([data[n][1] for n in self.names])
+        self.mesh, self.sigma = mesh, sigma
+
+    def residuals(self, x, pose, corr):
+        obs = observable_values(x, self.mesh, self.sigma)
+        return (jnp.stack([obs[n] for n in self.names]) - self.values) / self.scales
+
+
+class _Cloud(_Problem):
+    """Point-to-plane distances of the measured points, moved by a pose
+    (rotation phi about z, translation tx, ty), to the model's triangles."""
+
+    n_pose = 3
+
+    def __init__(self, cloud, mesh):
+        self.cloud = jnp.asarray(cloud)
+        self.faces = np.asarray(mesh.faces)
+        self.scale = 1.0 / np.sqrt(len(cloud))
+
+    def moved(self, pose):
+        c, s = jnp.cos(pose[0]), jnp.sin(pose[0])
+        p = self.cloud
+        return jnp.stack([c * p[:, 0] - s * p[:, 1] + pose[1],
+                          s * p[:, 0] + c * p[:, 1] + pose[2], p[:, 2]], axis=1)
+
+    def residuals(self, x, pose, corr):
+        tri = x[jnp.asarray(self.faces)[corr]]
+        normal = jnp.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        normal = normal / jnp.sqrt(jnp.sum(normal ** 2, axis=1, keepdims=True) + 1e-300)
+        return jnp.sum(normal * (self.moved(pose) - jnp.mean(tri, axis=1)), axis=1) * self.scale
+
+    def correspond(self, x, pose):
+        centres = np.asarray(jnp.mean(x[self.faces], axis=1))
+        pts = np.asarray(self.moved(jnp.asarray(pose)))
+        d2 = np.sum((pts[:, None, :] - centres[None, :, :]) ** 2, axis=-1)
+        return np.argmin(d2, axis=1)
+
+    def pose0(self, x):
+        return np.zeros(0)
+
+    def correspond(self, x, pose):
+        return None
+
+
+class _Observables(_Problem):
+    def __init__(self, data, mesh, sigma):
+        self.names = sorted(data)
+        self.values = jnp.asarray([data[n][0] for n in self.names])
+        self.scales = jnp.asarray([data[n][1] for n in self.names])
+        self.mesh, self.sigma = mesh, sigma
+
+    def residuals(self, x, pose, corr):
+        obs = observable_values(x, self.mesh, self.sigma)
+        return (jnp.stack([obs[n] for n in self.names]) - self.values) / self.scales
+
+
+class _Cloud(_Problem):
+    """Point-to-plane distances of the measured points, moved by a pose
+    (rotation phi about z, translation tx, ty), to the model's triangles."""
+
+    n_pose = 3
+
+    def __init__(self, cloud, mesh):
+        self.cloud = jnp.asarray(cloud)
+        self.faces = np.asarray(mesh.faces)
+        self.scale = 1.0 / np.sqrt(len(cloud))
+
+    def moved(self, pose):
+        c, s = jnp.cos(pose[0]), jnp.sin(pose[0])
+        p = self.cloud
+        return jnp.stack([c * p[:, 0] - s * p[:, 1] + pose[1],
+                          s * p[:, 0] + c * p[:, 1] + pose[2], p[:, 2]], axis=1)
+
+    def residuals(self, x, pose, corr):
+        tri = x[jnp.asarray(self.faces)[corr]]
+        normal = jnp.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        normal = normal / jnp.sqrt(jnp.sum(normal ** 2, axis=1, keepdims=True) + 1e-300)
+        return jnp.sum(normal * (self.moved(pose) - jnp.mean(tri, axis=1)), axis=1) * self.scale
+
+    def correspond(self, x, pose):
+        centres = np.asarray(jnp.mean(x[self.faces], axis=1))
+        pts = np.asarray(self.moved(jnp.asarray(pose)))
+        d2 = np.sum((pts[:, None, :] - centres[None, :, :]) ** 2, axis=-1)
+        return np.argmin(d2, axis=1)
+
+    def shape_start(self, x, pose):
+        """A start in the measured shape's basin: each bead of the model shape
+        x moved along its normal onto the plane through its nearest measured
+        point (moved by pose), when that point is within two springs; other
+        beads stay (a cloud may cover only part of the shell)."""
+        x = np.asarray(x, dtype=np.float64)
+        tri = x[self.faces]
+        fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        vn = np.zeros_like(x)
+        for k in range(3):
+            np.add.at(vn, self.faces[:, k], fn)
+        vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+        pts = np.asarray(self.moved(jnp.asarray(pose)))
+        d2 = np.sum((x[:, None, :] - pts[None, :, :]) ** 2, axis=-1)
+        nn = np.argmin(d2, axis=1)
+        reach = 2 * np.mean(np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1))
+        near = np.sqrt(d2[np.arange(len(x)), nn]) < reach
+        offset = np.sum(vn * (pts[nn] - x), axis=1) * near
+        start = x + offset[:, None] * vn
+        return start if np.all(start[:, 2] > 0) else x
+
+    def pose0(self, x):
+        """Centroids matched in x and y; the angle from a scan of 72 angles
+        (by mean squared distance to the nearest face centre)."""
+        centres = np.asarray(jnp.mean(x[self.faces], axis=1))
+        cloud = np.asarray(self.cloud)
+        best = None
+        for phi in np.linspace(0, 2 * np.pi, 72, endpoint=False):
+            c, s = np.cos(phi), np.sin(phi)
+            rot = cloud[:, :2] @ np.array([[c, s], [-s, c]])
+            t = centres[:, :2].mean(axis=0) - rot.mean(axis=0)
+            pts = np.concatenate([rot + t, cloud[:, 2:]], axis=1)
+            d2 = np.min(np.sum((pts[:, None, :] - centres[None, :, :]) ** 2, axis=-1), axis=1)
+            score = float(d2.mean())
+            if best is None or score < best[0]:
+                best = (score, np.array([phi, t[0], t[1]]))
+        return best[1]
+
+
+def _lm(q0, problem, relax_at, jacobian, max_iterations, rtol):
+    """Levenberg-Marquardt in q = (log C_s, log C_b, *pose). Returns a dict."""
+    q = np.asarray(q0, float)
+    x, ok = relax_at(q[:2], None, None)[0]
+    if not ok:
+        return dict(q=q, x=x, loss=np.inf, history=[], converged=False, n_res=0,
+                    message="the relaxation at the start did not converge")
+    if problem.n_pose and q.size == 2:
+        q = np.concatenate([q, problem.pose0(np.asarray(x))])
+    res = jax.jit(problem.residuals)
+
+    def evaluate(candidates, pose):
+        best = None
+        for x_try, ok_try in candidates:
+            if ok_try:
+                corr_try = problem.correspond(x_try, pose)
+                r_try = np.asarray(res(x_try, jnp.asarray(pose), corr_try))
+                if best is None or float(r_try @ r_try) < best[3]:
+                    best = (x_try, corr_try, r_try, float(r_try @ r_try))
+        return best
+
+    x, corr, r, loss = evaluate([(x, ok)], q[2:])
+    history, lam = [loss], 1e-3
+    converged, message = False, "iteration limit reached"
+    for _ in range(max_iterations):
+        J = jacobian(q, x, corr)
+        if J is None:
+            message = "a Hessian solve for the Jacobian did not converge"
+            break
+        JTJ, g = J.T @ J, J.T @ r
+        improved, failed = False, 0
+        for _ in range(12):
+            step = -np.linalg.solve(JTJ + lam * np.diag(np.diag(JTJ) + 1e-12), g)
+            step[:2] = np.clip(step[:2], -1.0, 1.0)  # at most a factor e per step
+            q_new = q + step
+            candidates = relax_at(q_new[:2], x, q_new[2:])
+            failed += sum(not ok_try for _, ok_try in candidates)
+            trial = evaluate(candidates, q_new[2:])
+            if trial is not None and trial[3] < loss:
+                x_new, corr_new, r_new, loss_new = trial
+                improved = True
+                break
+            lam *= 10.0
+        if not improved:
+            # No damped step, down to 1e-11 of a Gauss-Newton step, lowers the
+            # loss: a local minimum, unless the trial relaxations failed.
+            converged = failed == 0
+            message = ("converged: no step lowers the loss" if converged else
+                       f"{failed} trial relaxations did not converge")
+            break
+        rel = (loss - loss_new) / max(loss, 1e-300)
+        q, x, corr, r, loss = q_new, x_new, corr_new, r_new, loss_new
+        history.append(loss)
+        lam = max(lam / 10.0, 1e-9)
+        if loss < 1e-24 or (rel < rtol and np.max(np.abs(step[:2])) < 1e-5):
+            converged, message = True, "converged: loss and step stopped changing"
+            break
+    return dict(q=q, x=x, loss=loss, history=history, converged=converged, message=message,
+                n_res=len(r), corr=corr)
+
+
+def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigma: float = 1.0,
+        scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_iterations: int = 30,
+        rtol: float = 1e-6, seed: int = 0) -> FitResult:
+    """Fit (C_s, C_b) to a point cloud or to observables (module docstring).
+
+    Args:
+      target: (M, 3) points, or a dict with any of "H_over_R", "Delta",
+        "contact_radius" (value or (value, uncertainty)).
+      mesh: the model shell; default ``icosphere(9, 0.75)``.
+      starts: initial (C_s, C_b) pairs; default Figure 2's four points.
+      eps, sigma: the adhesion constants, held fixed.
+      tol: max |grad E| of each relaxation (tight: the Jacobian assumes a minimum).
+      max_iterations: Levenberg-Marquardt iterations per start.
+
+    Returns:
+      :class:`FitResult`.
+    """
+    kind, data = _check_target(target)
+    mesh = icosphere(9, 0.75) if mesh is None else mesh
+    if not isinstance(mesh, Mesh):
+        raise ValueError(f"mesh must be an adhesive_shell.Mesh, got {type(mesh).__name__}")
+    starts = [(p[1], p[2]) for p in FIGURE2_POINTS] if starts is None else list(starts)
+    for cs, cb in starts:
+        Params.create(cs, cb, eps, sigma)  # validates
+    problem = _Observables(data, mesh, sigma) if kind == "observables" else _Cloud(data, mesh)
+
+    def params_at(theta):
+        return Params.create(float(np.exp(theta[0])), float(np.exp(theta[1])), eps, sigma)
+
+    def relax_at(theta, x_prev, pose):
+        """Candidate minima at theta; the LM keeps the one that fits best. A
+        buckled shell has several minima, and the one a fit starts on need not
+        be the target's, so besides the continuation from the previous
+        minimum (same branch), a relaxation from the seeded start.
+        (Starting from the measured shape itself, the model's beads moved onto
+        it, was tried and made the class (d) fits worse: the best-fitting
+        candidate at the start led the fit onto another branch.)"""
+        p = params_at(theta)
+        starts = [None] if x_prev is None else [x_prev, None]
+        out = []
+        for x0 in starts:
+            x, ok = equilibrium(p, mesh, scene=scene, x0=x0, seed=seed, tol=tol)
+            out.append((x, bool(ok)))
+        return out
+
+    def jacobian(q, x, corr):
+        tangents, solves = sensitivity(params_at(q[:2]), mesh, x, ("C_s", "C_b"), scene=scene)
+        if not all(bool(s.converged) for s in solves):
+            return None
+        pose = jnp.asarray(q[2:])
+        cols = [np.asarray(jax.jvp(lambda y: problem.residuals(y, pose, corr), (x,), (t,))[1])
+                * np.exp(q[k]) for k, t in enumerate(tangents)]  # d/dlog C = C d/dC
+        J = np.stack(cols, axis=1)
+        if problem.n_pose:
+            Jp = np.asarray(jax.jacfwd(lambda pp: problem.residuals(x, pp, corr))(pose))
+            J = np.concatenate([J, Jp], axis=1)
+        return J
+
+    runs = []
+    for cs, cb in starts:
+        out = _lm(np.log([cs, cb]), problem, relax_at, jacobian, max_iterations, rtol)
+        out["start"] = (float(cs), float(cb))
+        runs.append(out)
+    best = min(runs, key=lambda o: o["loss"])
+    C_s, C_b = (float(v) for v in np.exp(best["q"][:2]))
+    std = (float("inf"), float("inf"))
+    if np.isfinite(best["loss"]):
+        J = jacobian(best["q"], best["x"], best["corr"])  # at the optimum itself
+        if J is not None:
+            JTJ = J.T @ J
+            n_q = JTJ.shape[0]
+            s2 = best["loss"] / max(best["n_res"] - n_q, 1) if kind == "cloud" else 1.0
+            if np.linalg.cond(JTJ) < 1e12:
+                cov = s2 * np.linalg.inv(JTJ)
+                std = (C_s * float(np.sqrt(cov[0, 0])), C_b * float(np.sqrt(cov[1, 1])))
+    message = best["message"]
+    if not np.isfinite(std[0]):
+        message += "; C_s and C_b are not both determined by this target (J^T J singular)"
+    return FitResult(C_s=C_s, C_b=C_b, C_s_std=std[0], C_b_std=std[1], loss=best["loss"],
+                     converged=bool(best["converged"]), message=message,
+                     history=best["history"],
+                     starts=[dict(start_C_s=o["start"][0], start_C_b=o["start"][1],
+                                  C_s=float(np.exp(o["q"][0])), C_b=float(np.exp(o["q"][1])),
+                                  loss=o["loss"], converged=bool(o["converged"]),
+                                  message=o["message"]) for o in runs],
+                     positions=np.asarray(best["x"]))

@@ -1,0 +1,265 @@
+"""Relaxed shapes differentiable in the parameters, by implicit differentiation.
+
+Contract
+--------
+``equilibrium(params, mesh, ...)`` relaxes one shell like
+:func:`~adhesive_shell.solve.relax` and returns ``(positions, converged)``;
+``positions`` (N, 3) is differentiable with respect to ``params`` (C_s, C_b,
+eps, sigma) by ``jax.grad`` / ``jax.vjp`` / ``jax.jacrev``, and so is every
+observable computed from it with JAX (``asphericity``, ``indentation``, the
+energies). ``jax.vmap`` over a batch of params works too.
+
+The derivative is not obtained by back-propagating through the solver's
+iterations. At a minimum x*(theta) the gradient vanishes,
+grad_x E(x*, theta) = 0, so
+
+    H dx*/dtheta = -d/dtheta grad_x E(x*, theta),     H = hess_x E(x*, theta).
+
+Reverse mode needs one linear solve per cotangent xbar: H w = xbar, then
+thetabar = -(d/dtheta grad_x E)^T w. H is never formed: conjugate gradients on
+Hessian-vector products (forward-over-gradient, ``jax.jvp`` of the
+hand-written gradient), stopped at a relative residual ``linear_tol``.
+
+Zero modes (SPEC section 1): E is invariant under translation in x and y and
+rotation about z, so H has three zero eigenvalues with eigenvectors
+t_x, t_y and r_z (the rotation about the vertical axis through the centre of
+mass). The relaxed shape is only defined up to those motions, so its
+derivative is too: the linear solve runs on the orthogonal complement of the
+three modes (P H P w = P xbar with P the orthogonal projector), i.e. the
+returned derivative is the one orthogonal to rigid x/y translation and z
+rotation. Observables invariant under those motions (H/R, Delta, the
+energies, contact radius) have cotangents in that complement already, so
+their derivatives are exact; for raw positions this is the gauge choice
+"no rigid motion".
+
+Failure: if the relaxation did not converge, or the linear solve did not
+reach ``linear_tol`` within ``linear_max_iterations`` (or met negative
+curvature: the point is not a minimum), the parameter cotangent is NaN, so a
+gradient built on it is NaN rather than silently wrong; check ``converged``.
+
+Across a first-order transition the relaxed shape jumps from one branch to
+the other: x*(theta) is discontinuous there and its derivative is the
+derivative of whichever branch the relaxation is on (finite on each branch);
+the jump itself is not in any derivative. Approaching a branch's end (a
+spinodal) the smallest eigenvalue of P H P goes to zero and dx*/dtheta
+diverges, which shows up as many more linear-solve iterations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
+from .mesh import Mesh, icosphere
+from .optim import SolverConfig
+from .solve import (DEFAULT_PERTURBATION, _check_positions, _relax_one, default_tol,
+                    initial_positions, resolve_dtype)
+
+__all__ = ["equilibrium", "sensitivity", "zero_modes", "solve_hessian", "LinearSolveResult"]
+
+
+def zero_modes(x):
+    """(3, N, 3) orthonormal basis of x/y translation and z rotation at x (N, 3)."""
+    n = x.shape[0]
+    tx = jnp.zeros_like(x).at[:, 0].set(1.0)
+    ty = jnp.zeros_like(x).at[:, 1].set(1.0)
+    c = x - jnp.mean(x, axis=0)
+    rz = jnp.stack([-c[:, 1], c[:, 0], jnp.zeros(n, x.dtype)], axis=1)
+    # tx, ty and the centred rz are mutually orthogonal already.
+    modes = jnp.stack([tx, ty, rz])
+    return modes / jnp.sqrt(jnp.sum(modes ** 2, axis=(1, 2)))[:, None, None]
+
+
+class LinearSolveResult(NamedTuple):
+    """``solution``: (N, 3); ``converged``: residual <= tol * |rhs| reached with
+    positive curvature throughout; ``iterations``; ``residual``: relative."""
+    solution: jnp.ndarray
+    converged: jnp.ndarray
+    iterations: jnp.ndarray
+    residual: jnp.ndarray
+
+
+def solve_hessian(hvp, rhs, modes, tol: float, max_iterations: int) -> LinearSolveResult:
+    """Conjugate gradients for P H P w = P rhs on the complement of ``modes``.
+
+    Args:
+      hvp: v (N, 3) -> H v.
+      rhs: (N, 3).
+      modes: (k, N, 3) orthonormal directions projected out.
+      tol: relative residual to stop at; max_iterations: limit.
+    """
+    def project(v):
+        return v - jnp.einsum("k,kij->ij", jnp.einsum("kij,ij->k", modes, v), modes)
+
+    b = project(rhs)
+    b_norm = jnp.sqrt(jnp.sum(b * b))
+    target = tol * b_norm
+
+    def cond(s):
+        w, r, p, rr, it, ok = s
+        return (jnp.sqrt(rr) > target) & (it < max_iterations) & ok
+
+    def body(s):
+        w, r, p, rr, it, ok = s
+        Ap = project(hvp(p))
+        curv = jnp.sum(p * Ap)
+        ok = curv > 0
+        alpha = jnp.where(ok, rr / jnp.where(ok, curv, 1.0), 0.0)
+        w = w + alpha * p
+        r = r - alpha * Ap
+        rr_new = jnp.sum(r * r)
+        p = r + (rr_new / jnp.where(rr > 0, rr, 1.0)) * p
+        return w, r, p, rr_new, it + 1, ok
+
+    zero = jnp.zeros_like(b)
+    init = (zero, b, b, b_norm ** 2, jnp.asarray(0, jnp.int32), jnp.asarray(True))
+    w, r, _, rr, it, ok = jax.lax.while_loop(cond, body, init)
+    done = ok & (jnp.sqrt(rr) <= target)
+    residual = jnp.sqrt(rr) / jnp.where(b_norm > 0, b_norm, 1.0)
+    return LinearSolveResult(project(w), done, it, residual)
+
+
+@functools.lru_cache(maxsize=32)
+def _solution(mesh: Mesh, scene: Scene, config: SolverConfig, linear_tol: float,
+              linear_max_iterations: int):
+    """The custom-VJP relaxation for one (mesh, scene, solver, linear solve)."""
+
+    def grad_x(x, p):
+        return scene.value_and_grad(x, p, mesh)[1]
+
+    @jax.custom_vjp
+    def solution(params, x0):
+        r = _relax_one(params, x0, mesh, scene, config)
+        return r.positions, r.converged
+
+    def fwd(params, x0):
+        r = _relax_one(params, x0, mesh, scene, config)
+        return (r.positions, r.converged), (params, r.positions, r.converged)
+
+    def bwd(res, cotangents):
+        params, x, converged = res
+        xbar = cotangents[0]
+        hvp = lambda v: jax.jvp(lambda y: grad_x(y, params), (x,), (v,))[1]  # noqa: E731
+        lin = solve_hessian(hvp, xbar, zero_modes(x), linear_tol, linear_max_iterations)
+        _, vjp = jax.vjp(lambda p: grad_x(x, p), params)
+        (pbar,) = vjp(-lin.solution)
+        usable = converged & lin.converged
+        pbar = jax.tree_util.tree_map(lambda a: jnp.where(usable, a, jnp.nan), pbar)
+        return pbar, jnp.zeros_like(x)
+
+    solution.defvjp(fwd, bwd)
+    # Jitted here, once per (mesh, scene, solver, linear solve): called outside
+    # jit, the solver's while_loop would be traced and compiled on every call.
+    return jax.jit(solution)
+
+
+def equilibrium(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCENE,
+                x0=None, seed: int = 0, perturbation: float = DEFAULT_PERTURBATION,
+                solver: str = "lbfgs", tol: float | None = None, max_iterations: int = 20000,
+                dtype=None, linear_tol: float = 1e-10, linear_max_iterations: int = 50000,
+                **solver_options):
+    """Relax one shell; the result is differentiable in ``params`` (module docstring).
+
+    Args:
+      params: :class:`Params` with scalar leaves (vmap for a batch).
+      x0: (N, 3) start; default :func:`~adhesive_shell.solve.initial_positions`
+        of ``seed`` at the well height of ``params.sigma``.
+      linear_tol: relative residual of the Hessian solve in the backward pass.
+      linear_max_iterations: its iteration limit.
+      Other arguments as :func:`~adhesive_shell.solve.relax`. The derivative is
+      only as good as the minimum: use a tight ``tol`` (1e-9 in float64 gives
+      1e-6-relative derivatives in the tests).
+
+    Returns:
+      (positions (N, 3), converged (bool array)).
+
+    Example:
+      >>> p = Params.create(C_s=150.0, C_b=9.0)
+      >>> dH = jax.grad(lambda p: indentation(equilibrium(p, mesh)[0], R, h0))(p)  # doctest: +SKIP
+      >>> dH.C_b  # d(H/R)/dC_b  # doctest: +SKIP
+    """
+    if not isinstance(params, Params):
+        raise ValueError(f"params must be an adhesive_shell.Params, got {type(params).__name__}")
+    params.validate()  # concrete leaves only; tracers (under grad/vmap) pass through
+    if any(np.ndim(leaf) != 0 for leaf in jax.tree_util.tree_leaves(params)):
+        raise ValueError("equilibrium relaxes one shell: params leaves must be scalars, got "
+                         f"shapes {[np.shape(v) for v in jax.tree_util.tree_leaves(params)]}; "
+                         "use jax.vmap for a batch")
+    for name, value, ok in (("linear_tol", linear_tol, 0 < linear_tol < 1),
+                            ("linear_max_iterations", linear_max_iterations,
+                             isinstance(linear_max_iterations, int) and linear_max_iterations >= 1)):
+        if not ok:
+            raise ValueError(f"{name} out of range: {name}={value!r}")
+    dt = resolve_dtype(dtype)
+    mesh = icosphere(9, 0.75) if mesh is None else mesh
+    if not isinstance(mesh, Mesh):
+        raise ValueError(f"mesh must be an adhesive_shell.Mesh, got {type(mesh).__name__}")
+    config = SolverConfig(solver=solver, tol=default_tol(dt) if tol is None else float(tol),
+                          max_iterations=int(max_iterations), **solver_options)
+    if x0 is None:
+        start = jnp.asarray(initial_positions(mesh, seed, perturbation, sigma=1.0), dt)
+        sigma = jnp.asarray(params.sigma, dt)
+        start = start.at[:, 2].add(jax.lax.stop_gradient(WELL_HEIGHT * (sigma - 1.0)))
+    else:
+        start = jnp.asarray(_check_positions(x0, mesh, scene), dt)
+        if start.shape != (mesh.n_beads, 3):
+            raise ValueError(f"x0 must have shape ({mesh.n_beads}, 3), got {start.shape}")
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dt), params)
+    solution = _solution(mesh.astype(dt), scene, config, float(linear_tol),
+                         int(linear_max_iterations))
+    return solution(p, start)
+
+
+def sensitivity(params: Params, mesh: Mesh, positions, names=("C_s", "C_b"), *,
+                scene: Scene = PAPER_SCENE, linear_tol: float = 1e-10,
+                linear_max_iterations: int = 50000):
+    """Forward mode: dx*/dtheta for each parameter in ``names`` at a relaxed
+    shape ``positions`` (N, 3) of ``params`` (scalar leaves), one Hessian solve
+    each (H dx = -d/dtheta grad_x E, on the complement of the zero modes).
+
+    Returns ``(tangents, solves)``: tangents (len(names), N, 3) and the
+    :class:`LinearSolveResult` of each solve (check ``converged``). Cheaper
+    than ``jax.jacrev`` of :func:`equilibrium` when an observable has more
+    components than there are parameters (Gauss-Newton on a point cloud).
+    """
+    bad = [n for n in names if n not in ("C_s", "C_b", "eps", "sigma")]
+    if bad:
+        raise ValueError(f"names must be Params fields, got {bad}")
+    x = jnp.asarray(positions)
+    dt = x.dtype
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dt), params)
+    tangents, converged, iterations, residual = _sensitivity(
+        mesh.astype(dt), scene, tuple(names), float(linear_tol), int(linear_max_iterations))(p, x)
+    solves = [LinearSolveResult(tangents[k], converged[k], iterations[k], residual[k])
+              for k in range(len(names))]
+    return tangents, solves
+
+
+@functools.lru_cache(maxsize=32)
+def _sensitivity(mesh: Mesh, scene: Scene, names: tuple, linear_tol: float,
+                 linear_max_iterations: int):
+    """Jitted forward-mode tangents for :func:`sensitivity`."""
+
+    def grad_x(y, q):
+        return scene.value_and_grad(y, q, mesh)[1]
+
+    @jax.jit
+    def run(p, x):
+        hvp = lambda v: jax.jvp(lambda y: grad_x(y, p), (x,), (v,))[1]  # noqa: E731
+        modes = zero_modes(x)
+        outs = []
+        for name in names:
+            direction = jax.tree_util.tree_map(jnp.zeros_like, p)
+            direction = dataclasses.replace(direction, **{name: jnp.ones((), x.dtype)})
+            mixed = jax.jvp(lambda q: grad_x(x, q), (p,), (direction,))[1]
+            outs.append(solve_hessian(hvp, -mixed, modes, linear_tol, linear_max_iterations))
+        return (jnp.stack([o.solution for o in outs]), jnp.stack([o.converged for o in outs]),
+                jnp.stack([o.iterations for o in outs]), jnp.stack([o.residual for o in outs]))
+
+    return run
