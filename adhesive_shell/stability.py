@@ -1,0 +1,139 @@
+"""Stability of a relaxed shape: the lowest eigenvalues of the Hessian of E_tot.
+
+Contract
+--------
+``lowest_modes(params, mesh, positions, k)`` returns a :class:`Modes`: the k
+lowest eigenvalues of the Hessian H of E_tot at ``positions`` (eps/sigma^2),
+on the complement of the three zero modes (x/y translation, rotation about
+z), their eigenvectors (k, N, 3), and each Ritz pair's residual
+|H v - lambda v|, which says how far an eigenvalue can be trusted. H is never
+formed: Lanczos with full reorthogonalisation on Hessian-vector products
+(``jax.jvp`` of the hand-written gradient), ``iterations`` steps from a
+seeded random start orthogonal to the zero modes. The function is pure JAX
+(``jax.vmap`` over a batch of params and positions works).
+
+A state is a minimum when the lowest eigenvalue is positive; where it is
+negative, the shape is a saddle and its eigenvector the direction that lowers
+E. Ritz values converge from above; check the residuals. Measured on the
+paper's mesh (3N - 3 = 2433 directions) at Figure 2's (b), (c), (d) points:
+300 iterations leave residuals of 1e-3 to 1e2 (and miss one of the two
+degenerate lowest modes of (b)); 1000 iterations (the default cap, ~10-14 s
+on a 2-core CPU) converge the lowest four to residuals below 1e-4, with
+lowest eigenvalues 0.034 (b), 0.29 (c), 2.33 (d): all three are minima.
+With ``iterations >= 3N - 3`` the result is exact to round-off.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .energy import PAPER_SCENE, Params, Scene
+from .implicit import zero_modes
+from .mesh import Mesh
+
+__all__ = ["Modes", "lowest_modes"]
+
+
+class Modes(NamedTuple):
+    """``eigenvalues`` (k,), ascending; ``eigenvectors`` (k, N, 3), unit norm;
+    ``residuals`` (k,): |H v - lambda v| of each pair."""
+    eigenvalues: jnp.ndarray
+    eigenvectors: jnp.ndarray
+    residuals: jnp.ndarray
+
+
+def _lanczos(matvec, project, v0, key, iterations):
+    """Lanczos with full reorthogonalisation; returns (basis (m, n), alpha (m,),
+    beta (m,)) with beta[j] the coupling of basis j and j + 1. When the Krylov
+    space closes (an invariant subspace: degenerate eigenvalues are found once
+    per start), it restarts from a fresh random vector orthogonal to the basis
+    with beta[j] = 0, so the remaining directions are still explored."""
+    n = v0.shape[0]
+    m = iterations
+    basis = jnp.zeros((m + 1, n), v0.dtype).at[0].set(v0 / jnp.linalg.norm(v0))
+
+    def orthogonalise(w, basis, mask):
+        b = basis * mask
+        for _ in range(2):  # twice is enough (Kahan-Parlett)
+            w = project(w - b.T @ (b @ w))
+        return w
+
+    def step(j, state):
+        basis, alpha, beta, scale = state
+        v = basis[j]
+        w = matvec(v)
+        a = jnp.dot(v, w)
+        w = w - a * v - jnp.where(j > 0, beta[j - 1], 0.0) * basis[jnp.maximum(j - 1, 0)]
+        mask = (jnp.arange(m + 1) <= j).astype(v0.dtype)[:, None]
+        w = orthogonalise(w, basis, mask)
+        b = jnp.linalg.norm(w)
+        scale = jnp.maximum(scale, jnp.abs(a) + b)
+        closed = b <= 1e-10 * scale
+        fresh = orthogonalise(project(jax.random.normal(jax.random.fold_in(key, j), (n,),
+                                                        v0.dtype)), basis, mask)
+        nxt = jnp.where(closed, fresh / jnp.linalg.norm(fresh), w / jnp.where(closed, 1.0, b))
+        basis = basis.at[j + 1].set(nxt)
+        return basis, alpha.at[j].set(a), beta.at[j].set(jnp.where(closed, 0.0, b)), scale
+
+    alpha = jnp.zeros(m, v0.dtype)
+    beta = jnp.zeros(m, v0.dtype)
+    init = (basis, alpha, beta, jnp.zeros((), v0.dtype))
+    basis, alpha, beta, _ = jax.lax.fori_loop(0, m, step, init)
+    return basis[:m], alpha, beta
+
+
+@functools.partial(jax.jit, static_argnames=("mesh", "scene", "k", "iterations"))
+def _modes(params, positions, key, mesh, scene, k, iterations):
+    x = positions
+    n = x.size
+    modes = zero_modes(x).reshape(3, n)
+
+    def project(v):
+        return v - modes.T @ (modes @ v)
+
+    def grad_flat(y):
+        return scene.value_and_grad(y.reshape(x.shape), params, mesh)[1].reshape(-1)
+
+    def matvec(v):
+        return project(jax.jvp(grad_flat, (x.reshape(-1),), (project(v),))[1])
+
+    v0 = project(jax.random.normal(key, (n,), x.dtype))
+    basis, alpha, beta = _lanczos(matvec, project, v0, jax.random.fold_in(key, 1), iterations)
+    T = jnp.diag(alpha) + jnp.diag(beta[:-1], 1) + jnp.diag(beta[:-1], -1)
+    theta, S = jnp.linalg.eigh(T)
+    vecs = (basis.T @ S[:, :k]).T
+    vecs = vecs / jnp.linalg.norm(vecs, axis=1, keepdims=True)
+    residuals = jnp.linalg.norm(jax.vmap(matvec)(vecs) - theta[:k, None] * vecs, axis=1)
+    return Modes(theta[:k], vecs.reshape((k,) + x.shape), residuals)
+
+
+def lowest_modes(params: Params, mesh: Mesh, positions, k: int = 6, *,
+                 scene: Scene = PAPER_SCENE, iterations: int | None = None,
+                 seed: int = 0) -> Modes:
+    """The k lowest Hessian eigenpairs at ``positions`` (module docstring).
+
+    Args:
+      params: :class:`Params` with scalar leaves (vmap for a batch).
+      mesh: the shell; positions: (N, 3), normally a relaxed shape.
+      k: how many; iterations: Lanczos steps (default min(3N - 3, 1000)).
+      seed: of the random start vector.
+
+    Example:
+      >>> r = relax(Params.create(150.0, 9.0), mesh)               # doctest: +SKIP
+      >>> lowest_modes(r.params, mesh, r.positions).eigenvalues[0] > 0  # a minimum
+    """
+    x = jnp.asarray(positions)
+    if x.shape != (mesh.n_beads, 3):
+        raise ValueError(f"positions must have shape ({mesh.n_beads}, 3), got {x.shape}")
+    free = 3 * mesh.n_beads - 3
+    iterations = min(free, 1000) if iterations is None else int(iterations)
+    if not isinstance(k, int) or isinstance(k, bool) or not 1 <= k <= iterations <= free:
+        raise ValueError(f"need 1 <= k <= iterations <= 3N - 3 = {free}, got k={k!r}, "
+                         f"iterations={iterations!r}")
+    params.validate()
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, x.dtype), params)
+    return _modes(p, x, jax.random.PRNGKey(seed), mesh.astype(x.dtype), scene, k, iterations)
