@@ -212,54 +212,6 @@ class _Cloud(_Problem):
         d2 = np.sum((pts[:, None, :] - centres[None, :, :]) ** 2, axis=-1)
         return np.argmin(d2, axis=1)
 
-    def pose0(self, x):
-        return np.zeros(0)
-
-    def correspond(self, x, pose):
-        return None
-
-
-class _Observables(_Problem):
-    def __init__(self, data, mesh, sigma):
-        self.names = sorted(data)
-        self.values = jnp.asarray([data[n][0] for n in self.names])
-        self.scales = jnp.asarray([data[n][1] for n in self.names])
-        self.mesh, self.sigma = mesh, sigma
-
-    def residuals(self, x, pose, corr):
-        obs = observable_values(x, self.mesh, self.sigma)
-        return (jnp.stack([obs[n] for n in self.names]) - self.values) / self.scales
-
-
-class _Cloud(_Problem):
-    """Point-to-plane distances of the measured points, moved by a pose
-    (rotation phi about z, translation tx, ty), to the model's triangles."""
-
-    n_pose = 3
-
-    def __init__(self, cloud, mesh):
-        self.cloud = jnp.asarray(cloud)
-        self.faces = np.asarray(mesh.faces)
-        self.scale = 1.0 / np.sqrt(len(cloud))
-
-    def moved(self, pose):
-        c, s = jnp.cos(pose[0]), jnp.sin(pose[0])
-        p = self.cloud
-        return jnp.stack([c * p[:, 0] - s * p[:, 1] + pose[1],
-                          s * p[:, 0] + c * p[:, 1] + pose[2], p[:, 2]], axis=1)
-
-    def residuals(self, x, pose, corr):
-        tri = x[jnp.asarray(self.faces)[corr]]
-        normal = jnp.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        normal = normal / jnp.sqrt(jnp.sum(normal ** 2, axis=1, keepdims=True) + 1e-300)
-        return jnp.sum(normal * (self.moved(pose) - jnp.mean(tri, axis=1)), axis=1) * self.scale
-
-    def correspond(self, x, pose):
-        centres = np.asarray(jnp.mean(x[self.faces], axis=1))
-        pts = np.asarray(self.moved(jnp.asarray(pose)))
-        d2 = np.sum((pts[:, None, :] - centres[None, :, :]) ** 2, axis=-1)
-        return np.argmin(d2, axis=1)
-
     def shape_start(self, x, pose):
         """A start in the measured shape's basin: each bead of the model shape
         x moved along its normal onto the plane through its nearest measured
