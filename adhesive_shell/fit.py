@@ -251,8 +251,9 @@ class _Cloud(_Problem):
         return best[1]
 
 
-def _lm(q0, problem, relax_at, jacobian, max_iterations, rtol):
-    """Levenberg-Marquardt in q = (log C_s, log C_b, *pose). Returns a dict."""
+def _lm(q0, problem, res, relax_at, jacobian, max_iterations, rtol):
+    """Levenberg-Marquardt in q = (log C_s, log C_b, *pose); ``res`` is the
+    jitted ``problem.residuals``. Returns a dict."""
     q = np.asarray(q0, float)
     x, ok = relax_at(q[:2], None, None)[0]
     if not ok:
@@ -260,7 +261,6 @@ def _lm(q0, problem, relax_at, jacobian, max_iterations, rtol):
                     message="the relaxation at the start did not converge")
     if problem.n_pose and q.size == 2:
         q = np.concatenate([q, problem.pose0(np.asarray(x))])
-    res = jax.jit(problem.residuals)
 
     def evaluate(candidates, pose):
         best = None
@@ -370,9 +370,10 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
             J = np.concatenate([J, Jp], axis=1)
         return J
 
+    res = jax.jit(problem.residuals)  # once per fit: every start reuses the compilation
     runs = []
     for cs, cb in starts:
-        out = _lm(np.log([cs, cb]), problem, relax_at, jacobian, max_iterations, rtol)
+        out = _lm(np.log([cs, cb]), problem, res, relax_at, jacobian, max_iterations, rtol)
         out["start"] = (float(cs), float(cb))
         runs.append(out)
     best = min(runs, key=lambda o: o["loss"])

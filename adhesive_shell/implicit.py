@@ -58,8 +58,8 @@ import numpy as np
 from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
 from .mesh import Mesh, icosphere
 from .optim import SolverConfig
-from .solve import (DEFAULT_PERTURBATION, _check_positions, _relax_one, default_tol,
-                    initial_positions, resolve_dtype)
+from .solve import (DEFAULT_PERTURBATION, _check_positions, _relax_one, initial_positions,
+                    resolve_dtype, solver_config)
 
 __all__ = ["equilibrium", "sensitivity", "zero_modes", "solve_hessian", "LinearSolveResult"]
 
@@ -125,13 +125,24 @@ def solve_hessian(hvp, rhs, modes, tol: float, max_iterations: int) -> LinearSol
     return LinearSolveResult(project(w), done, it, residual)
 
 
+def _gradient(scene: Scene, mesh: Mesh):
+    """grad_x E as a function of (x, params), and the Hessian-vector product
+    at (x, params) built on it (forward over the hand-written gradient)."""
+
+    def grad_x(x, p):
+        return scene.value_and_grad(x, p, mesh)[1]
+
+    def hvp_at(x, p):
+        return lambda v: jax.jvp(lambda y: grad_x(y, p), (x,), (v,))[1]
+
+    return grad_x, hvp_at
+
+
 @functools.lru_cache(maxsize=32)
 def _solution(mesh: Mesh, scene: Scene, config: SolverConfig, linear_tol: float,
               linear_max_iterations: int):
     """The custom-VJP relaxation for one (mesh, scene, solver, linear solve)."""
-
-    def grad_x(x, p):
-        return scene.value_and_grad(x, p, mesh)[1]
+    grad_x, hvp_at = _gradient(scene, mesh)
 
     @jax.custom_vjp
     def solution(params, x0):
@@ -145,8 +156,7 @@ def _solution(mesh: Mesh, scene: Scene, config: SolverConfig, linear_tol: float,
     def bwd(res, cotangents):
         params, x, converged = res
         xbar = cotangents[0]
-        hvp = lambda v: jax.jvp(lambda y: grad_x(y, params), (x,), (v,))[1]  # noqa: E731
-        lin = solve_hessian(hvp, xbar, zero_modes(x), linear_tol, linear_max_iterations)
+        lin = solve_hessian(hvp_at(x, params), xbar, zero_modes(x), linear_tol, linear_max_iterations)
         _, vjp = jax.vjp(lambda p: grad_x(x, p), params)
         (pbar,) = vjp(-lin.solution)
         usable = converged & lin.converged
@@ -200,8 +210,7 @@ def equilibrium(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPE
     mesh = icosphere(9, 0.75) if mesh is None else mesh
     if not isinstance(mesh, Mesh):
         raise ValueError(f"mesh must be an adhesive_shell.Mesh, got {type(mesh).__name__}")
-    config = SolverConfig(solver=solver, tol=default_tol(dt) if tol is None else float(tol),
-                          max_iterations=int(max_iterations), **solver_options)
+    config = solver_config(dt, solver, tol, max_iterations, **solver_options)
     if x0 is None:
         start = jnp.asarray(initial_positions(mesh, seed, perturbation, sigma=1.0), dt)
         sigma = jnp.asarray(params.sigma, dt)
@@ -245,13 +254,11 @@ def sensitivity(params: Params, mesh: Mesh, positions, names=("C_s", "C_b"), *,
 def _sensitivity(mesh: Mesh, scene: Scene, names: tuple, linear_tol: float,
                  linear_max_iterations: int):
     """Jitted forward-mode tangents for :func:`sensitivity`."""
-
-    def grad_x(y, q):
-        return scene.value_and_grad(y, q, mesh)[1]
+    grad_x, hvp_at = _gradient(scene, mesh)
 
     @jax.jit
     def run(p, x):
-        hvp = lambda v: jax.jvp(lambda y: grad_x(y, p), (x,), (v,))[1]  # noqa: E731
+        hvp = hvp_at(x, p)
         modes = zero_modes(x)
         outs = []
         for name in names:

@@ -43,7 +43,7 @@ from .mesh import Mesh, icosphere
 from .optim import STATUS_MESSAGES, SolverConfig, Status, minimise
 
 __all__ = ["Relaxation", "relax", "initial_positions", "default_tol", "resolve_dtype",
-           "DEFAULT_PERTURBATION"]
+           "solver_config", "DEFAULT_PERTURBATION"]
 
 DEFAULT_PERTURBATION = 1e-3
 _DEFAULT_TOL = {"float64": 1e-6, "float32": 1e-2}
@@ -70,6 +70,14 @@ def resolve_dtype(dtype=None) -> np.dtype:
 def default_tol(dtype) -> float:
     """Default convergence tolerance on max |grad E| for a dtype."""
     return _DEFAULT_TOL[np.dtype(dtype).name]
+
+
+def solver_config(dtype, solver: str = "lbfgs", tol: float | None = None,
+                  max_iterations: int = 20000, **solver_options) -> SolverConfig:
+    """The validated :class:`SolverConfig` every relaxation entry point uses:
+    ``tol`` defaults to :func:`default_tol` of ``dtype``."""
+    return SolverConfig(solver=solver, tol=default_tol(dtype) if tol is None else float(tol),
+                        max_iterations=int(max_iterations), **solver_options)
 
 
 def initial_positions(mesh: Mesh, seed: int = 0, perturbation: float = DEFAULT_PERTURBATION,
@@ -212,8 +220,7 @@ def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCEN
     mesh = icosphere(9, 0.75) if mesh is None else mesh
     if not isinstance(mesh, Mesh):
         raise ValueError(f"mesh must be an adhesive_shell.Mesh, got {type(mesh).__name__}")
-    config = SolverConfig(solver=solver, tol=default_tol(dt) if tol is None else float(tol),
-                          max_iterations=int(max_iterations), **solver_options)
+    config = solver_config(dt, solver, tol, max_iterations, **solver_options)
     batch = np.shape(params.C_s)
     for leaf in (params.C_b, params.eps, params.sigma):
         if np.shape(leaf) != batch:

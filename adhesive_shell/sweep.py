@@ -57,9 +57,8 @@ from .archive import write_npz_atomic
 from .energy import PAPER_SCENE, Params, Scene
 from .mesh import Mesh, icosphere
 from .observables import asphericity, classify, indentation
-from .optim import SolverConfig
-from .solve import (DEFAULT_PERTURBATION, _relax_flat, default_tol, initial_positions,
-                    resolve_dtype)
+from .solve import (DEFAULT_PERTURBATION, _relax_flat, initial_positions, resolve_dtype,
+                    solver_config)
 
 __all__ = ["PROTOCOLS", "PhaseDiagram", "phase_diagram", "phase_diagrams", "parse_values",
            "save_phase"]
@@ -329,8 +328,7 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         raise ValueError(f"rows_per_chunk must be an integer >= 1, got {rows_per_chunk!r}")
     dt = resolve_dtype(dtype)
     mesh = icosphere(9, 0.75) if mesh is None else mesh
-    config = SolverConfig(solver=solver, tol=default_tol(dt) if tol is None else float(tol),
-                          max_iterations=int(max_iterations), **solver_options)
+    config = solver_config(dt, solver, tol, max_iterations, **solver_options)
     x0 = initial_positions(mesh, seed, perturbation, sigma)
     if progress is None:
         progress = _stderr_progress if out_dir is not None else (lambda *a: None)
