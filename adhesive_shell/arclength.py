@@ -1,0 +1,370 @@
+"""Pseudo-arclength continuation of equilibria through folds: the full S-shaped
+branch, its stability, the spinodals and the barrier.
+
+Contract
+--------
+``follow(params, mesh, x0, ...)`` traces the curve of equilibria
+``grad_x E(x; lam) = 0`` in the plane (x, lam), where lam is one constant
+(``parameter``, C_b by default) and x the 3N bead coordinates, starting from
+an equilibrium ``x0`` at the constant's value in ``params``. It returns a
+:class:`Branch`: at every point the constant, the shape, the energies, H/R and
+Delta, max |grad E| (every point is a Newton-converged equilibrium, stable or
+not), ``dlam_ds`` (the constant's rate along the curve), and with
+``stability=True`` the lowest Hessian eigenvalues and the index (the number
+of negative ones). Folds, where ``dlam_ds`` changes sign, are where a branch
+ends as a minimum: the spinodals. Between two folds lies the unstable
+branch; at a given lam its index-1 states are the transition states between
+the two stable shapes, so ``E_saddle - E_minimum`` read off one continuation
+is the barrier across the whole coexistence region (:func:`barriers`).
+
+Method (Keller's pseudo-arclength). Unknowns u = (x, lam). A predictor step
+``u + ds t`` along the unit tangent t, then Newton on the bordered system
+
+    [ H + c M M^T   d(grad E)/dlam ] [dx  ]     [ grad E            ]
+    [ t_x^T         t_lam          ] [dlam] = - [ t . (u - u_pred)  ]
+
+where H is the Hessian and M the three zero modes (x/y translation, rotation
+about z; :func:`~adhesive_shell.implicit.zero_modes`), shifted to
+c = 10 x (Gershgorin bound on |H|) so that they neither make the matrix
+singular nor appear among the lowest eigenvalues. The gradient and
+d(grad E)/dlam are orthogonal to M (exact invariances), so Newton never moves
+along a zero mode. The bordered matrix stays regular at a fold, where H
+itself is singular: that is why this follows the curve around it while a
+continuation in lam (``sweep``) jumps. The corrector is a chord Newton: the
+bordered matrix of the last converged point, factorised once per step. The
+tangent solves the bordered matrix of the new point with right-hand side
+(0, 1), oriented to keep going the same way. The step ds grows by 1.5 after a
+corrector in <= 3 iterations, shrinks by 0.7 after >= 6, and halves (the step
+is retried) when it fails to converge in ``max_newton`` iterations.
+Stability: the k eigenvalues of the shifted Hessian closest to zero, by
+subspace iteration with its inverse (the LU factors are at hand) warm-started
+from the previous point and a Rayleigh-Ritz step; ``index`` counts the
+negative ones among them (a negative eigenvalue farther from zero than the
+k-th closest would be missed; with k = 4 none was on the branches we traced,
+checked against full ``eigvalsh`` in the tests).
+
+Decision: the Hessian is formed densely (forward-mode Jacobian of the
+hand-written gradient, chunks of 3N directions) and factorised by LAPACK.
+For the paper's mesh (3N = 2436) this costs ~1-3 s per point on 2 CPU cores
+and is exact, which makes folds (singular H) unproblematic; a Krylov
+(MINRES) variant would be needed beyond N ~ 3000, so ``follow`` refuses
+larger meshes. Only a fold (a turning point in lam) is followed around; a
+symmetry-breaking (pitchfork) instability, where an eigenvalue crosses zero
+without a fold, is reported through ``index`` but its new branch is not
+followed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .energy import PAPER_SCENE, Params, Scene
+from .implicit import zero_modes
+from .mesh import Mesh
+from .observables import asphericity, indentation
+
+__all__ = ["Branch", "follow", "barriers", "MAX_BEADS", "PARAMETERS"]
+
+#: The largest mesh the dense bordered solve accepts (see the module docstring).
+MAX_BEADS = 3000
+#: The constants a branch can be continued in.
+PARAMETERS = ("C_b", "C_s", "eps")
+
+
+@dataclasses.dataclass
+class Branch:
+    """A traced curve of equilibria (K points). Units: lengths sigma, energies eps.
+
+    Attributes:
+      parameter: the continued constant's name; values: (K,) its values.
+      positions: (K, N, 3); E_tot: (K,); energies: term name -> (K,).
+      H_over_R, Delta: (K,) observables.
+      max_grad: (K,) max_i |dE/dx_i| of each point (<= tol: an equilibrium).
+      dlam_ds: (K,) d(value)/d(arclength): its sign changes at a fold.
+      eigenvalues: (K, k) lowest Hessian eigenvalues (zero modes excluded),
+        eps/sigma^2, or None without ``stability``; index: (K,) number of
+        negative ones (0: a minimum, 1: a transition state), or None.
+      folds: per fold, a dict with the interpolated ``value`` and ``E_tot``,
+        ``H_over_R``, and ``between`` (the two point indices).
+      converged: the continuation reached its end (bound, step count) without a
+        Newton failure at the smallest step; message: why it stopped.
+    """
+
+    parameter: str
+    values: np.ndarray
+    positions: np.ndarray
+    E_tot: np.ndarray
+    energies: dict
+    H_over_R: np.ndarray
+    Delta: np.ndarray
+    max_grad: np.ndarray
+    dlam_ds: np.ndarray
+    eigenvalues: np.ndarray | None
+    index: np.ndarray | None
+    folds: list
+    converged: bool
+    message: str
+
+    @property
+    def stable(self):
+        """(K,) bool: a minimum (index 0), or None without stability."""
+        return None if self.index is None else self.index == 0
+
+
+@functools.lru_cache(maxsize=16)
+def _kernels(mesh: Mesh, scene: Scene, parameter: str):
+    """Jitted gradient, d(gradient)/dlam and dense Hessian for one mesh/scene."""
+
+    def grad(x, lam, params):
+        p = dataclasses.replace(params, **{parameter: lam})
+        return scene.value_and_grad(x, p, mesh)[1]
+
+    def energies(x, lam, params):
+        p = dataclasses.replace(params, **{parameter: lam})
+        return scene.components(x, p, mesh)
+
+    def dgrad_dlam(x, lam, params):
+        return jax.jvp(lambda l: grad(x, l, params), (lam,), (jnp.ones_like(lam),))[1]
+
+    def hessian(x, lam, params):
+        n = x.size
+        flat = lambda y: grad(y.reshape(x.shape), lam, params).reshape(-1)  # noqa: E731
+        hvp = lambda v: jax.jvp(flat, (x.reshape(-1),), (v,))[1]  # noqa: E731
+        return jax.lax.map(hvp, jnp.eye(n, dtype=x.dtype), batch_size=256)
+
+    return (jax.jit(grad), jax.jit(energies), jax.jit(dgrad_dlam), jax.jit(hessian))
+
+
+def _shifted(H, x):
+    """H + c M M^T with the zero modes M at x and c = 10 x the Gershgorin bound."""
+    M = np.asarray(zero_modes(jnp.asarray(x))).reshape(3, -1)
+    c = 10.0 * float(np.max(np.sum(np.abs(H), axis=1)))
+    return H + c * (M.T @ M)
+
+
+def _check(params: Params, mesh: Mesh, x0, parameter, bounds, ds, ds_max, n_steps):
+    if not isinstance(params, Params):
+        raise ValueError(f"params must be an adhesive_shell.Params, got {type(params).__name__}")
+    params.validate()
+    if params.shape != ():
+        raise ValueError(f"follow traces one shell: params must be scalars, got shape {params.shape}")
+    if not isinstance(mesh, Mesh):
+        raise ValueError(f"mesh must be an adhesive_shell.Mesh, got {type(mesh).__name__}")
+    if mesh.n_beads > MAX_BEADS:
+        raise ValueError(f"follow forms the dense Hessian; mesh has {mesh.n_beads} beads, "
+                         f"more than MAX_BEADS={MAX_BEADS}")
+    if parameter not in PARAMETERS:
+        raise ValueError(f"parameter must be one of {PARAMETERS}, got {parameter!r}")
+    x = np.asarray(x0, dtype=np.float64)
+    if x.shape != (mesh.n_beads, 3) or not np.all(np.isfinite(x)):
+        raise ValueError(f"x0 must be a finite ({mesh.n_beads}, 3) array, got shape {x.shape}")
+    lo, hi = (float(b) for b in bounds)
+    lam0 = float(getattr(params, parameter))
+    if not (lo < hi and lo <= lam0 <= hi and lo > 0):
+        raise ValueError(f"bounds must satisfy 0 < lo <= {parameter}={lam0:g} <= hi, got {bounds!r}")
+    if not (ds > 0 and ds_max >= ds and np.isfinite(ds_max)):
+        raise ValueError(f"need 0 < ds <= ds_max, got ds={ds!r}, ds_max={ds_max!r}")
+    if not (isinstance(n_steps, int) and n_steps >= 1):
+        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    return x, lam0, lo, hi
+
+
+def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction: int = -1,
+           bounds=(1.0, 12.0), ds: float = 0.05, ds_max: float = 0.5, n_steps: int = 200,
+           scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_newton: int = 8,
+           stability: bool = True, k: int = 4, progress=None) -> Branch:
+    """Trace the branch of equilibria through ``x0`` in ``parameter`` (module docstring).
+
+    Args:
+      params: scalar :class:`Params`; the continued constant starts at its value.
+      mesh: the shell (at most :data:`MAX_BEADS` beads); x0: (N, 3), an
+        equilibrium at ``params`` (e.g. ``relax(...).positions``), polished by
+        Newton first.
+      parameter: "C_b" (default), "C_s" or "eps"; direction: +1 or -1, the
+        initial sense of travel in it.
+      bounds: (lo, hi): stop when the constant leaves them.
+      ds, ds_max: initial and largest arclength step (the norm is the
+        Euclidean one of (x / sigma, constant)).
+      n_steps: most points; tol: max |grad E| of every point (eps/sigma).
+      stability: compute the k lowest eigenvalues and the index at each point.
+      progress: optional callable(i, value) called after each point.
+
+    Returns:
+      :class:`Branch`, points in the order traced.
+
+    Example:
+      >>> r = relax(Params.create(300.0, 6.0), mesh)                    # doctest: +SKIP
+      >>> b = follow(r.params, mesh, r.positions, bounds=(3.5, 6.5))    # doctest: +SKIP
+      >>> [f["value"] for f in b.folds]     # the two spinodals            # doctest: +SKIP
+    """
+    x, lam, lo, hi = _check(params, mesh, x0, parameter, bounds, ds, ds_max, n_steps)
+    if direction not in (1, -1):
+        raise ValueError(f"direction must be +1 or -1, got {direction!r}")
+    p64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), params)
+    m64 = mesh.astype(jnp.float64)
+    grad, energies, dgrad, hessian = _kernels(m64, scene, parameter)
+    n = x.size
+
+    def F(x, lam):
+        return np.asarray(grad(jnp.asarray(x), jnp.float64(lam), p64)).reshape(-1)
+
+    def linearise(x, lam):
+        """(shifted Hessian, its LU factors, d(grad E)/dlam) at (x, lam)."""
+        H = _shifted(np.asarray(hessian(jnp.asarray(x), jnp.float64(lam), p64)), x)
+        G = np.asarray(dgrad(jnp.asarray(x), jnp.float64(lam), p64)).reshape(-1)
+        return H, jax.scipy.linalg.lu_factor(jnp.asarray(H)), G
+
+    def bordered_lu(H, G, t):
+        J = np.empty((n + 1, n + 1))
+        J[:n, :n], J[:n, n], J[n, :n], J[n, n] = H, G, t[:n], t[n]
+        return jax.scipy.linalg.lu_factor(jnp.asarray(J))
+
+    def solve(lu, b):
+        return np.array(jax.scipy.linalg.lu_solve(lu, jnp.asarray(b)))
+
+    def feasible(x):
+        return not scene.needs_positive_z or bool(np.all(x[:, 2] > 0))
+
+    rng = np.random.default_rng(0)
+    basis = [rng.standard_normal((n, max(2 * k, 8)))]
+
+    def lowest(H, lu):
+        """The k eigenvalues of the shifted Hessian closest to zero: subspace
+        iteration with its inverse (the LU factors Newton uses anyway), warm
+        started from the previous point's subspace, then Rayleigh-Ritz."""
+        V = basis[0]
+        for _ in range(12):
+            V, _ = np.linalg.qr(solve(lu, V))
+        w, S = np.linalg.eigh(V.T @ H @ V)
+        order = np.argsort(np.abs(w))
+        basis[0] = V @ S
+        return np.sort(w[order[:k]])
+
+    # Polish x0 at fixed lam (Newton on grad E = 0 with the shifted Hessian).
+    for _ in range(max_newton):
+        f = F(x, lam)
+        if np.max(np.abs(f)) <= tol:
+            break
+        H, lu, _ = linearise(x, lam)
+        x = x - solve(lu, f).reshape(x.shape)
+    if not (np.max(np.abs(F(x, lam))) <= tol and feasible(x)):
+        raise ValueError(f"x0 is not an equilibrium at {parameter}={lam:g}: Newton did not "
+                         f"reach max|grad E| <= {tol:g}; relax it first")
+    H, lu, G = linearise(x, lam)
+    t = np.concatenate([-solve(lu, G), [1.0]])  # (dx/dlam, 1) along the branch
+    t *= direction / np.linalg.norm(t)
+
+    rows = []
+
+    def record(x, lam, t, H, lu):
+        e = {k_: float(v) for k_, v in energies(jnp.asarray(x), jnp.float64(lam), p64).items()}
+        row = dict(value=lam, x=x.copy(), energies=e, E_tot=sum(e.values()),
+                   H_over_R=float(indentation(x, float(mesh.radius), mesh.rest_height)),
+                   Delta=float(asphericity(x)), max_grad=float(np.max(np.abs(F(x, lam)))),
+                   dlam_ds=float(t[n]))
+        if stability:
+            w = lowest(H, lu)
+            row["eigenvalues"], row["index"] = w, int(np.sum(w < 0))
+        rows.append(row)
+        if progress is not None:
+            progress(len(rows) - 1, lam)
+
+    record(x, lam, t, H, lu)
+    converged, message = True, f"stopped after n_steps={n_steps} points"
+    step = ds
+    while len(rows) < n_steps:
+        u = np.concatenate([x.reshape(-1), [lam]])
+        # Chord Newton: the bordered matrix of the last point, factorised once per step.
+        J = bordered_lu(H, G, t)
+        ok = False
+        while not ok:
+            u_pred = u + step * t
+            v = u_pred.copy()
+            for it in range(max_newton):
+                xv, lv = v[:n].reshape(x.shape), float(v[n])
+                if lv <= 0 or not feasible(xv):
+                    break
+                f = F(xv, lv)
+                r = float(t @ (v - u_pred))
+                if np.max(np.abs(f)) <= tol and abs(r) <= tol:
+                    ok = True
+                    break
+                v = v - solve(J, np.concatenate([f, [r]]))
+                if not np.all(np.isfinite(v)):
+                    break
+            if not ok:
+                step /= 2
+                if step < 1e-4 * ds:
+                    converged = False
+                    message = f"Newton failed at the smallest step near {parameter}={lam:g}"
+                    break
+        if not ok:
+            break
+        x, lam = v[:n].reshape(x.shape), float(v[n])
+        H, lu, G = linearise(x, lam)
+        t_new = solve(bordered_lu(H, G, t), np.concatenate([np.zeros(n), [1.0]]))
+        t_new /= np.linalg.norm(t_new)
+        t = t_new if t_new @ t > 0 else -t_new
+        record(x, lam, t, H, lu)
+        step = min(step * 1.5, ds_max) if it <= 3 else (step * 0.7 if it >= 6 else step)
+        if not lo <= lam <= hi:
+            message = f"{parameter} left the bounds [{lo:g}, {hi:g}]"
+            break
+
+    values = np.array([r["value"] for r in rows])
+    dlam = np.array([r["dlam_ds"] for r in rows])
+    E = np.array([r["E_tot"] for r in rows])
+    hr = np.array([r["H_over_R"] for r in rows])
+    folds = []
+    for i in range(len(rows) - 1):
+        if np.sign(dlam[i]) != np.sign(dlam[i + 1]) and dlam[i] != 0:
+            w = dlam[i] / (dlam[i] - dlam[i + 1])  # linear in the point index
+            folds.append(dict(value=float(values[i] + w * (values[i + 1] - values[i])),
+                              E_tot=float(E[i] + w * (E[i + 1] - E[i])),
+                              H_over_R=float(hr[i] + w * (hr[i + 1] - hr[i])),
+                              between=(i, i + 1)))
+    return Branch(parameter=parameter, values=values,
+                  positions=np.stack([r["x"] for r in rows]), E_tot=E,
+                  energies={name: np.array([r["energies"][name] for r in rows])
+                            for name in rows[0]["energies"]},
+                  H_over_R=hr, Delta=np.array([r["Delta"] for r in rows]),
+                  max_grad=np.array([r["max_grad"] for r in rows]), dlam_ds=dlam,
+                  eigenvalues=np.stack([r["eigenvalues"] for r in rows]) if stability else None,
+                  index=np.array([r["index"] for r in rows]) if stability else None,
+                  folds=folds, converged=converged, message=message)
+
+
+def barriers(branch: Branch, values) -> dict:
+    """Barrier heights across the coexistence region from one traced S-curve.
+
+    Between two folds the branch is three-valued in the constant: the two
+    outer pieces are the stable shapes, the middle one (index 1 where
+    stability was computed) holds the transition states. At each of
+    ``values`` inside the fold interval, E_tot on each piece is interpolated
+    linearly between neighbouring points.
+
+    Returns a dict of (len(values),) arrays: ``first`` (E_tot of the piece
+    traced first, before the first fold), ``saddle``, ``second``, and the
+    barriers ``forward = saddle - first`` and ``backward = saddle - second``
+    (eps units); NaN where a value is outside the region.
+    """
+    if len(branch.folds) < 2:
+        raise ValueError(f"barriers need a branch with two folds, this one has "
+                         f"{len(branch.folds)}")
+    i1 = branch.folds[0]["between"][1]
+    i2 = branch.folds[1]["between"][1]
+    pieces = {"first": slice(0, i1), "saddle": slice(i1 - 1, i2), "second": slice(i2 - 1, None)}
+    values = np.atleast_1d(np.asarray(values, dtype=np.float64))
+    out = {}
+    for name, sl in pieces.items():
+        v, e = branch.values[sl], branch.E_tot[sl]
+        order = np.argsort(v)
+        out[name] = np.interp(values, v[order], e[order], left=np.nan, right=np.nan)
+    out["forward"] = out["saddle"] - out["first"]
+    out["backward"] = out["saddle"] - out["second"]
+    return out
