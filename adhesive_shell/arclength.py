@@ -177,7 +177,8 @@ def _check(params: Params, mesh: Mesh, x0, parameter, bounds, ds, ds_max, n_step
 def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction: int = -1,
            bounds=(1.0, 12.0), ds: float = 0.05, ds_max: float = 0.5, n_steps: int = 200,
            scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_newton: int = 8,
-           stability: bool = True, k: int = 4, progress=None) -> Branch:
+           stability: bool = True, k: int = 4, max_folds: int | None = None,
+           progress=None) -> Branch:
     """Trace the branch of equilibria through ``x0`` in ``parameter`` (module docstring).
 
     Args:
@@ -192,6 +193,8 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
         Euclidean one of (x / sigma, constant)).
       n_steps: most points; tol: max |grad E| of every point (eps/sigma).
       stability: compute the k lowest eigenvalues and the index at each point.
+      max_folds: stop at the point after this many folds (e.g. 1 to locate one
+        spinodal); None: no limit.
       progress: optional callable(i, value) called after each point.
 
     Returns:
@@ -205,6 +208,8 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
     x, lam, lo, hi = _check(params, mesh, x0, parameter, bounds, ds, ds_max, n_steps)
     if direction not in (1, -1):
         raise ValueError(f"direction must be +1 or -1, got {direction!r}")
+    if max_folds is not None and not (isinstance(max_folds, int) and max_folds >= 1):
+        raise ValueError(f"max_folds must be a positive integer or None, got {max_folds!r}")
     p64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), params)
     m64 = mesh.astype(jnp.float64)
     grad, energies, dgrad, hessian = _kernels(m64, scene, parameter)
@@ -314,6 +319,11 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
         step = min(step * 1.5, ds_max) if it <= 3 else (step * 0.7 if it >= 6 else step)
         if not lo <= lam <= hi:
             message = f"{parameter} left the bounds [{lo:g}, {hi:g}]"
+            break
+        turns = sum(np.sign(a_["dlam_ds"]) != np.sign(b_["dlam_ds"])
+                    for a_, b_ in zip(rows[:-1], rows[1:]))
+        if max_folds is not None and turns >= max_folds:
+            message = f"stopped after max_folds={max_folds} fold(s)"
             break
 
     values = np.array([r["value"] for r in rows])

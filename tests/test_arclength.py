@@ -86,6 +86,19 @@ def test_toy_s_curve_folds_and_stability(toy_branch):
     assert np.max(err) < 1e-6
 
 
+def test_max_folds_stops_after_the_first_spinodal(toy_branch):
+    mesh, full = toy_branch
+    z0 = _roots(0.3)[-1]
+    rest = np.asarray(mesh.rest_positions)
+    x0 = rest + np.array([0.0, 0.0, z0 - rest[:, 2].mean()])
+    b = follow(a.Params.create(C_s=10.0, C_b=0.3), mesh, x0, scene=TOY, direction=1,
+               bounds=(0.2, 1.8), ds=0.05, ds_max=0.15, n_steps=400, max_folds=1,
+               stability=False)
+    assert "max_folds" in b.message and len(b.folds) == 1 and b.index is None
+    assert b.folds[0]["value"] == pytest.approx(full.folds[0]["value"], abs=1e-9)
+    assert len(b.values) == full.folds[0]["between"][1] + 1
+
+
 def test_toy_barriers_match_the_analytic_ones(toy_branch):
     mesh, b = toy_branch
     n = mesh.n_beads
@@ -132,6 +145,7 @@ def test_paper_scene_branch_is_the_relaxed_one_with_the_dense_spectrum():
     (dict(ds=-0.1), "ds"),
     (dict(direction=0), "direction"),
     (dict(n_steps=0), "n_steps"),
+    (dict(max_folds=0), "max_folds"),
 ])
 def test_bad_arguments_raise_before_any_work(kw, match):
     mesh = a.icosphere(2, 0.75)

@@ -1,0 +1,155 @@
+"""The whole branch of equilibria through the transition, its folds (spinodals),
+its stability and the barrier, by pseudo-arclength continuation (issue 8).
+
+    python benchmarks/s_curve.py [--cs 300 ...]   # writes s_curve.md and s_curve.png
+
+For each C_s: relax the paper's shell (N = 812, float64) from the seeded start
+at C_b = 6 (a disc), then ``arclength.follow`` it in C_b downwards, through
+every fold, within 3 <= C_b <= 6.5, with the 4 Hessian eigenvalues closest
+to zero at every point. For comparison, the two continuation sweeps of the
+phase diagram (``sweep.phase_diagrams``, step 0.1) on the same row. A traced
+branch is cached in benchmarks/s_curve_data/ (not in git) as soon as it is
+done, so a rerun resumes.
+"""
+
+import argparse
+import os
+import time
+
+import _report
+import numpy as np
+
+import adhesive_shell as a
+from adhesive_shell.arclength import barriers, follow
+from adhesive_shell.sweep import phase_diagrams
+
+DATA = os.path.join(_report.HERE, "s_curve_data")
+SETTINGS = dict(direction=-1, bounds=(3.0, 6.5), ds=0.05, ds_max=0.3, n_steps=150)
+CB_START = 6.0
+
+
+def traced(cs, mesh):
+    path = os.path.join(DATA, f"branch_cs{cs:g}.npz")
+    if os.path.exists(path):
+        return dict(np.load(path)), True
+    r = a.relax(a.Params.create(cs, CB_START), mesh, tol=1e-9, max_iterations=50000)
+    t0 = time.perf_counter()
+    b = follow(r.params, mesh, r.positions, progress=lambda i, v: print(
+        f"  C_s={cs:g} point {i} C_b={v:.4f} {time.perf_counter() - t0:.0f} s", flush=True),
+        **SETTINGS)
+    out = dict(values=b.values, positions=b.positions, E_tot=b.E_tot, H_over_R=b.H_over_R,
+               Delta=b.Delta, dlam_ds=b.dlam_ds, index=b.index, eigenvalues=b.eigenvalues,
+               max_grad=b.max_grad, wall=time.perf_counter() - t0, message=b.message)
+    os.makedirs(DATA, exist_ok=True)
+    np.savez(path, **out)
+    return out, False
+
+
+def as_branch(d):
+    """A Branch from the cached arrays (folds recomputed the way follow does)."""
+    from adhesive_shell.arclength import Branch
+    v, dl, E, hr = d["values"], d["dlam_ds"], d["E_tot"], d["H_over_R"]
+    folds = []
+    for i in range(len(v) - 1):
+        if np.sign(dl[i]) != np.sign(dl[i + 1]) and dl[i] != 0:
+            w = dl[i] / (dl[i] - dl[i + 1])
+            folds.append(dict(value=float(v[i] + w * (v[i + 1] - v[i])),
+                              E_tot=float(E[i] + w * (E[i + 1] - E[i])),
+                              H_over_R=float(hr[i] + w * (hr[i + 1] - hr[i])), between=(i, i + 1)))
+    return Branch(parameter="C_b", values=v, positions=d["positions"], E_tot=E, energies={},
+                  H_over_R=hr, Delta=d["Delta"], max_grad=d["max_grad"], dlam_ds=dl,
+                  eigenvalues=d["eigenvalues"], index=d["index"], folds=folds, converged=True,
+                  message=str(d["message"]))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cs", type=float, nargs="+", default=[300.0])
+    args = ap.parse_args()
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mesh = a.icosphere(9, 0.75)
+    cb_grid = np.round(np.arange(3.0, 6.501, 0.1), 6)
+    lines = ["# The S-curve: pseudo-arclength continuation through the transition (issue 8)", "",
+             "Command: `python benchmarks/s_curve.py --cs " + " ".join(f"{c:g}" for c in args.cs)
+             + "`. N = 812, float64, every point Newton-converged to max|grad E| <= 1e-8; "
+             "stability from the 4 Hessian eigenvalues closest to zero (zero modes removed). "
+             "Sweeps: `phase_diagrams` down/up on C_b = 3 ... 6.5 step 0.1.", ""]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    for cs in args.cs:
+        d, cached = traced(cs, mesh)
+        b = as_branch(d)
+        sweeps = phase_diagrams([cs], cb_grid, ("down", "up"), mesh=mesh)
+        idx = b.index
+        changes = [i for i in range(len(idx) - 1) if idx[i] != idx[i + 1]]
+        fold_pairs = {f["between"] for f in b.folds}
+        lines += [f"## C_s = {cs:g}", "",
+                  f"{len(b.values)} points ({'cached; ' if cached else ''}"
+                  f"{float(d['wall']):.0f} s when traced); stopped: {b.message}.", ""]
+        if b.folds:
+            lines += ["Folds (the branch turns in C_b: spinodals):", "",
+                      "| C_b | H/R | E_tot |", "|---|---|---|"]
+            lines += [f"| {f['value']:.4f} | {f['H_over_R']:.4f} | {f['E_tot']:.4f} |"
+                      for f in b.folds]
+            lines.append("")
+        else:
+            lines += ["No fold: C_b decreases monotonically along the branch.", ""]
+        lines += ["Changes of the stability index (number of negative eigenvalues) along the "
+                  "branch; 'fold' where it coincides with a turn in C_b, else a bifurcation "
+                  "that breaks a symmetry (the branch goes on as a saddle):", "",
+                  "| between C_b | index | at a fold |", "|---|---|---|"]
+        for i in changes:
+            at_fold = any(abs(i - j) <= 1 for pair in fold_pairs for j in pair)
+            lines.append(f"| {b.values[i]:.4f} -> {b.values[i + 1]:.4f} | {idx[i]} -> "
+                         f"{idx[i + 1]} | {'yes' if at_fold else 'no'} |")
+        lines.append("")
+        for name in ("down", "up"):
+            s = sweeps[name]
+            ok = s["converged"][0]
+            lines.append(f"Sweep {name}: classes along C_b = 3 ... 6.5: "
+                         + "".join(str(c) for c in s["shape_class"][0]) + f"; converged "
+                         f"{int(ok.sum())}/{ok.size}.")
+        lines.append("")
+        if len(b.folds) >= 2:
+            lo, hi = sorted(f["value"] for f in b.folds[:2])
+            cbs = np.round(np.linspace(lo, hi, 7)[1:-1], 4)
+            bar = barriers(b, cbs)
+            lines += ["Barriers between the folds (eps): from the first piece (the disc) over "
+                      "the middle piece (its transition states) and back from the second:", "",
+                      "| C_b | E(first) | E(saddle) | E(second) | forward | backward |",
+                      "|---|---|---|---|---|---|"]
+            lines += [f"| {c:g} | {bar['first'][k]:.4f} | {bar['saddle'][k]:.4f} | "
+                      f"{bar['second'][k]:.4f} | {bar['forward'][k]:.4f} | "
+                      f"{bar['backward'][k]:.4f} |" for k, c in enumerate(cbs)]
+            lines.append("")
+            axes[1].plot(cbs, bar["forward"], "o-", label=f"$C_s$={cs:g} disc -> ring")
+            axes[1].plot(cbs, bar["backward"], "s--", label=f"$C_s$={cs:g} ring -> disc")
+        stable = idx == 0
+        for k in range(len(b.values) - 1):
+            axes[0].plot(b.values[k:k + 2], b.H_over_R[k:k + 2], "-" if stable[k] and
+                         stable[k + 1] else "--", color="C0", lw=1.5)
+        for name, mk in (("down", "v"), ("up", "^")):
+            s = sweeps[name]
+            axes[0].plot(cb_grid, np.where(s["converged"][0], s["H_over_R"][0], np.nan), mk,
+                         ms=3, mfc="none", label=f"sweep {name}")
+        for f in b.folds:
+            axes[0].plot(f["value"], f["H_over_R"], "k*", ms=9)
+        print("\n".join(lines[-30:]), flush=True)
+    axes[0].set_xlabel("$C_b/\\epsilon$")
+    axes[0].set_ylabel("$H/R$")
+    axes[0].set_title("Branch of equilibria: solid stable, dashed unstable; * folds", fontsize=9)
+    axes[0].legend(fontsize=7)
+    axes[1].set_xlabel("$C_b/\\epsilon$")
+    axes[1].set_ylabel("barrier $/\\epsilon$")
+    axes[1].set_title("Barrier from the transition states of the middle piece", fontsize=9)
+    if axes[1].lines:
+        axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(_report.HERE, "s_curve.png"), dpi=120)
+    _report.write_markdown("s_curve.md", lines)
+
+
+if __name__ == "__main__":
+    main()
