@@ -207,12 +207,22 @@ def draw_figure4(study, cs: float = 300.0):
     return fig
 
 
-def draw_figure5(study, cs_values=FIGURE5_CS):
+def draw_figure5(study, cs_values=FIGURE5_CS, spinodals=None):
     """H/R against C_b for the rows cs_values, coexistence shaded, the critical
-    point (from every row of the study) marked with its uncertainty."""
+    point (from every row of the study) marked with its uncertainty.
+
+    ``spinodals``: optional list of dicts with ``C_s`` and the fold values
+    ``C_b`` (a list: where each branch ends, from
+    :func:`~adhesive_shell.arclength.follow`); then a second panel shows the
+    (C_b, C_s) plane: each row's coexistence interval from the sweeps, C_b*,
+    the spinodal lines and the critical point."""
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    if spinodals:
+        fig, (ax, plane) = plt.subplots(1, 2, figsize=(11, 4.5))
+        _draw_plane(plane, study, spinodals)
+    else:
+        fig, ax = plt.subplots(figsize=(6, 4.5))
     for cs in cs_values:
         i = _row(study, cs)
         color = _plot_branches(ax, study, i, "H_over_R", label_prefix=f"$C_s$={cs:g} ")
@@ -238,3 +248,34 @@ def draw_figure5(study, cs_values=FIGURE5_CS):
     ax.legend([handles[k] for k in keep], [labels[k].split(" down")[0] for k in keep], fontsize=7)
     fig.tight_layout()
     return fig
+
+
+def _draw_plane(ax, study, spinodals):
+    """The (C_b, C_s) plane: sweep coexistence intervals, C_b*, spinodals."""
+    cs = np.asarray(study["C_s"])
+    label = "coexistence (sweeps)"
+    for i, t in enumerate(study["transitions"]):
+        if t["coexistence"] is not None:
+            ax.plot(t["coexistence"], [cs[i]] * 2, color="0.6", lw=4, solid_capstyle="butt",
+                    label=label)
+            label = None
+        if t["cb_star"] is not None:
+            ax.plot(t["cb_star"], cs[i], "k|", ms=8)
+    rows = sorted(spinodals, key=lambda d: d["C_s"])
+    with_two = [d for d in rows if len(d["C_b"]) >= 2]
+    if with_two:
+        lo = [min(d["C_b"][:2]) for d in with_two]
+        hi = [max(d["C_b"][:2]) for d in with_two]
+        y = [d["C_s"] for d in with_two]
+        ax.plot(lo, y, "v-", color="C3", label="spinodal: disc ends (fold)")
+        ax.plot(hi, y, "^-", color="C2", label="spinodal: ring ends (fold)")
+    c = study["critical"]
+    if np.isfinite(c["C_s"]):
+        ax.errorbar([c["C_b"]], [c["C_s"]], xerr=[np.nan_to_num(c["C_b_std"])],
+                    yerr=[np.nan_to_num(c["C_s_std"])], fmt="ko", ms=5, capsize=3,
+                    label="critical point (fit)")
+    ax.set_xlabel("$C_b/\\epsilon$")
+    ax.set_ylabel("$C_s/\\epsilon$")
+    ax.set_title("grey: coexistence in the sweeps, |: $C_b^*$; lines: spinodals "
+                 "(pseudo-arclength folds)", fontsize=8)
+    ax.legend(fontsize=7)

@@ -41,6 +41,20 @@ def test_summary_and_table(small_study):
     assert table.count("\n|") >= 6 and f"| {PAPER['cb_star_cs300']:g} |" in table
 
 
+def test_figure5_draws_the_spinodal_lines_in_the_plane(small_study):
+    from adhesive_shell.figures import draw_figure5
+    spin = [{"C_s": 300.0, "C_b": [4.1, 5.2]}, {"C_s": 200.0, "C_b": [5.0, 5.6]},
+            {"C_s": 500.0, "C_b": [3.0]}]  # one fold only: not on the lines
+    fig = draw_figure5(small_study, cs_values=(200.0, 300.0), spinodals=spin)
+    plane = fig.axes[1]
+    lines = {ln.get_label(): ln for ln in plane.get_lines()}
+    disc, ring = lines["spinodal: disc ends (fold)"], lines["spinodal: ring ends (fold)"]
+    np.testing.assert_array_equal(disc.get_xdata(), [5.0, 4.1])
+    np.testing.assert_array_equal(ring.get_xdata(), [5.6, 5.2])
+    np.testing.assert_array_equal(disc.get_ydata(), [200.0, 300.0])
+    assert len(draw_figure5(small_study, cs_values=(200.0,)).axes) == 1
+
+
 @pytest.mark.parametrize("n", ["3", "5"])
 def test_figure_commands_write_png_and_json(tmp_path, n):
     out = tmp_path / f"f{n}"
