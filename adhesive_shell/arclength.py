@@ -34,8 +34,10 @@ continuation in lam (``sweep``) jumps. The corrector is a chord Newton: the
 bordered matrix of the last converged point, factorised once per step. The
 tangent solves the bordered matrix of the new point with right-hand side
 (0, 1), oriented to keep going the same way. The step ds grows by 1.5 after a
-corrector in <= 3 iterations, shrinks by 0.7 after >= 6, and halves (the step
-is retried) when it fails to converge in ``max_newton`` iterations.
+corrector in <= max_newton / 3 iterations, shrinks by 0.7 after >= 2/3 of
+them, and halves (the step is retried) when it fails to converge in
+``max_newton`` iterations (default 15: a chord iteration costs a gradient and
+a triangular solve, the Hessian each step needs costs ~3N gradients).
 Stability: the k eigenvalues of the shifted Hessian closest to zero, by
 subspace iteration with its inverse (the LU factors are at hand) warm-started
 from the previous point and a Rayleigh-Ritz step; ``index`` counts the
@@ -176,7 +178,7 @@ def _check(params: Params, mesh: Mesh, x0, parameter, bounds, ds, ds_max, n_step
 
 def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction: int = -1,
            bounds=(1.0, 12.0), ds: float = 0.05, ds_max: float = 0.5, n_steps: int = 200,
-           scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_newton: int = 8,
+           scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_newton: int = 15,
            stability: bool = True, k: int = 4, max_folds: int | None = None,
            progress=None) -> Branch:
     """Trace the branch of equilibria through ``x0`` in ``parameter`` (module docstring).
@@ -316,7 +318,10 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
         t_new /= np.linalg.norm(t_new)
         t = t_new if t_new @ t > 0 else -t_new
         record(x, lam, t, H, lu)
-        step = min(step * 1.5, ds_max) if it <= 3 else (step * 0.7 if it >= 6 else step)
+        # Chord iterations are cheap next to the Hessian each step needs, so
+        # the step only shrinks when the corrector is close to failing.
+        grow, shrink = max_newton // 3, (2 * max_newton) // 3
+        step = min(step * 1.5, ds_max) if it <= grow else (step * 0.7 if it >= shrink else step)
         if not lo <= lam <= hi:
             message = f"{parameter} left the bounds [{lo:g}, {hi:g}]"
             break
