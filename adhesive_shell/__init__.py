@@ -13,7 +13,10 @@ What a user needs:
   call. Returns a ``Relaxation`` (positions, energies, converged, iterations, ...).
 * ``observe(relaxation, mesh)``: Delta, H/R, contact, shape class, ridges, ...
 * ``Scene`` and the terms ``Stretching``, ``Bending``, ``Adhesion``: what acts on
-  the shell; ``PAPER_SCENE`` is the paper's.
+  the shell; ``PAPER_SCENE`` is the paper's. Beyond the paper: ``Floor``,
+  ``Plate``, ``PointForce``, ``Pressure``, ``SelfAvoidance`` (their array
+  parameters go in ``Params.create(..., plate_height=...)``);
+  ``adhesive_shell.compress`` presses the shell between floor and plate.
 * ``initial_positions(mesh, seed)``: the documented perturbed-sphere start.
 * ``phase_diagram(cs_values, cb_values, protocol)``: a (C_s, C_b) grid in one jitted
   call per chunk ("fresh", "down", "up"); ``phase_diagrams`` for several
@@ -26,8 +29,9 @@ Float64 needs ``jax.config.update("jax_enable_x64", True)`` before use; without
 it everything runs in float32 (with a looser default tolerance).
 """
 
-from .energy import (ADHESION_PREFACTOR, PAPER_SCENE, WELL_HEIGHT, Adhesion, Bending,
-                     Params, Scene, Stretching, adhesion_potential)
+from .energy import (ADHESION_PREFACTOR, PAPER_SCENE, WELL_HEIGHT, Adhesion, Bending, Floor,
+                     Params, Plate, PointForce, Pressure, Scene, SelfAvoidance, Stretching,
+                     adhesion_potential)
 from .mesh import Mesh, icosphere
 from .observables import (asphericity, classify, contact, effective_thickness,
                           indentation, inertia_tensor, observe)
@@ -43,5 +47,5 @@ __all__ = [
     "classify", "contact", "effective_thickness", "indentation", "inertia_tensor",
     "observe", "STATUS_MESSAGES", "SolverConfig", "Status", "minimise", "Relaxation",
     "default_tol", "initial_positions", "relax", "PhaseDiagram", "phase_diagram",
-    "phase_diagrams",
+    "phase_diagrams", "Floor", "Plate", "PointForce", "Pressure", "SelfAvoidance",
 ]

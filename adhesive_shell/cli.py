@@ -1,5 +1,5 @@
 """Command line: ``adhesive-shell relax``, ``figure2`` ... ``figure5``,
-``phase-diagram`` and ``reproduce``.
+``phase-diagram``, ``reproduce``, ``fit`` and ``compress``.
 
 Bad input (a negative constant, nu < 1, an unknown solver...) ends the program
 with a one-line message naming the value and exit status 2, before anything is
@@ -96,6 +96,18 @@ def _parser():
     p.add_argument("--rows-per-chunk", type=int, default=1,
                    help="C_s rows per saved chunk (a rerun resumes from finished chunks)")
     p.add_argument("--positions", action="store_true", help="also store relaxed positions")
+    _add_model_options(p, relax_point=False)
+    p = sub.add_parser("compress", help="ping-pong ball: press the shell between a repulsive "
+                       "floor and a plate; writes curve.csv, compress.json, compress.png")
+    p.add_argument("--cs", type=_finite_float, required=True, help="C_s/eps")
+    p.add_argument("--cb", type=_finite_float, required=True, help="C_b/eps")
+    p.add_argument("--max-indentation", type=_finite_float, default=0.6,
+                   help="final plate travel / R (default 0.6)")
+    p.add_argument("--steps", type=int, default=60, help="plate heights (default 60)")
+    p.add_argument("--wall-sigma", type=_finite_float, default=0.1,
+                   help="range of the repulsive walls, sigma (default 0.1)")
+    p.add_argument("--wall-eps", type=_finite_float, default=1.0,
+                   help="stiffness scale of the walls, eps (default 1)")
     _add_model_options(p, relax_point=False)
     return parser
 
@@ -354,12 +366,69 @@ def _cmd_phase_diagram(args):
     return 0 if conv.all() else 1
 
 
+def _cmd_compress(args):
+    mesh, options = _setup(args)
+    if args.solver != "lbfgs":
+        raise ValueError(f"compress uses L-BFGS, got --solver={args.solver}")
+    from .compress import compress
+
+    c = compress(args.cs, args.cb, mesh, max_indentation=args.max_indentation, steps=args.steps,
+                 wall_eps=args.wall_eps, wall_sigma=args.wall_sigma, seed=args.seed,
+                 tol=options["tol"], max_iterations=options["max_iterations"],
+                 dtype=options["dtype"])
+    os.makedirs(args.out, exist_ok=True)
+    names = ("plate_height", "travel", "indentation", "force", "Delta", "top_lift",
+             "bottom_lift", "converged", "max_grad", "iterations")
+    table = np.column_stack([np.asarray(getattr(c, n), dtype=float) for n in names])
+    np.savetxt(os.path.join(args.out, "curve.csv"), table, delimiter=",",
+               header=",".join(names), comments="", fmt="%.10g")
+    with open(os.path.join(args.out, "compress.json"), "w") as f:
+        json.dump(dict(c.to_dict(), nu=args.nu, radius_arg=args.radius, seed=args.seed,
+                       wall_sigma=args.wall_sigma, wall_eps=args.wall_eps, **options), f, indent=1)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 4))
+    ax.plot(c.indentation / c.thickness_h, c.force, "o-", ms=3, label="relaxed (continuation)")
+    lin = c.linear_stiffness
+    H = np.linspace(0, float(c.indentation.max()), 50)
+    ax.plot(H / c.thickness_h, lin["k_reissner"] * H, "k--", lw=1,
+            label="Reissner F = 4 sqrt(C_s C_b) H / (L0 R)")
+    b = c.buckling
+    if b is not None:
+        ax.axvline(b["H_over_h"], color="r", lw=1, label=f"force drop H/h = {b['H_over_h']:.2f}")
+    if c.inversion is not None:
+        ax.axvline(c.inversion["H_over_h"], color="g", lw=1,
+                   label=f"cap inversion H/h = {c.inversion['H_over_h']:.2f}")
+    bad = ~c.converged
+    ax.plot(c.indentation[bad] / c.thickness_h, c.force[bad], "rx", label="not converged")
+    ax.set(xlabel="H / h", ylabel="force on the plate (eps/sigma)",
+           title=f"C_s={args.cs:g}, C_b={args.cb:g}, N={mesh.n_beads}")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(args.out, "compress.png"), dpi=120)
+    plt.close(fig)
+    inv = c.inversion
+    print(f"{int(c.converged.sum())}/{len(c.force)} steps converged; "
+          f"Reissner k/k_R = {lin['ratio']:.3f} over {lin['points']} steps; " +
+          ("no cap inverts; " if inv is None else
+           f"cap inversion at H = {inv['H']:.4f} (H/h = {inv['H_over_h']:.2f}, per contact "
+           f"{inv['H_per_contact_over_h']:.2f}); ") +
+          ("no force drop (no buckling) in this range" if b is None else
+           f"buckling at H = {b['H']:.4f} (H/h = {b['H_over_h']:.2f}, per contact "
+           f"{b['H_per_contact_over_h']:.2f}), force {b['force']:.4g} -> {b['force_after']:.4g}"))
+    print(f"wrote {args.out}/curve.csv, compress.json, compress.png")
+    return 0 if c.converged.all() else 1
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     commands = {"relax": _cmd_relax, "figure2": _cmd_figure2, "figure3": _cmd_figure,
                 "figure4": _cmd_figure, "figure5": _cmd_figure,
                 "phase-diagram": _cmd_phase_diagram, "reproduce": _cmd_reproduce,
-                "fit": _cmd_fit}
+                "fit": _cmd_fit, "compress": _cmd_compress}
     try:
         return commands[args.command](args)
     except ValueError as err:

@@ -44,6 +44,20 @@ Definitions (all lengths in sigma; ``L0`` is the mesh's mean spring length):
   weight along the outline of a regular k-gon: the strip is then closer to a
   k-gon than to a circle. The threshold is that midpoint and nothing else.
 * Effective thickness ``h = sqrt(8 C_b L0^2 / C_s)`` (paper's continuum mapping).
+* Bending strip (``bending_strip``; the w and r of the paper's eq. 7): the
+  same excess hinge bending energy as for the ridges, weights ``w_h``, at the
+  hinge midpoints; ``rho_h`` their distance from the vertical axis through
+  the weighted centre. The strip radius is the weighted mean
+  ``r = sum w rho / sum w`` and its width ``w = sqrt(12 var_w(rho))``, the
+  width of a uniform annulus with the same radial variance.
+* Contact size ``d`` (eq. 6): ``d = sqrt(S / pi)`` from the contact area S,
+  the radius of a disc of that area.
+* Self-intersection (``observe``'s ``self_intersections``): the number of
+  pairs of triangles sharing no bead that cross each other
+  (``selfcontact.self_intersections``); ``self_intersecting`` is whether
+  there is any. A scene without self-avoidance (the paper's) does not stop
+  the surface passing through itself, so every observed shape says whether it
+  did.
 """
 
 from __future__ import annotations
@@ -54,10 +68,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import geometry
+from .selfcontact import self_intersections
 from .energy import WELL_HEIGHT
 
 __all__ = ["inertia_tensor", "asphericity", "indentation", "contact", "ridge_spectrum",
-           "classify", "observe", "effective_thickness", "SHAPE_CLASSES",
+           "classify", "observe", "effective_thickness", "bending_strip", "SHAPE_CLASSES",
            "SPHERE_H", "RING_LIFT", "POLYGON_FRACTION"]
 
 SPHERE_H = 0.25
@@ -167,6 +182,24 @@ def ridge_spectrum(x, mesh):
     return harm, k, harm[k] / _regular_polygon_harmonic(k)
 
 
+def bending_strip(x, mesh):
+    """Radius ``r`` and width ``w`` (sigma) of the bending strip (module docstring).
+
+    Returns ``(r, w)``; ``(0.0, 0.0)`` when no hinge bends more than at rest.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    w = np.maximum(_hinge_energy(x, mesh) - _rest_hinge_energy(mesh), 0)
+    if w.sum() <= 0:
+        return 0.0, 0.0
+    e = np.asarray(mesh.edges)
+    mid = 0.5 * (x[e[:, 0]] + x[e[:, 1]])
+    centre = (w[:, None] * mid[:, :2]).sum(axis=0) / w.sum()
+    rho = np.linalg.norm(mid[:, :2] - centre, axis=1)
+    r = float(np.sum(w * rho) / w.sum())
+    var = float(np.sum(w * (rho - r) ** 2) / w.sum())
+    return r, float(np.sqrt(12 * var))
+
+
 def classify(x, mesh, sigma=1.0):
     """Shape class of one relaxed shape. Returns ``(letter, ridges, details)``:
     letter in "abcd" (see SHAPE_CLASSES), ridges k for class d (else 0)."""
@@ -203,6 +236,8 @@ def observe(relaxation, mesh):
     lam = np.linalg.eigvalsh(np.asarray(inertia_tensor(x)))
     c = det["contact"]
     h = float(effective_thickness(float(p.C_s), float(p.C_b), L0))
+    crossings = self_intersections(x, mesh.faces)
+    strip_r, strip_w = bending_strip(x, mesh)
     out = {
         "C_s": float(p.C_s), "C_b": float(p.C_b), "eps": float(p.eps), "sigma": sigma,
         **{k: float(v) for k, v in r.energies.items()}, "E_tot": float(r.E_tot),
@@ -212,6 +247,9 @@ def observe(relaxation, mesh):
         "centre_lift": c["centre_lift"], "contact_mask": c["mask"], "contact_shape": "ring" if c["is_ring"] else "disc",
         "shape_class": letter, "shape_name": SHAPE_CLASSES[letter], "ridges": ridges,
         "polygon_score": det["polygon_score"], "thickness_h": h, "h_over_R": h / R,
+        "contact_size_d": float(np.sqrt(c["area"] / np.pi)),
+        "strip_radius_r": strip_r, "strip_width_w": strip_w,
+        "self_intersections": int(len(crossings)), "self_intersecting": bool(len(crossings)),
         "converged": bool(r.converged), "status": int(r.status), "message": r.message,
         "iterations": int(r.iterations), "n_evals": int(r.n_evals),
         "max_grad": float(r.max_grad),

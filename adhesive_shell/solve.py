@@ -168,7 +168,7 @@ def _relax_one(p: Params, x_start, mesh: Mesh, scene: Scene, config: SolverConfi
     def value_and_grad(flat):
         x = flat.reshape(n, 3)
         e, g = scene.value_and_grad(x, p, mesh)
-        ok = jnp.isfinite(e) & scene.feasible(x)
+        ok = jnp.isfinite(e) & scene.feasible(x, p, mesh)
         return jnp.where(ok, e, jnp.inf), g.reshape(-1)
 
     out = minimise(value_and_grad, x_start.reshape(-1), config)
@@ -226,9 +226,15 @@ def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCEN
         if np.shape(leaf) != batch:
             raise ValueError("all Params leaves must have one shape; use Params.create, got "
                              f"{[np.shape(v) for v in (params.C_s, params.C_b, params.eps, params.sigma)]}")
+    for name, leaf in params.extra.items():
+        if np.shape(leaf)[:len(batch)] != batch:
+            raise ValueError(f"Params extra {name!r} has shape {np.shape(leaf)}, which does not "
+                             f"start with the batch shape {batch}")
+    scene.validate(params)
     size = math.prod(batch)
     flat_params = jax.tree_util.tree_map(
-        lambda a: jnp.asarray(a, dt).reshape(size), params)
+        lambda a: jnp.asarray(a).reshape((size,) + np.shape(a)[len(batch):]),
+        params).astype(dt)
     if x0 is None:
         sig = np.broadcast_to(np.asarray(params.sigma, dtype=np.float64), batch).reshape(-1)
         base = initial_positions(mesh, seed, perturbation, sigma=1.0)
@@ -241,5 +247,71 @@ def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCEN
             raise ValueError(f"x0 batch shape {arr.shape[:-2]} does not match the "
                              f"params batch shape {batch}")
         starts = np.broadcast_to(arr, batch + arr.shape[-2:]).reshape(size, mesh.n_beads, 3)
-    out = _relax_flat(flat_params, jnp.asarray(starts, dt), mesh.astype(dt), scene, config)
+    scene.check_start(starts, flat_params)
+    if scene.rebuilds:
+        out = _relax_rebuilding(flat_params, starts, mesh, scene, config, dt)
+    else:
+        out = _relax_flat(flat_params, jnp.asarray(starts, dt), mesh.astype(dt), scene, config)
     return jax.tree_util.tree_map(lambda a: a.reshape(batch + a.shape[1:]), out)
+
+
+#: Solver iterations per neighbour-list round of a self-avoiding relaxation.
+ROUND_ITERATIONS = 500
+
+
+def _relax_rebuilding(flat_params, starts, mesh, scene, config, dt):
+    """Relax a batch whose scene has neighbour lists (SelfAvoidance).
+
+    Each round builds every member's list at its current positions (outside
+    jit) and runs at most ROUND_ITERATIONS solver iterations with the feasible
+    set limited to half a skin of motion (so the list stays complete), then
+    goes on from the reached positions with a fresh list. Rounds are short
+    because a member that wants to move further crawls along the skin
+    boundary; a fixed round length keeps one compilation. A member is done when
+    it converged, or when a round stopped it for another reason than the round
+    length without it having moved a quarter skin (its status says why), or
+    when its iterations reach ``config.max_iterations`` (status: iteration
+    limit). Iterations and evaluations add up over the rounds.
+    """
+    m = mesh.astype(dt)
+    x = np.asarray(starts, dtype=np.float64)
+    size = x.shape[0]
+    active = np.ones(size, dtype=bool)
+    total_it = np.zeros(size, dtype=np.int64)
+    total_ev = np.zeros(size, dtype=np.int64)
+    capacity = {t.name: 0 for t in scene.rebuilds}
+    result = None
+    round_config = dataclasses.replace(config, max_iterations=min(ROUND_ITERATIONS,
+                                                                  config.max_iterations))
+    while True:
+        extra = {}
+        for t in scene.rebuilds:
+            built = [t.build(x[b], mesh, capacity[t.name]) for b in range(size)]
+            capacity[t.name] = max(c for _, c in built)
+            pairs = np.stack([np.pad(p, ((0, capacity[t.name] - len(p)), (0, 0)))
+                              for p, _ in built])
+            extra.update(sa_pairs=jnp.asarray(pairs, jnp.int32), sa_reference=jnp.asarray(x, dt))
+        out = _relax_flat(flat_params.with_extra(**extra), jnp.asarray(x, dt), m, scene,
+                          round_config)
+        out = dataclasses.replace(out, params=flat_params)  # lists differ in capacity
+        new_x = np.asarray(out.positions, dtype=np.float64)
+        moved = np.sqrt(np.max(np.sum((new_x - x) ** 2, axis=-1), axis=-1))
+        skin = min(t.skin for t in scene.rebuilds) * mesh.mean_spring_length
+        total_it += np.where(active, np.asarray(out.iterations), 0)
+        total_ev += np.where(active, np.asarray(out.n_evals), 0)
+        keep = ~active
+        if result is None:
+            result = out
+        else:
+            result = jax.tree_util.tree_map(
+                lambda old, new: jnp.where(keep.reshape((-1,) + (1,) * (new.ndim - 1)), old, new),
+                result, out)
+        x = np.where(active[:, None, None], new_x, x)
+        status = np.asarray(out.status)
+        active &= (~np.asarray(out.converged)
+                   & ((status == int(Status.MAX_ITERATIONS)) | (moved > 0.25 * skin))
+                   & (total_it < config.max_iterations))
+        if not active.any():
+            break
+    return dataclasses.replace(result, iterations=jnp.asarray(total_it),
+                               n_evals=jnp.asarray(total_ev))

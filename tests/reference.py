@@ -92,3 +92,48 @@ def energies(x, mesh, C_s, C_b, eps=1.0, sigma=1.0) -> dict[str, float]:
         "E_b": bending_energy(x, C_b, faces),
         "W": adhesion_energy(x, eps, sigma),
     }
+
+
+# --- Terms of scenes beyond the paper (issue 7), from their docstrings' formulas.
+
+def wall_energy(s, eps, sigma) -> float:
+    """Repulsive wall: A eps [(sigma/s)^12 - (sigma/s)^3] + eps for s < 2^(2/9) sigma, else 0."""
+    total = 0.0
+    for v in np.asarray(s, dtype=np.float64).reshape(-1).tolist():
+        if v < 2.0 ** (2.0 / 9.0) * sigma:
+            total += ADHESION_PREFACTOR * eps * ((sigma / v) ** 12 - (sigma / v) ** 3) + eps
+    return total
+
+
+def enclosed_volume(x, faces) -> float:
+    """Volume of a closed outward-oriented triangulation as signed tetrahedra
+    from the centroid of the points (a different apex than the package's origin)."""
+    x = np.asarray(x, dtype=np.float64)
+    c0 = x.mean(axis=0)
+    total = 0.0
+    for a, b, c in np.asarray(faces).tolist():
+        total += np.linalg.det(np.stack([x[a] - c0, x[b] - c0, x[c] - c0])) / 6.0
+    return float(total)
+
+
+def mean_spring_length(faces, rest_positions) -> float:
+    x0 = np.asarray(rest_positions, dtype=np.float64)
+    s = springs(faces)
+    return float(np.mean(np.linalg.norm(x0[s[:, 1]] - x0[s[:, 0]], axis=1)))
+
+
+def self_avoidance_energy(x, faces, rest_positions, C_s, cutoff=1.0, strength=1.0) -> float:
+    """All pairs i < j that are not springs: (1/2) strength C_s ((r_c - r)/L0)^2 for r < r_c."""
+    x = np.asarray(x, dtype=np.float64)
+    L0 = mean_spring_length(faces, rest_positions)
+    rc = cutoff * L0
+    bonded = set(map(tuple, springs(faces).tolist()))
+    total = 0.0
+    n = len(x)
+    for i in range(n):
+        d = np.linalg.norm(x[i + 1:] - x[i], axis=1)
+        for k in np.flatnonzero(d < rc).tolist():
+            j = i + 1 + k
+            if (i, j) not in bonded:
+                total += 0.5 * strength * C_s * ((rc - d[k]) / L0) ** 2
+    return total
