@@ -47,9 +47,9 @@ kappa = C_b, ``sqrt(kappa Y) = sqrt(C_s C_b) / L0`` (the same for the
 triangular-network mapping Y = 2 C_s / (sqrt(3) L0^2), kappa = sqrt(3) C_b
 / 2: the product does not depend on which one), so the predicted stiffness is
 ``k_R = 4 sqrt(C_s C_b) / (L0 R) = sqrt(2) Y h / R`` with the paper's Y and
-h = sqrt(8 C_b L0^2 / C_s). ``linear_stiffness`` fits F = k H through the
-origin over the steps with H < h/2 (half the effective thickness: the
-Reissner regime is d << h) and reports k / k_R.
+h = sqrt(8 C_b L0^2 / C_s). ``linear_stiffness`` fits a line F = k H + c
+over the steps with H < 2 h (per contact d < h: Reissner's regime is d
+below the thickness) and reports k / k_R.
 """
 
 from __future__ import annotations
@@ -140,17 +140,18 @@ class Compression:
 
     @property
     def linear_stiffness(self) -> dict:
-        """Least-squares k of F = k H through the origin over converged steps
-        with 0 < H < h/2, and k / k_R (Reissner, two plates)."""
-        sel = self.converged & (self.indentation > 0) & (self.indentation < 0.5 * self.thickness_h)
+        """Least-squares line F = k H + c over the converged steps with
+        H < 2 h (each contact indented by less than h), and k / k_R (Reissner,
+        two plates). The intercept absorbs the start's perturbation, which
+        makes H nonzero before the plate pushes (a few hundredths of h)."""
+        sel = self.converged & (self.indentation < 2 * self.thickness_h)
         k_R = float(reissner_stiffness(self.C_s, self.C_b, self.mean_spring_length, self.radius))
-        if sel.sum() < 2:
+        if sel.sum() < 4:  # polyfit needs two more points than coefficients for cov
             return dict(k=float("nan"), k_reissner=k_R, ratio=float("nan"), points=int(sel.sum()))
         H, F = self.indentation[sel], self.force[sel]
-        k = float(H @ F / (H @ H))
-        resid = F - k * H
-        return dict(k=k, k_reissner=k_R, ratio=k / k_R, points=int(sel.sum()),
-                    rel_residual=float(np.sqrt(np.mean(resid ** 2)) / np.mean(np.abs(F))))
+        (k, c), cov = np.polyfit(H, F, 1, cov=True)
+        return dict(k=float(k), k_std=float(np.sqrt(cov[0, 0])), intercept=float(c),
+                    k_reissner=k_R, ratio=float(k) / k_R, points=int(sel.sum()))
 
     def to_dict(self) -> dict:
         """Plain-Python summary and the curve, for JSON."""

@@ -41,13 +41,13 @@ def main():
              "H = the height the shell lost (total, both contacts); h = sqrt(8 C_b L0^2 / C_s). "
              "Experiment (Pauchard and Rica, one contact): buckling at H = 2.4 h.", "",
              "| C_s | C_b | h/R | inversion H/h (per contact) | force drop H/h (per contact) "
-             "| k / k_R (points) | converged | wall s |", "|---|---|---|---|---|---|---|---|"]
+             "| k / k_R (steps with H < 2h) | converged | wall s |", "|---|---|---|---|---|---|---|---|"]
     for c, sec in results:
         inv, b, lin = c.inversion, c.buckling, c.linear_stiffness
         fmt = (lambda e: "none" if e is None else
                f"{e['H_over_h']:.2f} ({e['H_per_contact_over_h']:.2f})")
         lines.append(f"| {c.C_s:g} | {c.C_b:g} | {c.thickness_h / c.radius:.4f} | {fmt(inv)} | "
-                     f"{fmt(b)} | {lin['ratio']:.3f} ({lin['points']}) | "
+                     f"{fmt(b)} | {lin['ratio']:.3f} ± {lin['k_std'] / lin['k_reissner']:.3f} ({lin['points']}) | "
                      f"{int(c.converged.sum())}/{len(c.force)} | {sec:.0f} |")
     lines += ["", "![force-indentation](pingpong.png)"]
     _report.write_markdown("pingpong.md", lines)

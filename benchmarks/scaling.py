@@ -9,7 +9,12 @@ relaxed state is classified (observables.classify) and measured:
 
 * class (b), disc: contact size ``d = sqrt(S / pi)`` from the contact area S
   (observables.contact), against ``x_d = (C_b L0^2 / C_s)^(1/4) R^(1/2)``;
-  eq. (6) says d ~ x_d.
+  eq. (6) says d ~ x_d. Because the attraction reaches the whole shell, the
+  contact patch (beads below the well minimum) of even an undeformed sphere
+  is large, so ``d`` is also measured as the size of the *deformed* region,
+  which is what the paper's argument balances: ``d_rim``, the radius
+  ``bending_strip`` gives for the disc state (the weighted mean radius of the
+  excess bending energy, which sits at the rim of the flattened disc).
 * class (c), ring: bending-strip width ``w`` and radius ``r``
   (observables.bending_strip: weighted mean radius and sqrt(12) times the
   weighted radial spread of the excess hinge bending energy), against
@@ -66,6 +71,7 @@ def measure():
                 key = (cs, cb)
                 if cls == "b":
                     rec["d"] = float(np.sqrt(contact(x, mesh)["area"] / np.pi))
+                    rec["d_rim"] = bending_strip(x, mesh)[0]
                     store = discs
                 elif cls == "c":
                     rec["r"], rec["w"] = bending_strip(x, mesh)
@@ -83,6 +89,8 @@ def main():
     fits = {
         "d vs (C_b L0^2/C_s)^(1/4) R^(1/2) [class b]": log_fit([p["x_d"] for p in discs],
                                                               [p["d"] for p in discs]),
+        "d_rim vs (C_b L0^2/C_s)^(1/4) R^(1/2) [class b]": log_fit([p["x_d"] for p in discs],
+                                                                  [p["d_rim"] for p in discs]),
         "w vs (C_b L0^2/C_s)^(1/4) R^(1/2) [class c]": log_fit([p["x_d"] for p in rings],
                                                               [p["w"] for p in rings]),
         "r vs (H R)^(1/2) [class c]": log_fit([p["x_r"] for p in rings],
@@ -94,17 +102,17 @@ def main():
              "Command: `python benchmarks/scaling.py` (definitions in its docstring). "
              f"N = 812, C_s = {', '.join(f'{c:g}' for c in CS)}, C_b = "
              f"{', '.join(f'{c:g}' for c in CB)}, protocols down and fresh, float64; "
-             f"{len(discs)} disc (b) and {len(rings)} ring (c) states; {seconds:.0f} s.", "",
+             f"{len(discs)} disc (b) and {len(rings)} ring (c) states; {seconds:.0f} s wall in this run (chunks cached in benchmarks/.cache/scaling load instantly; computing them took 412 s on 2 shared cores).", "",
              "| law | points | fitted exponent | std. error | predicted | prefactor e^c |",
              "|---|---|---|---|---|---|"]
-    for (name, (s, c, se)), n in zip(fits.items(), (len(discs), len(rings), len(rings))):
+    for (name, (s, c, se)), n in zip(fits.items(), (len(discs), len(discs), len(rings), len(rings))):
         lines.append(f"| {name} | {n} | {s:.3f} | {se:.3f} | 1 | {np.exp(c):.3g} |")
-    lines += ["", "Disc states (b):", "", "| C_s | C_b | protocol | x_d | d | H/R |",
-              "|---|---|---|---|---|---|"]
+    lines += ["", "Disc states (b):", "", "| C_s | C_b | protocol | x_d | d | d_rim | H/R |",
+              "|---|---|---|---|---|---|---|"]
     R = 0.75
     for p in sorted(discs, key=lambda p: (p["C_s"], p["C_b"])):
         lines.append(f"| {p['C_s']:g} | {p['C_b']:g} | {p['protocol']} | {p['x_d']:.4f} | "
-                     f"{p['d']:.4f} | {p['H'] / R:.4f} |")
+                     f"{p['d']:.4f} | {p['d_rim']:.4f} | {p['H'] / R:.4f} |")
     lines += ["", "Ring states (c):", "", "| C_s | C_b | protocol | x_d | w | x_r | r | H/R |",
               "|---|---|---|---|---|---|---|---|"]
     for p in sorted(rings, key=lambda p: (p["C_s"], p["C_b"])):
@@ -119,8 +127,9 @@ def plot(discs, rings, fits):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
+    fig, axes = plt.subplots(1, 4, figsize=(17, 4))
     panels = ((discs, "x_d", "d", "(C_b L0^2/C_s)^(1/4) R^(1/2)", "d (class b)"),
+              (discs, "x_d", "d_rim", "(C_b L0^2/C_s)^(1/4) R^(1/2)", "d_rim (class b)"),
               (rings, "x_d", "w", "(C_b L0^2/C_s)^(1/4) R^(1/2)", "w (class c)"),
               (rings, "x_r", "r", "(H R)^(1/2)", "r (class c)"))
     for ax, (pts, xk, yk, xl, yl), (name, (s, c, se)) in zip(axes, panels, fits.items()):
