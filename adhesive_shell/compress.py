@@ -38,8 +38,8 @@ about H/2 before one of them buckles, so the number to compare with 2.4 is
 ``H_per_contact / h`` with H_per_contact = H/2 (both are reported).
 
 Small indentations (Reissner, point-like load on a thin spherical shell:
-``F = 8 sqrt(kappa Y) d / R`` for one contact indented by d, Landau-Lifshitz
-Theory of Elasticity sect. 15 problem 3 writes it as
+``F = 8 sqrt(kappa Y) d / R`` for one contact indented by d; E. Reissner,
+J. Math. Phys. 25, 80 (1946) writes it as
 ``F = 4 E h^2 d / (sqrt(3 (1 - nu^2)) R)``, the same with kappa = E h^3 /
 (12 (1 - nu^2)) and Y = E h). Between two plates the total H = 2 d, so
 ``F = 4 sqrt(kappa Y) H / R``. With the paper's mapping Y = C_s / L0^2,

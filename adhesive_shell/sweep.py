@@ -324,6 +324,10 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
     if bad or not protocols:
         raise ValueError(f"protocol must be one of {PROTOCOLS}, got protocol={bad or protocols!r}")
     cs, cb = _grid_axes(cs_values, cb_values, eps, sigma)
+    if scene.extra_names:
+        raise ValueError(f"phase_diagrams sweeps C_s and C_b only, but the scene's terms read "
+                         f"Params extra {list(scene.extra_names)}: relax a batch of Params "
+                         "with them instead")
     if isinstance(rows_per_chunk, bool) or not isinstance(rows_per_chunk, int) or rows_per_chunk < 1:
         raise ValueError(f"rows_per_chunk must be an integer >= 1, got {rows_per_chunk!r}")
     dt = resolve_dtype(dtype)

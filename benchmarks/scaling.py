@@ -127,11 +127,13 @@ def plot(discs, rings, fits):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 4, figsize=(17, 4))
-    panels = ((discs, "x_d", "d", "(C_b L0^2/C_s)^(1/4) R^(1/2)", "d (class b)"),
-              (discs, "x_d", "d_rim", "(C_b L0^2/C_s)^(1/4) R^(1/2)", "d_rim (class b)"),
-              (rings, "x_d", "w", "(C_b L0^2/C_s)^(1/4) R^(1/2)", "w (class c)"),
-              (rings, "x_r", "r", "(H R)^(1/2)", "r (class c)"))
+    from matplotlib.ticker import NullFormatter
+    fig, axes = plt.subplots(1, 4, figsize=(17, 4), layout="constrained")
+    xd = r"$(C_b L_0^2/C_s)^{1/4} R^{1/2}$"
+    panels = ((discs, "x_d", "d", xd, "d (class b)"),
+              (discs, "x_d", "d_rim", xd, "d_rim (class b)"),
+              (rings, "x_d", "w", xd, "w (class c)"),
+              (rings, "x_r", "r", r"$(H R)^{1/2}$", "r (class c)"))
     for ax, (pts, xk, yk, xl, yl), (name, (s, c, se)) in zip(axes, panels, fits.items()):
         x = np.array([p[xk] for p in pts])
         y = np.array([p[yk] for p in pts])
@@ -144,6 +146,8 @@ def plot(discs, rings, fits):
                     label="slope 1 (paper)")
             ax.legend(fontsize=8)
         ax.set(xscale="log", yscale="log", xlabel=xl, ylabel=yl)
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.yaxis.set_minor_formatter(NullFormatter())
     fig.colorbar(sc, ax=axes, label="log10 C_s")
     path = os.path.join(_report.HERE, "scaling.png")
     fig.savefig(path, dpi=120)

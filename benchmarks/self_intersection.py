@@ -16,7 +16,6 @@ through itself unnoticed. Checked with ``selfcontact.self_intersections``
 import os
 
 import _report
-import numpy as np
 
 import adhesive_shell as a
 from adhesive_shell.selfcontact import self_intersections

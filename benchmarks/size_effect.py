@@ -16,6 +16,9 @@ that the C_b steps are fine only where the transition is:
 1. coarse: the "down" continuation on C_b = 0.5 ... 20 (CB_COARSE). The
    *snap* C_b_s is the largest C_b at which it is buckled (class c or d).
    A row with no buckled state there is reported as not buckling on this grid.
+   A row still buckled at the top of the coarse axis gets a second coarse down
+   branch on CB_EXTRA = 25 ... 60 (from a fresh sphere at 60), and the snap is
+   taken over both.
 2. fine: both branches ("down" and "up", sweep.py) on 16 equal steps from
    C_b_s - 0.5 to 1.5 C_b_s + 0.5: on the paper's mesh at C_s = 300 the disc
    snaps at 4.0, the branches cross at 4.97 and the buckled branch ends at
@@ -51,6 +54,7 @@ from adhesive_shell.transition import branch_transition, critical_point
 NUS = (4, 6, 9, 12, 16)
 CS = (40.0, 80.0, 160.0, 320.0)
 CB_COARSE = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 12.0, 15.0, 20.0)
+CB_EXTRA = (25.0, 30.0, 40.0, 50.0, 60.0)
 FINE_POINTS = 16
 MAX_ITERATIONS = 30000
 CACHE = os.path.join(_report.HERE, ".cache", "size_effect")
@@ -69,9 +73,20 @@ def run_one(nu):
     t0 = time.perf_counter()
     coarse = phase_diagrams(CS, CB_COARSE, ("down",), mesh=mesh, max_iterations=MAX_ITERATIONS,
                             out_dir=CACHE)["down"]
+    top = [cs for i, cs in enumerate(CS) if coarse["shape_class"][i, -1] in ("c", "d")]
+    extra = None
+    if top:
+        extra = phase_diagrams(top, CB_EXTRA, ("down",), mesh=mesh, max_iterations=MAX_ITERATIONS,
+                               out_dir=CACHE)["down"]
     rows, transitions = [], []
     for i, cs in enumerate(CS):
         buckled = np.isin(coarse["shape_class"][i], ["c", "d"]) & coarse["converged"][i]
+        axis = np.asarray(CB_COARSE)
+        if cs in top:
+            k = top.index(cs)
+            buckled = np.concatenate([buckled, np.isin(extra["shape_class"][k], ["c", "d"])
+                                      & extra["converged"][k]])
+            axis = np.concatenate([axis, CB_EXTRA])
         row = dict(C_s=cs, discontinuous=False, coexistence=None, cb_star=None, jump_H=None,
                    snap=None, fine=None, buckles=bool(buckled.any()),
                    H_coarse_min_cb=float(coarse["H_over_R"][i, 0]),
@@ -79,7 +94,7 @@ def run_one(nu):
                    points=int(coarse["converged"][i].size))
         t = dict(discontinuous=False, cb_star=None, jumps=None)
         if buckled.any():
-            snap = float(np.asarray(CB_COARSE)[buckled].max())
+            snap = float(axis[buckled].max())
             fine = np.round(np.linspace(max(snap - 0.5, 0.1), 1.5 * snap + 0.5, FINE_POINTS), 4)
             runs = phase_diagrams([cs], fine, ("down", "up"), mesh=mesh,
                                   max_iterations=MAX_ITERATIONS, out_dir=CACHE)

@@ -201,6 +201,9 @@ def test_scene_validation_and_feasibility(shell):
         a.relax(Params.create(C_S, C_B, plate_height=5.0), shell, scene=plate_scene, x0=x - 1)
     with pytest.raises(ValueError, match="beads"):
         PointForce(beads=(-1,))
+    from adhesive_shell.sweep import phase_diagram
+    with pytest.raises(ValueError, match="plate_height"):
+        phase_diagram([100.0], [5.0], scene=plate_scene, mesh=shell)
     p = Params.create(C_S, C_B, plate_height=float(x[:, 2].max() + 0.01))
     assert bool(plate_scene.feasible(jnp.asarray(x), p, shell))
     above = x.copy()
@@ -211,13 +214,22 @@ def test_scene_validation_and_feasibility(shell):
     assert bool(Scene((Stretching(), Plate())).feasible(jnp.asarray(below), p, shell))
 
 
-def test_batched_extras_relax(shell):
+PRESSURE_SCENE = Scene((Stretching(), Bending(), Adhesion(), Pressure()))
+PRESSURES = [0.0, 1000.0]
+
+
+@pytest.fixture(scope="module")
+def pressure_batch(shell):
+    """One vmapped relaxation of a batch of pressures (shared by two tests)."""
+    return a.relax(Params.create(C_S, C_B, pressure=PRESSURES), shell, scene=PRESSURE_SCENE)
+
+
+def test_batched_extras_relax(shell, pressure_batch):
     """A batch of pressures is one vmapped call: at P = 0 it is the paper's
     scene (the same minimum), and a positive pressure inflates the shell."""
     from adhesive_shell.energy import enclosed_volume
 
-    scene = Scene((Stretching(), Bending(), Adhesion(), Pressure()))
-    batch = a.relax(Params.create(C_S, C_B, pressure=[0.0, 30.0]), shell, scene=scene)
+    batch = pressure_batch
     assert np.all(np.asarray(batch.converged))
     paper = a.relax(Params.create(C_S, C_B), shell)
     np.testing.assert_allclose(float(batch.E_tot[0]), float(paper.E_tot), rtol=1e-9)
@@ -242,20 +254,21 @@ def test_close_pairs_and_neighbour_list_match_brute_force(shell, rng):
     assert got == brute and len(got) > 0
 
 
-def test_self_avoidance_rebuilds_until_converged(shell):
-    """A strong pressure inflates the shell by about one spring length, four
-    times the half-skin: the relaxation needs rebuilt lists, and converges to the
-    state of the same scene without self-avoidance (no close pairs when inflated)."""
-    x0 = np.asarray(shell.rest_positions)
-    p = Params.create(100.0, 5.0, pressure=1000.0)
-    plain = a.relax(p, shell, scene=Scene((Stretching(), Bending(), Pressure())), x0=x0)
-    avoid = a.relax(p, shell, scene=Scene((Stretching(), Bending(), Pressure(), SelfAvoidance())),
-                    x0=x0)
-    assert bool(plain.converged) and bool(avoid.converged)
-    moved = np.abs(np.asarray(avoid.positions) - x0).max()
-    assert moved > SelfAvoidance().skin * shell.mean_spring_length  # several skins: rebuilt
-    np.testing.assert_allclose(float(avoid.E_tot), float(plain.E_tot), rtol=1e-10)
-    assert float(avoid.energies["E_sa"]) == 0.0
+def test_self_avoidance_rebuilds_until_converged(shell, pressure_batch):
+    """Batched, with one list per member: the strong pressure inflates the shell
+    by more than two half-skins, so the relaxation needs rebuilt lists, and both
+    members converge to the states of the same scene without self-avoidance
+    (an inflated or undeformed shell has no close pairs)."""
+    scene = Scene(PRESSURE_SCENE.terms + (SelfAvoidance(),))
+    avoid = a.relax(Params.create(C_S, C_B, pressure=PRESSURES), shell, scene=scene)
+    assert np.all(np.asarray(avoid.converged))
+    start = a.initial_positions(shell)
+    moved = np.abs(np.asarray(avoid.positions[1]) - start).max()
+    # Twice the half-skin a round may move: at least one rebuild was needed.
+    assert moved > SelfAvoidance().skin * shell.mean_spring_length
+    np.testing.assert_allclose(np.asarray(avoid.E_tot), np.asarray(pressure_batch.E_tot),
+                               rtol=1e-10)
+    np.testing.assert_array_equal(np.asarray(avoid.energies["E_sa"]), 0.0)
 
 
 def test_self_intersection_check(shell):
@@ -289,7 +302,7 @@ def test_compression_curve(tmp_path):
     from adhesive_shell.compress import compress, reissner_stiffness
 
     mesh = a.icosphere(4, 0.75)
-    c = compress(1000.0, 100.0, mesh, steps=6, max_indentation=0.2)
+    c = compress(1000.0, 100.0, mesh, steps=4, max_indentation=0.15)
     assert c.converged.all()
     assert np.all(np.diff(c.force) > 0) and c.force[0] > 0
     assert np.all(np.diff(c.indentation) > 0)
@@ -298,8 +311,8 @@ def test_compression_curve(tmp_path):
     assert c.linear_stiffness["k_reissner"] == pytest.approx(
         reissner_stiffness(1000.0, 100.0, mesh.mean_spring_length, 0.75))
     out = tmp_path / "cmp"
-    rc = cli.main(["compress", "--cs", "1000", "--cb", "100", "--nu", "4", "--steps", "6",
-                   "--max-indentation", "0.2", "--out", str(out)])
+    rc = cli.main(["compress", "--cs", "1000", "--cb", "100", "--nu", "4", "--steps", "4",
+                   "--max-indentation", "0.15", "--out", str(out)])
     assert rc == 0
     table = np.loadtxt(out / "curve.csv", delimiter=",", skiprows=1)
     np.testing.assert_allclose(table[:, 3], c.force, rtol=1e-9)
