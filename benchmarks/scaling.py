@@ -102,7 +102,8 @@ def main():
              "Command: `python benchmarks/scaling.py` (definitions in its docstring). "
              f"N = 812, C_s = {', '.join(f'{c:g}' for c in CS)}, C_b = "
              f"{', '.join(f'{c:g}' for c in CB)}, protocols down and fresh, float64; "
-             f"{len(discs)} disc (b) and {len(rings)} ring (c) states; {seconds:.0f} s wall in this run (chunks cached in benchmarks/.cache/scaling load instantly; computing them took 412 s on 2 shared cores).", "",
+             f"{len(discs)} disc (b) and {len(rings)} ring (c) states. Computing the grid took 412 s "
+             "on 2 shared cores (first run; reruns load the chunks cached in benchmarks/.cache/scaling)", "",
              "| law | points | fitted exponent | std. error | predicted | prefactor e^c |",
              "|---|---|---|---|---|---|"]
     for (name, (s, c, se)), n in zip(fits.items(), (len(discs), len(discs), len(rings), len(rings))):
@@ -127,7 +128,7 @@ def plot(discs, rings, fits):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import NullFormatter
+    from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
     fig, axes = plt.subplots(1, 4, figsize=(17, 4), layout="constrained")
     xd = r"$(C_b L_0^2/C_s)^{1/4} R^{1/2}$"
     panels = ((discs, "x_d", "d", xd, "d (class b)"),
@@ -146,8 +147,10 @@ def plot(discs, rings, fits):
                     label="slope 1 (paper)")
             ax.legend(fontsize=8)
         ax.set(xscale="log", yscale="log", xlabel=xl, ylabel=yl)
-        ax.xaxis.set_minor_formatter(NullFormatter())
-        ax.yaxis.set_minor_formatter(NullFormatter())
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+            axis.set_major_formatter(FormatStrFormatter("%.2g"))
+            axis.set_minor_formatter(NullFormatter())
     fig.colorbar(sc, ax=axes, label="log10 C_s")
     path = os.path.join(_report.HERE, "scaling.png")
     fig.savefig(path, dpi=120)
