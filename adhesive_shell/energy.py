@@ -19,6 +19,14 @@ term that is not in the scene is not evaluated at all: it never enters the
 traced computation (no zero weights). The paper's scene is
 ``PAPER_SCENE = Scene((Stretching(), Bending(), Adhesion()))``.
 
+Optional terms for scenes beyond the paper: :class:`Floor` (repulsive, not
+adhesive), :class:`Plate` (from above, at a prescribed height, with its force
+read out), :class:`PointForce`, :class:`Pressure` and :class:`SelfAvoidance`
+(bead-bead, neighbour list rebuilt by ``relax``). Their array parameters
+(plate height, force, pressure) live in ``Params.extra`` (see the comment
+above :func:`wall_potential` for why); a term may define ``feasible(x, params,
+mesh)`` (a hard constraint for the line search) and ``check_start``.
+
 Parameters are a :class:`Params` pytree of arrays (``C_s, C_b, eps, sigma``), so
 a grid of parameters is the same pytree with a leading axis and ``jax.vmap``
 needs no special code. Units: lengths in sigma, energies in eps (SPEC section 1).
