@@ -167,7 +167,14 @@ def test_absent_terms_are_not_traced(shell):
 
     with_marker = Scene(PAPER_SCENE.terms + (Marker(),))
     assert "cbrt" in str(relax_jaxpr(with_marker))
-    assert "cbrt" not in str(relax_jaxpr(PAPER_SCENE))
+    paper = str(relax_jaxpr(PAPER_SCENE))
+    assert "cbrt" not in paper
+    # The real terms leave their own marks: a wall's unusual range is a literal
+    # of the traced computation when, and only when, the wall is in the scene
+    # (the other new terms read Params.extra, which the paper's params lack).
+    odd = 0.123457
+    assert str(odd) in str(relax_jaxpr(Scene(PAPER_SCENE.terms + (Floor(sigma=odd),))))
+    assert str(odd) not in paper
 
     x = squashed(shell, 0)
 
