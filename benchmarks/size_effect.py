@@ -131,7 +131,7 @@ def report(results):
              "around the snap (down and up); float64, L-BFGS, tol 1e-6, at most "
              f"{MAX_ITERATIONS} iterations.", "",
              "| N | R/sigma | buckles (rows) | discontinuous rows (C_s) | C_b* per row | "
-             "C_s,c bracket | C_s,c fit | C_b,c fit | converged | wall s |",
+             "C_s,c bracket | C_s,c fit | C_b,c fit | converged | wall s (this run; cached chunks load at once) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         c = r["critical"]
@@ -168,16 +168,16 @@ def plot(results):
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for r in results:
-        cs = [x["C_s"] for x in r["rows"] if x["cb_star"] is not None]
-        st = [x["cb_star"] for x in r["rows"] if x["cb_star"] is not None]
-        axes[0].plot(cs, st, "o-", label=f"N={r['N']} (R={r['R']:.2f})")
+        snap = [(x["C_s"], x["snap"]) for x in r["rows"] if x["snap"] is not None]
+        line, = axes[0].plot(*zip(*snap), "o-", label=f"N={r['N']} (R={r['R']:.2f})")
+        star = [(x["C_s"], x["cb_star"]) for x in r["rows"] if x["cb_star"] is not None]
+        if star:
+            axes[0].plot(*zip(*star), "*", ms=12, color=line.get_color(), mec="k")
         axes[1].plot([x["C_s"] for x in r["rows"]], [x["H_coarse_min_cb"] for x in r["rows"]],
                      "o-", label=f"N={r['N']}")
-        c = r["critical"]
-        if c["bracket"] is not None and c["bracket"][0] is not None:
-            axes[0].axvspan(c["bracket"][0], c["bracket"][1], alpha=0.05)
-    axes[0].set(xscale="log", xlabel="C_s / eps", ylabel="C_b* (branches' E_tot cross)",
-                title="transition line per N (no point: continuous row)")
+    axes[0].set(xscale="log", yscale="log", xlabel="C_s / eps",
+                ylabel="C_b where the disc branch buckles (snap)",
+                title="snap of the down branch (o); C_b* where located (*)")
     axes[1].set(xscale="log", xlabel="C_s / eps", ylabel=f"H/R at C_b = {CB_COARSE[0]:g} (down)",
                 title="indentation of the softest shell")
     for ax in axes:
