@@ -41,6 +41,8 @@ import tempfile
 
 import numpy as np
 
+from . import checks
+
 __all__ = ["FORMAT_VERSION", "save_shell", "load_shell", "write_npz_atomic"]
 
 FORMAT_VERSION = 1
@@ -84,9 +86,15 @@ def write_npz_atomic(path, **arrays) -> None:
 
 
 def load_shell(path) -> dict:
-    """Read a ``shell.npz`` into a dict of arrays (0-d arrays become Python values)."""
-    with np.load(path, allow_pickle=False) as data:
-        out = {k: data[k] for k in data.files}
+    """Read a ``shell.npz`` into a dict of arrays (0-d arrays become Python values).
+
+    A missing, unreadable or malformed file raises ValueError naming the path."""
+    path = checks.readable_file(path, "shell file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            out = {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError, AttributeError) as err:
+        raise ValueError(f"cannot read {path!r} as a shell.npz: {err}") from None
     version = int(out.get("format_version", -1))
     if version != FORMAT_VERSION:
         raise ValueError(f"{path}: unsupported shell.npz format_version={version}")

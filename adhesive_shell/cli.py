@@ -1,9 +1,12 @@
 """Command line: ``adhesive-shell relax``, ``figure2`` ... ``figure5``,
 ``phase-diagram`` and ``reproduce``.
 
-Bad input (a negative constant, nu < 1, an unknown solver...) ends the program
-with a one-line message naming the value and exit status 2, before anything is
-compiled.
+Bad input (a negative constant, nu < 1, an unknown solver, a missing or
+malformed file, an output directory that cannot be written...) ends the
+program with a one-line message ``adhesive-shell: error: ...`` naming the
+value on stderr and exit status 2, before anything is compiled; never a
+traceback. That includes argparse's own errors (an unknown option, a
+non-integer --nu), which argparse would print as a usage block.
 """
 
 from __future__ import annotations
@@ -15,7 +18,16 @@ import sys
 
 import numpy as np
 
+from . import checks
+
 __all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors ("adhesive-shell: error: ..."), exit 2."""
+
+    def error(self, message):
+        self.exit(2, f"adhesive-shell: error: {message}\n")
 
 
 def _finite_float(text):
@@ -46,7 +58,7 @@ def _add_model_options(p, relax_point=True):
 
 
 def _parser():
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="adhesive-shell",
         description="Adhesion-induced buckling of spherical shells (Tamura, Komura, Kato).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -114,10 +126,13 @@ def _setup(args):
         raise ValueError(f"--max-iterations must be >= 1, got {args.max_iterations}")
     if args.seed < 0:
         raise ValueError(f"--seed must be >= 0, got {args.seed}")
+    if getattr(args, "rows_per_chunk", 1) < 1:
+        raise ValueError(f"--rows-per-chunk must be >= 1, got {args.rows_per_chunk}")
     dt = resolve_dtype(args.dtype)
     tol = default_tol(dt) if args.tol is None else args.tol
     SolverConfig(solver=args.solver, tol=tol, max_iterations=args.max_iterations)
     mesh = icosphere(args.nu, args.radius, args.orientation)
+    checks.writable_directory(args.out, "--out")  # last: it creates the directory
     options = dict(solver=args.solver, tol=tol, max_iterations=args.max_iterations,
                    dtype=args.dtype)
     return mesh, options
@@ -140,9 +155,8 @@ def _jsonable(obs):
 def _cmd_relax(args):
     from .energy import Params
 
-    mesh, options = _setup(args)
     params = Params.create(args.cs, args.cb, args.eps, args.sigma)
-    os.makedirs(args.out, exist_ok=True)
+    mesh, options = _setup(args)
 
     import matplotlib
 
@@ -218,10 +232,11 @@ def _print_transitions(study):
 
 
 def _cmd_figure(args):
-    from .sweep import parse_values
+    from .sweep import _grid_axes, parse_values
 
     cs = parse_values(args.cs, "--cs")
     cb = parse_values(args.cb, "--cb")
+    _grid_axes(cs, cb, getattr(args, "eps", 1.0), getattr(args, "sigma", 1.0))
     mesh, options = _setup(args)
     import matplotlib
 
@@ -268,15 +283,18 @@ def _parse_observables(text):
 
 
 def _load_cloud(path):
-    if not os.path.isfile(path):
-        raise ValueError(f"shape file not found: {path!r}")
+    checks.readable_file(path, "shape file")
     try:
         if path.endswith(".npy"):
             data = np.load(path, allow_pickle=False)
         else:
             data = np.loadtxt(path, delimiter="," if path.endswith(".csv") else None)
-    except (ValueError, OSError) as err:
-        raise ValueError(f"cannot read {path!r} as an (M, 3) array: {err}") from None
+    except (ValueError, OSError, EOFError) as err:
+        reason = " ".join(str(err).split()) or type(err).__name__
+        raise ValueError(f"cannot read {path!r} as an (M, 3) array: {reason}") from None
+    if not isinstance(data, np.ndarray):
+        raise ValueError(f"cannot read {path!r} as an (M, 3) array: it holds "
+                         f"{type(data).__name__}")
     return data
 
 
@@ -287,9 +305,17 @@ def _cmd_fit(args):
               else _load_cloud(args.shape))
     if args.max_iterations < 1:
         raise ValueError(f"--max-iterations must be >= 1, got {args.max_iterations}")
+    if args.json:
+        checks.writable_directory(os.path.dirname(os.path.abspath(args.json)), "--json directory")
+        if os.path.isdir(args.json):
+            raise ValueError(f"--json is a directory: {args.json!r}")
+    from .energy import Params
     from .fit import _check_target
+    from .mesh import icosphere
 
     _check_target(target)  # every check before anything is compiled
+    icosphere(args.nu, args.radius)
+    Params.create(1.0, 1.0, args.eps, args.sigma)
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -317,10 +343,11 @@ def _cmd_fit(args):
 def _cmd_reproduce(args):
     from .figures import DEFAULT_CB
     from .reproduce import REPRODUCE_CS, reproduce
-    from .sweep import parse_values
+    from .sweep import _grid_axes, parse_values
 
     cs = REPRODUCE_CS if args.cs is None else parse_values(args.cs, "--cs")
     cb = DEFAULT_CB if args.cb is None else parse_values(args.cb, "--cb")
+    _grid_axes(cs, cb, 1.0, 1.0)
     _, options = _setup(args)
     summary = reproduce(args.out, cs, cb, nu=args.nu, radius=args.radius,
                         orientation=args.orientation, seed=args.seed,
@@ -334,10 +361,11 @@ def _cmd_reproduce(args):
 
 
 def _cmd_phase_diagram(args):
-    from .sweep import parse_values, phase_diagram, save_phase
+    from .sweep import _grid_axes, parse_values, phase_diagram, save_phase
 
     cs = parse_values(args.cs, "--cs")
     cb = parse_values(args.cb, "--cb")
+    _grid_axes(cs, cb, getattr(args, "eps", 1.0), getattr(args, "sigma", 1.0))
     mesh, options = _setup(args)
     diagram = phase_diagram(cs, cb, args.protocol, mesh=mesh, eps=args.eps, sigma=args.sigma,
                             seed=args.seed, keep_positions=args.positions, out_dir=args.out,
@@ -355,15 +383,23 @@ def _cmd_phase_diagram(args):
 
 
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
+    """Run ``adhesive-shell`` with ``argv`` (default ``sys.argv[1:]``); returns
+    the exit status: 0 done (and converged), 1 done but not converged, 2 bad
+    input (one line on stderr)."""
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as stop:  # --help (0) or a usage error (2), already printed
+        return int(stop.code or 0)
     commands = {"relax": _cmd_relax, "figure2": _cmd_figure2, "figure3": _cmd_figure,
                 "figure4": _cmd_figure, "figure5": _cmd_figure,
                 "phase-diagram": _cmd_phase_diagram, "reproduce": _cmd_reproduce,
                 "fit": _cmd_fit}
     try:
         return commands[args.command](args)
-    except ValueError as err:
-        print(f"adhesive-shell: error: {err}", file=sys.stderr)
+    except (ValueError, OSError) as err:
+        # One line, whatever the message: a caller greps stderr for the reason.
+        text = " ".join(str(err).split()) or type(err).__name__
+        print(f"adhesive-shell: error: {text}", file=sys.stderr)
         return 2
 
 

@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import geometry
+from . import checks, geometry
 from .mesh import Mesh
 
 __all__ = ["Params", "Stretching", "Bending", "Adhesion", "Scene", "PAPER_SCENE",
@@ -86,12 +86,9 @@ class Params:
         values = {"C_s": C_s, "C_b": C_b, "eps": eps, "sigma": sigma}
         arrays = {}
         for name, value in values.items():
-            try:
-                arr = np.asarray(value, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise ValueError(f"{name} must be a real number or array of them, "
-                                 f"got {value!r}") from None
-            arrays[name] = arr
+            # Refuses complex (whose imaginary part a float cast would drop),
+            # bool and str before casting; ranges are checked by validate().
+            arrays[name] = checks.real_array(value, name, finite=False)
         try:
             shape = np.broadcast_shapes(*(a.shape for a in arrays.values()))
         except ValueError:

@@ -59,6 +59,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import checks
 from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
 from .figures import FIGURE2_POINTS
 from .implicit import equilibrium, sensitivity
@@ -129,29 +130,33 @@ def _check_target(target):
         for name, value in target.items():
             if name not in OBSERVABLES:
                 raise ValueError(f"unknown observable {name!r}; known: {', '.join(OBSERVABLES)}")
-            val, unc = (value if isinstance(value, (tuple, list)) else (value, None))
-            val = float(val)
+            if isinstance(value, (tuple, list)):
+                if len(value) != 2:
+                    raise ValueError(f"{name} must be a value or a (value, uncertainty) pair, "
+                                     f"got {name}={value!r}")
+                val, unc = value
+            else:
+                val, unc = value, None
+            val = checks.real(val, name)
             lo, hi = _RANGES[name]
-            if not np.isfinite(val) or not lo <= val <= hi:
+            if not lo <= val <= hi:
                 raise ValueError(f"{name}={val!r} is outside its possible range [{lo}, {hi}]")
             if unc is None:
                 unc = DEFAULT_UNCERTAINTY[name] * (max(val, 1e-6) if name == "Delta" else 1.0)
-            unc = float(unc)
-            if not np.isfinite(unc) or unc <= 0:
-                raise ValueError(f"uncertainty of {name} must be > 0, got {unc!r}")
+            unc = checks.real(unc, f"uncertainty of {name}", minimum=0)
             parsed[name] = (val, unc)
         return "observables", parsed
-    try:
-        cloud = np.asarray(target, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"target must be an (M, 3) array of numbers or a dict of observables, "
-                         f"got {type(target).__name__}") from None
+    cloud = checks.real_array(target, "point-cloud target", finite=False)
     if cloud.ndim != 2 or cloud.shape[1] != 3 or cloud.shape[0] < 3:
         raise ValueError(f"a point-cloud target must have shape (M, 3) with M >= 3, "
                          f"got {cloud.shape}")
     if not np.isfinite(cloud).all():
         i = int(np.argmax(~np.isfinite(cloud).all(axis=1)))
         raise ValueError(f"point-cloud target has a non-finite point: row {i} = {cloud[i].tolist()}")
+    if np.any(cloud[:, 2] < 0):
+        i = int(np.argmax(cloud[:, 2] < 0))
+        raise ValueError(f"point-cloud target has a point below the substrate (z is measured "
+                         f"from it): row {i} = {cloud[i].tolist()}")
     return "cloud", cloud
 
 
@@ -330,10 +335,20 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
       :class:`FitResult`.
     """
     kind, data = _check_target(target)
-    mesh = icosphere(9, 0.75) if mesh is None else mesh
-    if not isinstance(mesh, Mesh):
-        raise ValueError(f"mesh must be an adhesive_shell.Mesh, got {type(mesh).__name__}")
-    starts = [(p[1], p[2]) for p in FIGURE2_POINTS] if starts is None else list(starts)
+    mesh = checks.instance(icosphere(9, 0.75) if mesh is None else mesh, Mesh, "mesh")
+    checks.instance(scene, Scene, "scene")
+    tol = checks.real(tol, "tol", minimum=0)
+    max_iterations = checks.integer(max_iterations, "max_iterations", minimum=1)
+    rtol = checks.real(rtol, "rtol", minimum=0)
+    seed = checks.integer(seed, "seed", minimum=0)
+    if starts is None:
+        starts = [(p[1], p[2]) for p in FIGURE2_POINTS]
+    else:
+        starts = checks.real_array(starts, "starts", finite=False)
+        if starts.ndim != 2 or starts.shape[1] != 2 or len(starts) == 0:
+            raise ValueError("starts must be a non-empty sequence of (C_s, C_b) pairs, got "
+                             f"shape {starts.shape}")
+        starts = [tuple(float(v) for v in row) for row in starts]
     for cs, cb in starts:
         Params.create(cs, cb, eps, sigma)  # validates
     problem = _Observables(data, mesh, sigma) if kind == "observables" else _Cloud(data, mesh)

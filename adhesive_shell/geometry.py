@@ -59,8 +59,19 @@ def face_cross(x, faces):
 
 
 def face_normals(x, faces):
-    """(F, 3) unit outward normals; zero for a degenerate (zero-area) triangle."""
-    return safe_normalize(face_cross(x, faces))[0]
+    """(F, 3) unit outward normals; zero for a degenerate (zero-area) triangle,
+    with zero derivative there.
+
+    A zero-area triangle has no normal; taking it to be 0 and holding it there
+    is the convention of the hand-written bending gradient (energy.Bending),
+    so autodiff of ``Bending.energy`` agrees with it on degenerate input too.
+    (``safe_normalize`` alone would give the derivative of ``v / 1`` there, a
+    unit-dependent artefact.) The outer ``where`` is here rather than in
+    ``safe_normalize``: there it would change how XLA compiles the
+    hand-written gradients, and with it the last bits of every relaxation.
+    """
+    unit, norm = safe_normalize(face_cross(x, faces))
+    return jnp.where((norm > 0)[..., None], unit, 0)
 
 
 def face_areas(x, faces):

@@ -55,6 +55,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import checks
 from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
 from .mesh import Mesh, icosphere
 from .optim import SolverConfig
@@ -66,6 +67,9 @@ __all__ = ["equilibrium", "sensitivity", "zero_modes", "solve_hessian", "LinearS
 
 def zero_modes(x):
     """(3, N, 3) orthonormal basis of x/y translation and z rotation at x (N, 3)."""
+    if np.ndim(x) != 2 or np.shape(x)[1] != 3 or np.shape(x)[0] < 2:
+        raise ValueError(f"x must have shape (N, 3) with N >= 2, got shape {np.shape(x)}")
+    x = jnp.asarray(x)
     n = x.shape[0]
     tx = jnp.zeros_like(x).at[:, 0].set(1.0)
     ty = jnp.zeros_like(x).at[:, 1].set(1.0)
@@ -94,6 +98,14 @@ def solve_hessian(hvp, rhs, modes, tol: float, max_iterations: int) -> LinearSol
       modes: (k, N, 3) orthonormal directions projected out.
       tol: relative residual to stop at; max_iterations: limit.
     """
+    if not callable(hvp):
+        raise ValueError(f"hvp must be callable, got {hvp!r}")
+    tol = checks.real(tol, "tol", minimum=0, maximum=1)
+    max_iterations = checks.integer(max_iterations, "max_iterations", minimum=1)
+    if np.ndim(modes) != 3 or np.shape(modes)[1:] != np.shape(rhs):
+        raise ValueError(f"modes must have shape (k, *rhs.shape), got {np.shape(modes)} "
+                         f"for rhs {np.shape(rhs)}")
+
     def project(v):
         return v - jnp.einsum("k,kij->ij", jnp.einsum("kij,ij->k", modes, v), modes)
 
@@ -194,22 +206,11 @@ def equilibrium(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPE
       >>> dH = jax.grad(lambda p: indentation(equilibrium(p, mesh)[0], R, h0))(p)  # doctest: +SKIP
       >>> dH.C_b  # d(H/R)/dC_b  # doctest: +SKIP
     """
-    if not isinstance(params, Params):
-        raise ValueError(f"params must be an adhesive_shell.Params, got {type(params).__name__}")
-    params.validate()  # concrete leaves only; tracers (under grad/vmap) pass through
-    if any(np.ndim(leaf) != 0 for leaf in jax.tree_util.tree_leaves(params)):
-        raise ValueError("equilibrium relaxes one shell: params leaves must be scalars, got "
-                         f"shapes {[np.shape(v) for v in jax.tree_util.tree_leaves(params)]}; "
-                         "use jax.vmap for a batch")
-    for name, value, ok in (("linear_tol", linear_tol, 0 < linear_tol < 1),
-                            ("linear_max_iterations", linear_max_iterations,
-                             isinstance(linear_max_iterations, int) and linear_max_iterations >= 1)):
-        if not ok:
-            raise ValueError(f"{name} out of range: {name}={value!r}")
+    _check_scalar_params(params, "equilibrium")
+    linear_tol, linear_max_iterations = _check_linear(linear_tol, linear_max_iterations)
     dt = resolve_dtype(dtype)
-    mesh = icosphere(9, 0.75) if mesh is None else mesh
-    if not isinstance(mesh, Mesh):
-        raise ValueError(f"mesh must be an adhesive_shell.Mesh, got {type(mesh).__name__}")
+    mesh = checks.instance(icosphere(9, 0.75) if mesh is None else mesh, Mesh, "mesh")
+    checks.instance(scene, Scene, "scene")
     config = solver_config(dt, solver, tol, max_iterations, **solver_options)
     if x0 is None:
         start = jnp.asarray(initial_positions(mesh, seed, perturbation, sigma=1.0), dt)
@@ -220,9 +221,25 @@ def equilibrium(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPE
         if start.shape != (mesh.n_beads, 3):
             raise ValueError(f"x0 must have shape ({mesh.n_beads}, 3), got {start.shape}")
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dt), params)
-    solution = _solution(mesh.astype(dt), scene, config, float(linear_tol),
-                         int(linear_max_iterations))
+    solution = _solution(mesh.astype(dt), scene, config, linear_tol, linear_max_iterations)
     return solution(p, start)
+
+
+def _check_scalar_params(params, who: str) -> None:
+    """params is a Params with scalar leaves, in range where concrete (tracers,
+    under grad/vmap, pass through)."""
+    checks.instance(params, Params, "params").validate()
+    if any(np.ndim(leaf) != 0 for leaf in jax.tree_util.tree_leaves(params)):
+        raise ValueError(f"{who} takes one shell: params leaves must be scalars, got "
+                         f"shapes {[np.shape(v) for v in jax.tree_util.tree_leaves(params)]}; "
+                         "use jax.vmap for a batch")
+
+
+def _check_linear(linear_tol, linear_max_iterations):
+    """The backward/forward Hessian solve's settings: 0 < linear_tol < 1, an
+    integer linear_max_iterations >= 1."""
+    return (checks.real(linear_tol, "linear_tol", minimum=0, maximum=1),
+            checks.integer(linear_max_iterations, "linear_max_iterations", minimum=1))
 
 
 def sensitivity(params: Params, mesh: Mesh, positions, names=("C_s", "C_b"), *,
@@ -237,14 +254,23 @@ def sensitivity(params: Params, mesh: Mesh, positions, names=("C_s", "C_b"), *,
     than ``jax.jacrev`` of :func:`equilibrium` when an observable has more
     components than there are parameters (Gauss-Newton on a point cloud).
     """
+    if isinstance(names, str):
+        names = (names,)
     bad = [n for n in names if n not in ("C_s", "C_b", "eps", "sigma")]
-    if bad:
-        raise ValueError(f"names must be Params fields, got {bad}")
-    x = jnp.asarray(positions)
-    dt = x.dtype
+    if bad or not names:
+        raise ValueError(f"names must be Params fields (C_s, C_b, eps, sigma), got {names!r}")
+    _check_scalar_params(params, "sensitivity")
+    checks.instance(mesh, Mesh, "mesh")
+    checks.instance(scene, Scene, "scene")
+    linear_tol, linear_max_iterations = _check_linear(linear_tol, linear_max_iterations)
+    dt = resolve_dtype(getattr(positions, "dtype", None)
+                       if getattr(positions, "dtype", None) in (np.float32, np.float64) else None)
+    x = jnp.asarray(_check_positions(positions, mesh, scene, "positions"), dt)
+    if x.shape != (mesh.n_beads, 3):
+        raise ValueError(f"positions must have shape ({mesh.n_beads}, 3), got {x.shape}")
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dt), params)
     tangents, converged, iterations, residual = _sensitivity(
-        mesh.astype(dt), scene, tuple(names), float(linear_tol), int(linear_max_iterations))(p, x)
+        mesh.astype(dt), scene, tuple(names), linear_tol, linear_max_iterations)(p, x)
     solves = [LinearSolveResult(tangents[k], converged[k], iterations[k], residual[k])
               for k in range(len(names))]
     return tangents, solves

@@ -42,9 +42,16 @@ from typing import Any
 import jax
 import numpy as np
 
+from . import checks
+
 __all__ = ["Mesh", "icosphere", "MAX_NU"]
 
-#: Largest geodesic frequency accepted (N = 10 nu^2 + 2 = 250 002 beads).
+#: Largest geodesic frequency accepted (N = 10 nu^2 + 2 = 249 642 beads). The
+#: limit keeps a mistyped nu (say 1000: N = 10^7) from starting a build that
+#: runs for many minutes and exhausts memory: building is a Python loop over
+#: the beads (nu = 158 took 24 s and 0.44 GB peak here, nu = 64 6.7 s; README,
+#: "Extremes and bad input"), and a batched relaxation holds several
+#: 3N-vectors per shell on top.
 MAX_NU = 158
 
 
@@ -257,16 +264,9 @@ def icosphere(nu: int = 9, radius: float = 0.75, orientation: str = "face") -> M
       >>> m.n_beads, m.n_faces, m.n_edges
       (812, 1620, 2430)
     """
-    if isinstance(nu, bool) or not isinstance(nu, (int, np.integer)):
-        raise ValueError(f"nu must be an integer >= 1, got {nu!r}")
-    if not 1 <= nu <= MAX_NU:
-        raise ValueError(f"nu must satisfy 1 <= nu <= {MAX_NU}, got nu={nu}")
-    radius_f = float(radius)
-    if not np.isfinite(radius_f) or radius_f <= 0:
-        raise ValueError(f"radius must be finite and > 0, got radius={radius!r}")
-
-    if orientation not in ORIENTATIONS:
-        raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {orientation!r}")
+    nu = checks.integer(nu, "nu", minimum=1, maximum=MAX_NU)
+    radius_f = checks.real(radius, "radius", minimum=0)
+    checks.choice(orientation, ORIENTATIONS, "orientation")
     unit, faces = _geodesic(int(nu))
     if orientation != "vertex":
         ico, ico_faces = _icosahedron()

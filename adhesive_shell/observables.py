@@ -50,11 +50,13 @@ from __future__ import annotations
 
 import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import geometry
-from .energy import WELL_HEIGHT
+from . import checks, geometry
+from .energy import WELL_HEIGHT, Params
+from .mesh import Mesh
 
 __all__ = ["inertia_tensor", "asphericity", "indentation", "contact", "ridge_spectrum",
            "classify", "observe", "effective_thickness", "SHAPE_CLASSES",
@@ -67,9 +69,31 @@ SHAPE_CLASSES = {"a": "sphere", "b": "disc", "c": "ring", "d": "polygon"}
 _HARMONICS = tuple(range(2, 9))
 
 
+def _array_shape(x, name="x"):
+    """A (..., N, 3) array for the traceable observables: only the (static)
+    shape is checked, so they still work on tracers inside jit/grad/vmap."""
+    shape = np.shape(x)
+    dtype = x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype
+    if len(shape) < 2 or shape[-1] != 3 or shape[-2] < 1:
+        raise ValueError(f"{name} must have shape (..., N, 3), got shape {shape}")
+    if not np.issubdtype(dtype, np.floating):
+        raise ValueError(f"{name} must be a float array, got dtype {dtype}")
+    return jnp.asarray(x)
+
+
+def _one_shape(x, mesh, sigma=1.0):
+    """(N, 3) float64 positions of one shape on ``mesh`` (NumPy analyses)."""
+    checks.instance(mesh, Mesh, "mesh")
+    checks.real(sigma, "sigma", minimum=0)
+    x = checks.float_array(x, "x", (mesh.n_beads, 3))
+    if x.ndim != 2:
+        raise ValueError(f"x must be one shape ({mesh.n_beads}, 3), got shape {x.shape}")
+    return x
+
+
 def inertia_tensor(x):
     """(..., 3, 3) inertia tensor of eq. (4): the covariance of the positions."""
-    x = jnp.asarray(x)
+    x = _array_shape(x)
     c = x - jnp.mean(x, axis=-2, keepdims=True)
     return jnp.einsum("...ip,...iq->...pq", c, c) / x.shape[-2]
 
@@ -91,13 +115,21 @@ def indentation(x, radius, rest_height=None):
     (``Mesh.rest_height``); it defaults to 2R, which it equals whenever beads
     sit at both poles (the paper's nu = 9 mesh, face- or vertex-down).
     """
-    z = jnp.asarray(x)[..., 2]
+    for name, value in (("radius", radius), ("rest_height", rest_height)):
+        if value is not None and not isinstance(value, jax.core.Tracer):
+            arr = checks.real_array(value, name)
+            if np.any(arr <= 0):
+                raise ValueError(f"{name} must be > 0, got {name}={value!r}")
+    z = _array_shape(x)[..., 2]
     ref = 2 * radius if rest_height is None else rest_height
     return (ref - (jnp.max(z, axis=-1) - jnp.min(z, axis=-1))) / radius
 
 
 def effective_thickness(C_s, C_b, mean_spring_length):
-    """h = (8 C_b L0^2 / C_s)^(1/2), sigma units."""
+    """h = (8 C_b L0^2 / C_s)^(1/2), sigma units (C_s, C_b > 0, arrays broadcast;
+    L0 > 0)."""
+    Params.create(C_s, C_b)  # the constants' one rule
+    checks.real(mean_spring_length, "mean_spring_length", minimum=0)
     return np.sqrt(8 * np.asarray(C_b) * mean_spring_length ** 2 / np.asarray(C_s))
 
 
@@ -108,7 +140,7 @@ def contact(x, mesh, sigma=1.0):
     ``radius`` (largest xy distance of a contact bead from the centre axis),
     ``centre_lift`` (sigma) and ``is_ring``.
     """
-    x = np.asarray(x, dtype=np.float64)
+    x = _one_shape(x, mesh, sigma)
     L0 = float(np.mean(np.asarray(mesh.rest_lengths)))
     z = x[:, 2]
     well = WELL_HEIGHT * float(sigma)
@@ -151,7 +183,7 @@ def ridge_spectrum(x, mesh):
     """Angular harmonics a_m (m = 2..8) of the excess bending energy. Returns
     ``(harmonics dict m -> a_m, k, polygon_score)`` where ``polygon_score`` is
     ``a_k`` divided by the regular k-gon's value (>= POLYGON_FRACTION: polygon)."""
-    x = np.asarray(x, dtype=np.float64)
+    x = _one_shape(x, mesh)
     w = np.maximum(_hinge_energy(x, mesh) - _rest_hinge_energy(mesh), 0)
     e = np.asarray(mesh.edges)
     mid = 0.5 * (x[e[:, 0]] + x[e[:, 1]])
@@ -170,7 +202,7 @@ def ridge_spectrum(x, mesh):
 def classify(x, mesh, sigma=1.0):
     """Shape class of one relaxed shape. Returns ``(letter, ridges, details)``:
     letter in "abcd" (see SHAPE_CLASSES), ridges k for class d (else 0)."""
-    x = np.asarray(x, dtype=np.float64)
+    x = _one_shape(x, mesh, sigma)
     L0 = float(np.mean(np.asarray(mesh.rest_lengths)))
     R = float(np.asarray(mesh.radius))
     H = float(indentation(x, R, mesh.rest_height)) * R
@@ -193,8 +225,13 @@ def observe(relaxation, mesh):
       relaxation: an unbatched :class:`~adhesive_shell.solve.Relaxation`.
       mesh: the mesh it was relaxed on.
     """
-    r = relaxation
-    x = np.asarray(r.positions, dtype=np.float64)
+    from .solve import Relaxation
+
+    r = checks.instance(relaxation, Relaxation, "relaxation")
+    if np.ndim(r.E_tot) != 0:
+        raise ValueError("observe takes one relaxed shell; index a batched Relaxation "
+                         f"first (r[i]), got batch shape {np.shape(r.E_tot)}")
+    x = _one_shape(r.positions, mesh)
     p = r.params
     sigma = float(p.sigma)
     R = float(np.asarray(mesh.radius))

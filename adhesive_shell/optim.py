@@ -32,7 +32,10 @@ curvature condition ``|phi'(a)| <= c2 |phi'(0)|`` with Armijo or approximate
 Armijo. If no point is accepted within ``max_linesearch`` evaluations, the best
 bracketed point with a sufficient decrease is taken; if there is none, L-BFGS
 drops its memory and CG restarts along -g, and a second failure in a row stops
-with status ``LINESEARCH_FAILED``.
+with status ``LINESEARCH_FAILED``, or ``INFEASIBLE_STEPS`` when no trial point
+of that search had a finite energy (the start sits at the edge of the
+feasible set, or the energy overflows at every step). Accepted iterates are
+always feasible and finite: an infeasible trial point never enters ``lo``.
 """
 
 from __future__ import annotations
@@ -42,7 +45,10 @@ import enum
 from typing import Any, Callable, NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
+
+from . import checks
 
 __all__ = ["Status", "STATUS_MESSAGES", "SolverConfig", "OptimiseResult", "minimise",
            "SOLVERS"]
@@ -56,18 +62,24 @@ class Status(enum.IntEnum):
     LINESEARCH_FAILED = 2
     NONFINITE = 3
     STALLED = 4
+    INFEASIBLE_STEPS = 5
 
 
 STATUS_MESSAGES = {
     Status.CONVERGED: "converged: max |grad E| <= tol",
     Status.MAX_ITERATIONS: "not converged: iteration limit reached",
-    Status.LINESEARCH_FAILED: ("not converged: line search found no decrease "
-                               "(round-off floor of this dtype above tol?)"),
+    Status.LINESEARCH_FAILED: ("not converged: line search found no decrease (round-off "
+                               "floor of this dtype above tol, or an energy made non-smooth "
+                               "by a nearly degenerate triangle?)"),
     Status.NONFINITE: ("not converged: energy or gradient not finite at the start "
                        "(beads at or below the substrate, or overflow)"),
     Status.STALLED: ("not converged: max |grad E| stopped improving (round-off "
                      "floor of this dtype above tol?)"),
+    Status.INFEASIBLE_STEPS: ("not converged: every trial step of the line search had a "
+                              "non-finite energy or put beads at or below the substrate"),
 }
+"""Readable reason for each :class:`Status`. Codes are stable: new reasons get
+new numbers, existing numbers never change meaning."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,20 +115,17 @@ class SolverConfig:
     stall_iterations: int | None = None
 
     def __post_init__(self):
-        if self.solver not in SOLVERS:
-            raise ValueError(f"solver must be one of {SOLVERS}, got solver={self.solver!r}")
-        checks = [("tol", self.tol, self.tol > 0), ("max_step", self.max_step, self.max_step > 0),
-                  ("max_iterations", self.max_iterations, self.max_iterations >= 1),
-                  ("history", self.history, self.history >= 1),
-                  ("max_linesearch", self.max_linesearch, self.max_linesearch >= 2),
-                  ("stall_iterations", self.stall_iterations,
-                   self.stall_iterations is None or self.stall_iterations >= 1),
-                  ("c1", self.c1, 0 < self.c1 < 0.5)]
-        for name, value, ok in checks:
-            if not ok or value != value:
-                raise ValueError(f"invalid solver setting {name}={value!r}")
-        if self.c2 is not None and not self.c1 < self.c2 < 1:
-            raise ValueError(f"need c1 < c2 < 1, got c2={self.c2!r}")
+        checks.choice(self.solver, SOLVERS, "solver")
+        checks.real(self.tol, "tol", minimum=0)
+        checks.real(self.max_step, "max_step", minimum=0)
+        checks.integer(self.max_iterations, "max_iterations", minimum=1)
+        checks.integer(self.history, "history", minimum=1)
+        checks.integer(self.max_linesearch, "max_linesearch", minimum=2)
+        if self.stall_iterations is not None:
+            checks.integer(self.stall_iterations, "stall_iterations", minimum=1)
+        checks.real(self.c1, "c1", minimum=0, maximum=0.5)
+        if self.c2 is not None:
+            checks.real(self.c2, "c2", minimum=self.c1, maximum=1)
 
     @property
     def curvature(self) -> float:
@@ -146,11 +155,13 @@ class _LineSearch(NamedTuple):
     hi: Any
     d_hi: Any
     done: Any
+    seen_feasible: Any
 
 
 def _line_search(fg, x, f0, g0, p, a0, cfg: SolverConfig):
     """Find a step along ``p`` (a descent direction). Returns
-    (ok, x_new, f_new, g_new, step, evaluations)."""
+    (ok, x_new, f_new, g_new, step, evaluations, any_feasible), the last
+    saying whether any trial point had a finite energy and gradient."""
     dtype = x.dtype
     d0 = jnp.vdot(g0, p)
     c2 = cfg.curvature
@@ -191,16 +202,16 @@ def _line_search(fg, x, f0, g0, p, a0, cfg: SolverConfig):
         shrink = lo + 0.2 * width
         a_next = jnp.where(bracketed, jnp.where(feasible, secant, shrink), 4 * s.a)
         return _LineSearch(s.k + 1, a_next, lo, f_lo, d_lo, x_lo, g_lo, hi, d_hi,
-                           accept)
+                           accept, s.seen_feasible | feasible)
 
     zero = jnp.zeros((), dtype)
     init = _LineSearch(jnp.int32(0), a0, zero, f0, d0, x, g0, inf, inf,
-                       jnp.array(False))
+                       jnp.array(False), jnp.array(False))
     s = lax.while_loop(cond, body, init)
     # A point kept in `lo` has passed the sufficient-decrease test even when the
     # curvature condition never did; it is still progress.
     ok = s.lo > 0
-    return ok, s.x_lo, s.f_lo, s.g_lo, s.lo, s.k
+    return ok, s.x_lo, s.f_lo, s.g_lo, s.lo, s.k, s.seen_feasible
 
 
 class _State(NamedTuple):
@@ -255,6 +266,14 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
     Returns:
       :class:`OptimiseResult`; ``status == 0`` means ``max |g| <= config.tol``.
     """
+    if not callable(value_and_grad):
+        raise ValueError(f"value_and_grad must be callable, got {value_and_grad!r}")
+    checks.instance(config, SolverConfig, "config")
+    shape = np.shape(x0)
+    dtype = x0.dtype if hasattr(x0, "dtype") else np.asarray(x0).dtype
+    if len(shape) != 1 or shape[0] < 1 or not np.issubdtype(dtype, np.floating):
+        raise ValueError(f"x0 must be a non-empty 1-d float array, got shape {shape}, "
+                         f"dtype {dtype}")
     cfg = config
     x0 = jnp.asarray(x0)
     dtype = x0.dtype
@@ -295,7 +314,7 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
                        cfg.max_step / jnp.max(jnp.abs(p)))
         a0 = jnp.minimum(a0, cfg.max_step / jnp.max(jnp.abs(p))).astype(dtype)
 
-        ok, x_new, f_new, g_new, step, evals = _line_search(
+        ok, x_new, f_new, g_new, step, evals, any_feasible = _line_search(
             value_and_grad, s.x, s.f, s.g, p, a0, cfg)
 
         sk, yk = x_new - s.x, g_new - s.g
@@ -327,7 +346,9 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
         stalled = (since_best >= stall) | (ok & jnp.all(x_new == s.x))
         status = jnp.where(
             ok & (max_grad <= cfg.tol), int(Status.CONVERGED),
-            jnp.where(~ok & s.failed_once, int(Status.LINESEARCH_FAILED),
+            jnp.where(~ok & s.failed_once,
+                      jnp.where(any_feasible, int(Status.LINESEARCH_FAILED),
+                                int(Status.INFEASIBLE_STEPS)),
                       jnp.where(stalled, int(Status.STALLED),
                                 jnp.where(iterations >= cfg.max_iterations,
                                           int(Status.MAX_ITERATIONS), -1))))

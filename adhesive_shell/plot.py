@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import checks
+
 __all__ = ["draw_view", "side_and_bottom"]
 
 _VIEWS = {
@@ -33,8 +35,14 @@ def draw_view(ax, positions, faces, view="side", values=None, cmap="viridis",
     from matplotlib.collections import PolyCollection
     import matplotlib as mpl
 
-    x = np.asarray(positions, dtype=float)
-    f = np.asarray(faces)
+    checks.choice(view, tuple(_VIEWS), "view")
+    x = checks.float_array(positions, "positions", (3,))
+    f = checks.real_array(faces, "faces")
+    if x.ndim != 2 or f.ndim != 2 or f.shape[1] != 3 or np.any(f != np.round(f)) or \
+            f.size and (f.min() < 0 or f.max() >= len(x)):
+        raise ValueError(f"need positions (N, 3) and faces (F, 3) of bead indices < N, got "
+                         f"positions {x.shape}, faces {f.shape}")
+    f = f.astype(np.int64)
     h, v, d, sign = _VIEWS[view]
     tri = x[f]
     normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])

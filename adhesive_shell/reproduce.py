@@ -31,7 +31,10 @@ import numpy as np
 from .figures import (CRITICAL_CS, DEFAULT_CB, FIGURE2_CLASSES, FIGURE3_CS, FIGURE5_CS,
                       branch_study, draw_figure2, draw_figure3, draw_figure4, draw_figure5,
                       figure2)
+from . import checks
 from .mesh import icosphere
+from .optim import SolverConfig
+from .solve import resolve_dtype, solver_config
 from .observables import effective_thickness
 
 __all__ = ["PAPER", "REPRODUCE_CS", "reproduce", "summarize", "markdown_table"]
@@ -149,6 +152,19 @@ def reproduce(out_dir, cs_values=REPRODUCE_CS, cb_values=DEFAULT_CB, nu: int = 9
     (C_s = 320-340, C_b = 3.5), and stopping it short would leave those points
     flagged unconverged."""
     options["max_iterations"] = max_iterations
+    # Everything cheap is checked before the first relaxation (minutes of work).
+    out_dir = checks.writable_directory(out_dir, "out_dir")
+    from .sweep import _grid_axes
+
+    _grid_axes(cs_values, cb_values, 1.0, 1.0)
+    rows_per_chunk = checks.integer(rows_per_chunk, "rows_per_chunk", minimum=1)
+    checks.integer(seed, "seed", minimum=0)
+    icosphere(nu, radius, orientation)
+    solver_config(resolve_dtype(options.get("dtype")), options.get("solver", "lbfgs"),
+                  options.get("tol"), max_iterations,
+                  **{k: v for k, v in options.items()
+                     if k in SolverConfig.__dataclass_fields__
+                     and k not in ("solver", "tol", "max_iterations")})
     import matplotlib
 
     matplotlib.use("Agg")

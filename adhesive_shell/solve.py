@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import checks
 from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
 from .mesh import Mesh, icosphere
 from .optim import STATUS_MESSAGES, SolverConfig, Status, minimise
@@ -68,31 +69,49 @@ def resolve_dtype(dtype=None) -> np.dtype:
 
 
 def default_tol(dtype) -> float:
-    """Default convergence tolerance on max |grad E| for a dtype."""
-    return _DEFAULT_TOL[np.dtype(dtype).name]
+    """Default convergence tolerance on max |grad E| for a dtype ("float32" or
+    "float64"), eps/sigma units."""
+    try:
+        name = np.dtype(dtype).name
+    except TypeError:
+        name = None
+    if name not in _DEFAULT_TOL:
+        raise ValueError(f"dtype must be 'float32' or 'float64', got dtype={dtype!r}")
+    return _DEFAULT_TOL[name]
 
 
 def solver_config(dtype, solver: str = "lbfgs", tol: float | None = None,
                   max_iterations: int = 20000, **solver_options) -> SolverConfig:
     """The validated :class:`SolverConfig` every relaxation entry point uses:
-    ``tol`` defaults to :func:`default_tol` of ``dtype``."""
-    return SolverConfig(solver=solver, tol=default_tol(dtype) if tol is None else float(tol),
-                        max_iterations=int(max_iterations), **solver_options)
+    ``tol`` defaults to :func:`default_tol` of ``dtype``. Raises ValueError
+    naming a bad or unknown setting."""
+    known = {f.name for f in dataclasses.fields(SolverConfig)} - {"solver", "tol",
+                                                                   "max_iterations"}
+    unknown = sorted(set(solver_options) - known)
+    if unknown:
+        raise ValueError(f"unknown solver option(s) {unknown}; known: {sorted(known)}")
+    return SolverConfig(solver=solver, tol=default_tol(dtype) if tol is None else tol,
+                        max_iterations=max_iterations, **solver_options)
 
 
 def initial_positions(mesh: Mesh, seed: int = 0, perturbation: float = DEFAULT_PERTURBATION,
                       sigma: float = 1.0) -> np.ndarray:
     """The documented start: perturbed sphere with its lowest bead at 2^(2/9) sigma.
 
+    Args:
+      mesh: the shell; seed: integer >= 0; perturbation: standard deviation
+        of the Gaussian perturbation (sigma units, finite, >= 0); sigma: the
+        adhesion length (> 0), which sets the well height.
+
     Returns an (N, 3) float64 NumPy array.
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got seed={seed!r}")
-    if not (np.isfinite(perturbation) and perturbation >= 0):
-        raise ValueError(f"perturbation must be finite and >= 0, got {perturbation!r}")
+    checks.instance(mesh, Mesh, "mesh")
+    seed = checks.integer(seed, "seed", minimum=0)
+    perturbation = checks.real(perturbation, "perturbation", minimum=0, strict_minimum=False)
+    sigma = checks.real(sigma, "sigma", minimum=0)
     x = np.asarray(mesh.rest_positions, dtype=np.float64)
     x = x + perturbation * np.random.default_rng(seed).standard_normal(x.shape)
-    x[:, 2] += WELL_HEIGHT * float(sigma) - x[:, 2].min()
+    x[:, 2] += WELL_HEIGHT * sigma - x[:, 2].min()
     return x
 
 
@@ -141,22 +160,15 @@ class Relaxation:
         return jax.tree_util.tree_map(lambda a: a[index], self)
 
 
-def _check_positions(x0, mesh: Mesh, scene: Scene) -> np.ndarray:
-    try:
-        arr = np.asarray(x0, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"x0 must be an array of shape (..., {mesh.n_beads}, 3), "
-                         f"got {type(x0).__name__}") from None
-    if arr.ndim < 2 or arr.shape[-2:] != (mesh.n_beads, 3):
-        raise ValueError(f"x0 must have shape (..., {mesh.n_beads}, 3) for this mesh, "
-                         f"got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        i = np.argwhere(~np.isfinite(arr))[0]
-        raise ValueError(f"x0 has a non-finite coordinate at index {tuple(i)}: {arr[tuple(i)]}")
+def _check_positions(x0, mesh: Mesh, scene: Scene, name: str = "x0") -> np.ndarray:
+    """Bead positions (..., N, 3) for ``mesh`` as a float64 array: a float
+    array (not int, bool or complex), finite, and above the substrate when
+    the scene has one. Raises ValueError naming the first bad entry."""
+    arr = checks.float_array(x0, name, (mesh.n_beads, 3))
     if scene.needs_positive_z and np.any(arr[..., 2] <= 0):
-        i = np.argwhere(arr[..., 2] <= 0)[0]
-        raise ValueError(f"bead {tuple(i)} of x0 is at or below the substrate: "
-                         f"z={arr[tuple(i) + (2,)]!r} (need z > 0)")
+        i = tuple(int(k) for k in np.argwhere(arr[..., 2] <= 0)[0])
+        raise ValueError(f"bead {i} of {name} is at or below the substrate: "
+                         f"z={arr[i + (2,)].item()!r} (need z > 0)")
     return arr
 
 
@@ -174,10 +186,18 @@ def _relax_one(p: Params, x_start, mesh: Mesh, scene: Scene, config: SolverConfi
     out = minimise(value_and_grad, x_start.reshape(-1), config)
     x = out.x.reshape(n, 3)
     energies = scene.components(x, p, mesh)
-    return Relaxation(positions=x, energies=energies, E_tot=sum(energies.values()),
+    # Only a start the solver refused (status NONFINITE) can carry non-finite
+    # numbers (accepted iterates are finite); report those as +inf, never NaN.
+    energies = {k: _nan_to_inf(v) for k, v in energies.items()}
+    return Relaxation(positions=x, energies=energies,
+                      E_tot=_nan_to_inf(sum(energies.values())),
                       converged=out.status == int(Status.CONVERGED),
                       status=out.status, iterations=out.iterations,
-                      n_evals=out.n_evals, max_grad=out.max_grad, params=p)
+                      n_evals=out.n_evals, max_grad=_nan_to_inf(out.max_grad), params=p)
+
+
+def _nan_to_inf(v):
+    return jnp.where(jnp.isnan(v), jnp.inf, v)
 
 
 @functools.partial(jax.jit, static_argnames=("mesh", "scene", "config"))
@@ -213,13 +233,10 @@ def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCEN
       >>> r = relax(Params.create(C_s=150.0, C_b=9.0))
       >>> bool(r.converged), float(r.E_tot)  # doctest: +SKIP
     """
-    if not isinstance(params, Params):
-        raise ValueError(f"params must be an adhesive_shell.Params, got {type(params).__name__}")
-    params.validate()
+    checks.instance(params, Params, "params").validate()
     dt = resolve_dtype(dtype)
-    mesh = icosphere(9, 0.75) if mesh is None else mesh
-    if not isinstance(mesh, Mesh):
-        raise ValueError(f"mesh must be an adhesive_shell.Mesh, got {type(mesh).__name__}")
+    mesh = checks.instance(icosphere(9, 0.75) if mesh is None else mesh, Mesh, "mesh")
+    checks.instance(scene, Scene, "scene")
     config = solver_config(dt, solver, tol, max_iterations, **solver_options)
     batch = np.shape(params.C_s)
     for leaf in (params.C_b, params.eps, params.sigma):
@@ -227,8 +244,6 @@ def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCEN
             raise ValueError("all Params leaves must have one shape; use Params.create, got "
                              f"{[np.shape(v) for v in (params.C_s, params.C_b, params.eps, params.sigma)]}")
     size = math.prod(batch)
-    flat_params = jax.tree_util.tree_map(
-        lambda a: jnp.asarray(a, dt).reshape(size), params)
     if x0 is None:
         sig = np.broadcast_to(np.asarray(params.sigma, dtype=np.float64), batch).reshape(-1)
         base = initial_positions(mesh, seed, perturbation, sigma=1.0)
@@ -241,5 +256,8 @@ def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCEN
             raise ValueError(f"x0 batch shape {arr.shape[:-2]} does not match the "
                              f"params batch shape {batch}")
         starts = np.broadcast_to(arr, batch + arr.shape[-2:]).reshape(size, mesh.n_beads, 3)
+    # Every check above is NumPy; the first JAX operation is here.
+    flat_params = jax.tree_util.tree_map(
+        lambda a: jnp.asarray(a, dt).reshape(size), params)
     out = _relax_flat(flat_params, jnp.asarray(starts, dt), mesh.astype(dt), scene, config)
     return jax.tree_util.tree_map(lambda a: a.reshape(batch + a.shape[1:]), out)

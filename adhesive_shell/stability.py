@@ -31,9 +31,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+import numpy as np
+
+from . import checks
 from .energy import PAPER_SCENE, Params, Scene
-from .implicit import zero_modes
+from .implicit import _check_scalar_params, zero_modes
 from .mesh import Mesh
+from .solve import _check_positions, resolve_dtype
 
 __all__ = ["Modes", "lowest_modes"]
 
@@ -126,14 +130,18 @@ def lowest_modes(params: Params, mesh: Mesh, positions, k: int = 6, *,
       >>> r = relax(Params.create(150.0, 9.0), mesh)               # doctest: +SKIP
       >>> lowest_modes(r.params, mesh, r.positions).eigenvalues[0] > 0  # a minimum
     """
-    x = jnp.asarray(positions)
+    _check_scalar_params(params, "lowest_modes")
+    checks.instance(mesh, Mesh, "mesh")
+    checks.instance(scene, Scene, "scene")
+    floating = getattr(positions, "dtype", None) in (np.float32, np.float64)
+    dt = resolve_dtype(positions.dtype if floating else None)
+    x = jnp.asarray(_check_positions(positions, mesh, scene, "positions"), dt)
     if x.shape != (mesh.n_beads, 3):
         raise ValueError(f"positions must have shape ({mesh.n_beads}, 3), got {x.shape}")
     free = 3 * mesh.n_beads - 3
-    iterations = min(free, 1000) if iterations is None else int(iterations)
-    if not isinstance(k, int) or isinstance(k, bool) or not 1 <= k <= iterations <= free:
-        raise ValueError(f"need 1 <= k <= iterations <= 3N - 3 = {free}, got k={k!r}, "
-                         f"iterations={iterations!r}")
-    params.validate()
+    iterations = (min(free, 1000) if iterations is None else
+                  checks.integer(iterations, "iterations", minimum=1, maximum=free))
+    k = checks.integer(k, "k", minimum=1, maximum=iterations)
+    seed = checks.integer(seed, "seed", minimum=0)
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, x.dtype), params)
     return _modes(p, x, jax.random.PRNGKey(seed), mesh.astype(x.dtype), scene, k, iterations)

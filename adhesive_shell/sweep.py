@@ -53,6 +53,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import checks
 from .archive import write_npz_atomic
 from .energy import PAPER_SCENE, Params, Scene
 from .mesh import Mesh, icosphere
@@ -119,12 +120,28 @@ def parse_values(text: str, name: str) -> np.ndarray:
 
 def _grid_axes(cs_values, cb_values, eps, sigma):
     """The grid axes as 1-d float arrays, validated together with eps and sigma
-    by :meth:`Params.create` (one rule for every constant, one error message)."""
-    cs = np.asarray(cs_values, dtype=np.float64).reshape(-1)
-    cb = np.asarray(cb_values, dtype=np.float64).reshape(-1)
-    for name, axis in (("C_s", cs), ("C_b", cb)):
+    by :meth:`Params.create` (one rule for every constant, one error message).
+
+    Each axis must be a non-empty 1-d sequence of distinct real values; any
+    order is accepted (the continuation protocols sort C_b themselves), but a
+    repeated value is refused: it is a typo or a wasted row, and it would
+    make a C_b axis non-monotonic once sorted, which the transition analysis
+    cannot interpolate on."""
+    axes = []
+    for name, values in (("C_s", cs_values), ("C_b", cb_values)):
+        axis = checks.real_array(values, f"{name} grid", finite=False)
+        if axis.ndim > 1:
+            raise ValueError(f"the {name} grid must be 1-d, got shape {axis.shape}")
+        axis = axis.reshape(-1)
         if axis.size == 0:
-            raise ValueError(f"{name} must not be empty")
+            raise ValueError(f"the {name} grid must not be empty")
+        values_sorted = np.sort(axis)
+        repeated = values_sorted[1:][np.diff(values_sorted) == 0]
+        if repeated.size:
+            raise ValueError(f"the {name} grid has a repeated value {name}={repeated[0].item()!r}; "
+                             "grid values must be distinct")
+        axes.append(axis)
+    cs, cb = axes
     Params.create(C_s=cs[:, None], C_b=cb[None, :], eps=eps, sigma=sigma)
     return cs, cb
 
@@ -324,12 +341,16 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
     if bad or not protocols:
         raise ValueError(f"protocol must be one of {PROTOCOLS}, got protocol={bad or protocols!r}")
     cs, cb = _grid_axes(cs_values, cb_values, eps, sigma)
-    if isinstance(rows_per_chunk, bool) or not isinstance(rows_per_chunk, int) or rows_per_chunk < 1:
-        raise ValueError(f"rows_per_chunk must be an integer >= 1, got {rows_per_chunk!r}")
+    rows_per_chunk = checks.integer(rows_per_chunk, "rows_per_chunk", minimum=1)
     dt = resolve_dtype(dtype)
-    mesh = icosphere(9, 0.75) if mesh is None else mesh
+    mesh = checks.instance(icosphere(9, 0.75) if mesh is None else mesh, Mesh, "mesh")
+    checks.instance(scene, Scene, "scene")
     config = solver_config(dt, solver, tol, max_iterations, **solver_options)
     x0 = initial_positions(mesh, seed, perturbation, sigma)
+    if progress is not None and not callable(progress):
+        raise ValueError(f"progress must be a callable (done, total, message), got {progress!r}")
+    if out_dir is not None:
+        checks.writable_directory(out_dir, "out_dir")
     if progress is None:
         progress = _stderr_progress if out_dir is not None else (lambda *a: None)
 
@@ -386,6 +407,9 @@ def save_phase(path, diagram: PhaseDiagram, **meta) -> None:
     (S, B) array per observable (E_s, E_b, W, E_tot, Delta, H_over_R, converged,
     status, iterations, n_evals, max_grad, shape_class, ridges), plus ``positions``
     (S, B, N, 3) when the diagram kept them. Written atomically."""
+    checks.instance(diagram, PhaseDiagram, "diagram")
+    if not isinstance(path, (str, os.PathLike)) or os.path.isdir(path):
+        raise ValueError(f"path must be a file path, got path={path!r}")
     arrays = dict(diagram.data)
     if diagram.positions is not None:
         arrays["positions"] = diagram.positions

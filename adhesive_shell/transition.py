@@ -45,6 +45,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import checks
+
 __all__ = ["DIFFER_H", "branch_transition", "critical_point"]
 
 DIFFER_H = 1e-3
@@ -71,9 +73,21 @@ def branch_transition(cb, down: dict, up: dict) -> dict:
       C_b*, or None), ``H_at_transition`` (mean of the branches at C_b*), and
       ``reason`` when C_b* could not be located.
     """
-    cb = np.asarray(cb, dtype=float)
-    if np.any(np.diff(cb) <= 0):
-        raise ValueError("cb must be strictly increasing")
+    cb = checks.real_array(cb, "cb")
+    if cb.ndim != 1 or cb.size < 1 or np.any(np.diff(cb) <= 0):
+        raise ValueError(f"cb must be a 1-d strictly increasing array, got cb={cb.tolist()!r}")
+    for name, branch in (("down", down), ("up", up)):
+        if not isinstance(branch, dict):
+            raise ValueError(f"{name} must be a dict of (B,) arrays, got {type(branch).__name__}")
+        missing = [k for k in ("converged", "shape_class", "H_over_R", "E_tot") + OBSERVABLES
+                   if k not in branch]
+        if missing:
+            raise ValueError(f"the {name} branch lacks {sorted(set(missing))}")
+        bad = [k for k in set(("converged", "shape_class", "H_over_R", "E_tot") + OBSERVABLES)
+               if np.shape(branch[k]) != cb.shape]
+        if bad:
+            raise ValueError(f"the {name} branch's {sorted(bad)} must have shape {cb.shape} "
+                             "like cb")
     ok = np.asarray(down["converged"], bool) & np.asarray(up["converged"], bool)
     disc_d = np.isin(np.asarray(down["shape_class"]), ["a", "b"])
     disc_u = np.isin(np.asarray(up["shape_class"]), ["a", "b"])
@@ -137,9 +151,11 @@ def critical_point(cs, transitions, n_fit: int = 3) -> dict:
       have a located discontinuous transition. With exactly two rows the
       standard errors are not defined (NaN).
     """
-    if isinstance(n_fit, bool) or not isinstance(n_fit, int) or n_fit < 2:
-        raise ValueError(f"n_fit must be an integer >= 2, got n_fit={n_fit!r}")
-    cs = np.asarray(cs, dtype=float)
+    n_fit = checks.integer(n_fit, "n_fit", minimum=2)
+    cs = checks.real_array(cs, "cs")
+    if cs.ndim != 1 or len(transitions) != cs.size:
+        raise ValueError(f"need one transition per C_s row: cs has shape {cs.shape}, "
+                         f"transitions has {len(transitions)}")
     order = np.argsort(cs, kind="stable")
     located = [int(i) for i in order if transitions[i]["cb_star"] is not None
                and abs(transitions[i]["jumps"]["H_over_R"]) > 0]

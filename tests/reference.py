@@ -54,7 +54,9 @@ def triangle_normals(x, faces) -> np.ndarray:
     cross = np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
                       u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
                       u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], axis=1)
-    return cross / np.sqrt(np.sum(cross * cross, axis=1))[:, None]
+    norm = np.sqrt(np.sum(cross * cross, axis=1))[:, None]
+    # A zero-area triangle has no normal; the package's convention is n = 0.
+    return np.where(norm > 0, cross / np.where(norm > 0, norm, 1.0), 0.0)
 
 
 def stretching_energy(x, C_s, faces, rest_positions) -> float:
