@@ -51,7 +51,14 @@ FORMAT_VERSION = 1
 def save_shell(path, relaxation, mesh, observables: dict, **meta) -> None:
     """Write one relaxed shell to ``path`` (atomically: a killed write leaves
     no partial file)."""
-    r = relaxation
+    from .mesh import Mesh
+    from .solve import Relaxation
+
+    r = checks.instance(relaxation, Relaxation, "relaxation")
+    checks.instance(mesh, Mesh, "mesh")
+    if not isinstance(observables, dict) or "contact_mask" not in observables:
+        raise ValueError("observables must be the dict of adhesive_shell.observe, got "
+                         f"{type(observables).__name__}")
     record = {
         "format_version": FORMAT_VERSION,
         "positions": np.asarray(r.positions, dtype=np.float64),
@@ -73,6 +80,8 @@ def save_shell(path, relaxation, mesh, observables: dict, **meta) -> None:
 def write_npz_atomic(path, **arrays) -> None:
     """``np.savez`` to a temporary file beside ``path``, then rename it into
     place: a reader (or a rerun after a kill) never sees a partial file."""
+    if not isinstance(path, (str, os.PathLike)) or os.path.isdir(path):
+        raise ValueError(f"path must be a file path, got path={path!r}")
     directory = os.path.dirname(os.path.abspath(path))
     os.makedirs(directory, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".npz", dir=directory)

@@ -97,6 +97,12 @@ class Params:
         out = cls(**{k: np.broadcast_to(a, shape) for k, a in arrays.items()})
         out.validate()
         if dtype is not None:
+            try:
+                ok = np.dtype(dtype) in (np.float32, np.float64)
+            except TypeError:
+                ok = False
+            if not ok:
+                raise ValueError(f"dtype must be 'float32' or 'float64', got dtype={dtype!r}")
             out = out.astype(dtype)
         return out
 

@@ -23,7 +23,8 @@ import pytest
 import adhesive_shell as a
 from adhesive_shell import archive, cli, fit, implicit, observables, plot, solve
 from adhesive_shell import stability, sweep, transition
-from adhesive_shell.figures import branch_study, draw_figure4, figure2
+from adhesive_shell.figures import (branch_study, branches, draw_figure3, draw_figure4,
+                                    draw_figure5, figure2, figure4)
 from adhesive_shell.mesh import MAX_NU
 from adhesive_shell.reproduce import reproduce
 
@@ -114,6 +115,7 @@ def test_icosphere(kwargs, match):
     (dict(eps=np.nan), "eps=nan"), (dict(sigma=0.0), "sigma=0.0"),
     (dict(sigma=np.inf), "sigma=inf"),
     (dict(C_s=[1.0, 2.0], C_b=[1.0, 2.0, 3.0]), "do not broadcast"),
+    (dict(dtype="int32"), "dtype='int32'"), (dict(dtype="nonsense"), "dtype='nonsense'"),
 ])
 def test_params(kwargs, match):
     raises_before_compiling(lambda: a.Params.create(**{"C_s": 150.0, "C_b": 9.0, **kwargs}),
@@ -253,6 +255,11 @@ def test_transition(call, match):
     (lambda: branch_study([-100.0], [2.0, 3.0], M), "C_s=-1"),
     (lambda: branch_study([100.0], [2.0, 2.0], M), "repeated value C_b=2.0"),
     (lambda: draw_figure4({"C_s": np.array([100.0])}, 300.0), "no row C_s=300"),
+    (lambda: draw_figure3({"C_s": np.array([100.0])}, [260.0]), "no row C_s=260"),
+    (lambda: draw_figure5({"C_s": np.array([100.0])}, [900.0]), "no row C_s=900"),
+    (lambda: figure4(-300.0, [2.0, 3.0], M), "C_s=-300.0"),
+    (lambda: figure4(300.0, [2.0, 3.0], M, max_iterations=0), "max_iterations=0"),
+    (lambda: branches([100.0], [2.0, 3.0], M, protocol_typo=1), "unexpected|protocol_typo"),
 ])
 def test_figures(call, match):
     raises_before_compiling(call, match)
@@ -398,6 +405,22 @@ def _fake_relaxation(batch=()):
 ])
 def test_observables(call, match):
     raises_before_compiling(call, match)
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda: a.Scene(()), "at least one term"),
+    (lambda: a.Scene((a.Stretching(), a.Stretching())), "distinct names"),
+])
+def test_scene(call, match):
+    raises_before_compiling(call, match)
+
+
+def test_save_shell_and_npz(tmp_path):
+    raises_before_compiling(lambda: archive.save_shell(tmp_path / "s.npz", {"positions": X}, M,
+                                                       {}), "relaxation must be")
+    raises_before_compiling(lambda: archive.save_shell(tmp_path / "s.npz", _fake_relaxation(),
+                                                       M, {"E_tot": 0.0}), "observables")
+    raises_before_compiling(lambda: archive.write_npz_atomic(tmp_path, a=1), "file path")
 
 
 def test_load_shell(tmp_path):
