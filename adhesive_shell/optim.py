@@ -362,6 +362,10 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
             status=jnp.int32(status))
 
     s = lax.while_loop(cond, body, init)
+    # XLA's max reduction need not propagate NaN (on CPU it can return the
+    # largest finite entry), so a non-finite gradient (only possible at a
+    # refused start) is reported as inf explicitly.
+    max_grad = jnp.where(jnp.all(jnp.isfinite(s.g)), jnp.max(jnp.abs(s.g)), jnp.inf)
     return OptimiseResult(x=s.x, value=s.f, grad=s.g, status=s.status,
                           iterations=s.iterations, n_evals=s.n_evals,
-                          max_grad=jnp.max(jnp.abs(s.g)))
+                          max_grad=max_grad.astype(dtype))
