@@ -59,8 +59,8 @@ from . import checks
 from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
 from .mesh import Mesh, icosphere
 from .optim import SolverConfig
-from .solve import (DEFAULT_PERTURBATION, _check_positions, _relax_one, initial_positions,
-                    resolve_dtype, solver_config)
+from .solve import (DEFAULT_PERTURBATION, _check_positions, _relax_one, _shape_at,
+                    initial_positions, resolve_dtype, solver_config)
 
 __all__ = ["equilibrium", "sensitivity", "zero_modes", "solve_hessian", "LinearSolveResult"]
 
@@ -263,11 +263,8 @@ def sensitivity(params: Params, mesh: Mesh, positions, names=("C_s", "C_b"), *,
     checks.instance(mesh, Mesh, "mesh")
     checks.instance(scene, Scene, "scene")
     linear_tol, linear_max_iterations = _check_linear(linear_tol, linear_max_iterations)
-    dt = resolve_dtype(getattr(positions, "dtype", None)
-                       if getattr(positions, "dtype", None) in (np.float32, np.float64) else None)
-    x = jnp.asarray(_check_positions(positions, mesh, scene, "positions"), dt)
-    if x.shape != (mesh.n_beads, 3):
-        raise ValueError(f"positions must have shape ({mesh.n_beads}, 3), got {x.shape}")
+    x = _shape_at(positions, mesh, scene)
+    dt = x.dtype
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dt), params)
     tangents, converged, iterations, residual = _sensitivity(
         mesh.astype(dt), scene, tuple(names), linear_tol, linear_max_iterations)(p, x)

@@ -172,6 +172,18 @@ def _check_positions(x0, mesh: Mesh, scene: Scene, name: str = "x0") -> np.ndarr
     return arr
 
 
+def _shape_at(positions, mesh: Mesh, scene: Scene, name: str = "positions"):
+    """One shape (N, 3), checked as :func:`_check_positions`, as a JAX array in
+    its own dtype when that is float32/float64 (else the default dtype); the
+    input of the analyses at a given shape (sensitivity, lowest_modes)."""
+    floating = getattr(positions, "dtype", None) in (np.float32, np.float64)
+    dt = resolve_dtype(positions.dtype if floating else None)
+    arr = _check_positions(positions, mesh, scene, name)
+    if arr.shape != (mesh.n_beads, 3):
+        raise ValueError(f"{name} must have shape ({mesh.n_beads}, 3), got {arr.shape}")
+    return jnp.asarray(arr, dt)
+
+
 def _relax_one(p: Params, x_start, mesh: Mesh, scene: Scene, config: SolverConfig):
     """One shell (scalar params, (N, 3) start), traceable: the body of every
     relaxation in the package (batched by vmap, differentiated in implicit.py)."""

@@ -31,13 +31,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-import numpy as np
-
 from . import checks
 from .energy import PAPER_SCENE, Params, Scene
 from .implicit import _check_scalar_params, zero_modes
 from .mesh import Mesh
-from .solve import _check_positions, resolve_dtype
+from .solve import _shape_at
 
 __all__ = ["Modes", "lowest_modes"]
 
@@ -133,11 +131,7 @@ def lowest_modes(params: Params, mesh: Mesh, positions, k: int = 6, *,
     _check_scalar_params(params, "lowest_modes")
     checks.instance(mesh, Mesh, "mesh")
     checks.instance(scene, Scene, "scene")
-    floating = getattr(positions, "dtype", None) in (np.float32, np.float64)
-    dt = resolve_dtype(positions.dtype if floating else None)
-    x = jnp.asarray(_check_positions(positions, mesh, scene, "positions"), dt)
-    if x.shape != (mesh.n_beads, 3):
-        raise ValueError(f"positions must have shape ({mesh.n_beads}, 3), got {x.shape}")
+    x = _shape_at(positions, mesh, scene)
     free = 3 * mesh.n_beads - 3
     iterations = (min(free, 1000) if iterations is None else
                   checks.integer(iterations, "iterations", minimum=1, maximum=free))

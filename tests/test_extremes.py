@@ -7,8 +7,9 @@ wrapper around ``optim._line_search``), and the result is either converged
 (max |grad E| <= tol) or flagged as not converged with a reason; its numbers
 are finite and equal an independent NumPy evaluation of the energies.
 
-Run as a script, ``PYTHONPATH=. python tests/test_extremes.py``, it prints the
-table of README "Extremes and bad input".
+Run as a script, ``PYTHONPATH=. python tests/test_extremes.py [--long]``, it
+prints the table of README "Extremes and bad input" (``--long``: each case
+that hit its iteration limit again with relax's default 20000; minutes).
 """
 
 import functools
