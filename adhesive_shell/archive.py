@@ -41,6 +41,8 @@ import tempfile
 
 import numpy as np
 
+from . import checks
+
 __all__ = ["FORMAT_VERSION", "save_shell", "load_shell", "write_npz_atomic"]
 
 FORMAT_VERSION = 1
@@ -49,7 +51,14 @@ FORMAT_VERSION = 1
 def save_shell(path, relaxation, mesh, observables: dict, **meta) -> None:
     """Write one relaxed shell to ``path`` (atomically: a killed write leaves
     no partial file)."""
-    r = relaxation
+    from .mesh import Mesh
+    from .solve import Relaxation
+
+    r = checks.instance(relaxation, Relaxation, "relaxation")
+    checks.instance(mesh, Mesh, "mesh")
+    if not isinstance(observables, dict) or "contact_mask" not in observables:
+        raise ValueError("observables must be the dict of adhesive_shell.observe, got "
+                         f"{type(observables).__name__}")
     record = {
         "format_version": FORMAT_VERSION,
         "positions": np.asarray(r.positions, dtype=np.float64),
@@ -71,6 +80,8 @@ def save_shell(path, relaxation, mesh, observables: dict, **meta) -> None:
 def write_npz_atomic(path, **arrays) -> None:
     """``np.savez`` to a temporary file beside ``path``, then rename it into
     place: a reader (or a rerun after a kill) never sees a partial file."""
+    if not isinstance(path, (str, os.PathLike)) or os.path.isdir(path):
+        raise ValueError(f"path must be a file path, got path={path!r}")
     directory = os.path.dirname(os.path.abspath(path))
     os.makedirs(directory, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".npz", dir=directory)
@@ -84,9 +95,15 @@ def write_npz_atomic(path, **arrays) -> None:
 
 
 def load_shell(path) -> dict:
-    """Read a ``shell.npz`` into a dict of arrays (0-d arrays become Python values)."""
-    with np.load(path, allow_pickle=False) as data:
-        out = {k: data[k] for k in data.files}
+    """Read a ``shell.npz`` into a dict of arrays (0-d arrays become Python values).
+
+    A missing, unreadable or malformed file raises ValueError naming the path."""
+    path = checks.readable_file(path, "shell file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            out = {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError, AttributeError) as err:
+        raise ValueError(f"cannot read {path!r} as a shell.npz: {err}") from None
     version = int(out.get("format_version", -1))
     if version != FORMAT_VERSION:
         raise ValueError(f"{path}: unsupported shell.npz format_version={version}")

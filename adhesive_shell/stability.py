@@ -31,9 +31,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from . import checks
 from .energy import PAPER_SCENE, Params, Scene
-from .implicit import zero_modes
+from .implicit import _check_scalar_params, zero_modes
 from .mesh import Mesh
+from .solve import _shape_at
 
 __all__ = ["Modes", "lowest_modes"]
 
@@ -126,14 +128,14 @@ def lowest_modes(params: Params, mesh: Mesh, positions, k: int = 6, *,
       >>> r = relax(Params.create(150.0, 9.0), mesh)               # doctest: +SKIP
       >>> lowest_modes(r.params, mesh, r.positions).eigenvalues[0] > 0  # a minimum
     """
-    x = jnp.asarray(positions)
-    if x.shape != (mesh.n_beads, 3):
-        raise ValueError(f"positions must have shape ({mesh.n_beads}, 3), got {x.shape}")
+    _check_scalar_params(params, "lowest_modes")
+    checks.instance(mesh, Mesh, "mesh")
+    checks.instance(scene, Scene, "scene")
+    x = _shape_at(positions, mesh, scene)
     free = 3 * mesh.n_beads - 3
-    iterations = min(free, 1000) if iterations is None else int(iterations)
-    if not isinstance(k, int) or isinstance(k, bool) or not 1 <= k <= iterations <= free:
-        raise ValueError(f"need 1 <= k <= iterations <= 3N - 3 = {free}, got k={k!r}, "
-                         f"iterations={iterations!r}")
-    params.validate()
+    iterations = (min(free, 1000) if iterations is None else
+                  checks.integer(iterations, "iterations", minimum=1, maximum=free))
+    k = checks.integer(k, "k", minimum=1, maximum=iterations)
+    seed = checks.integer(seed, "seed", minimum=0)
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, x.dtype), params)
     return _modes(p, x, jax.random.PRNGKey(seed), mesh.astype(x.dtype), scene, k, iterations)
