@@ -1,5 +1,10 @@
 """Command line: ``adhesive-shell relax``, ``figure2`` ... ``figure5``,
-``phase-diagram`` and ``reproduce``.
+``phase-diagram``, ``fit`` and ``reproduce``.
+
+Long commands (figure3-5, phase-diagram, fit, reproduce) draw a progress bar
+on stderr, one step per chunk of C_s rows or per fit start; ``--no-progress``
+turns it off. ``relax --color E_b`` colours the views by each bead's share of
+an energy (:mod:`adhesive_shell.plot`).
 
 Bad input (a negative constant, nu < 1, an unknown solver...) ends the program
 with a one-line message naming the value and exit status 2, before anything is
@@ -45,13 +50,21 @@ def _add_model_options(p, relax_point=True):
     p.add_argument("--out", required=True, help="output directory")
 
 
+def _add_progress(p):
+    p.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="do not draw the progress bar on stderr")
+
+
 def _parser():
     parser = argparse.ArgumentParser(
         prog="adhesive-shell",
         description="Adhesion-induced buckling of spherical shells (Tamura, Komura, Kato).")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("relax", help="relax one shell; writes shell.npz and side/bottom views")
+    p = sub.add_parser("relax", help="relax one shell; writes shell.npz and side/bottom/3D views")
     _add_model_options(p)
+    p.add_argument("--color", default="none", choices=("none", "E_s", "E_b", "W", "E_tot", "z"),
+                   help="colour the views by each bead's share of an energy, or by height "
+                        "(default none: grey shading)")
     p = sub.add_parser("figure2", help="the paper's Figure 2: the four shape classes")
     _add_model_options(p, relax_point=False)
     for name, cs_default, what in (
@@ -64,6 +77,7 @@ def _parser():
         p.add_argument("--rows-per-chunk", type=int, default=1,
                        help="C_s rows per saved chunk (a rerun resumes from finished chunks)")
         _add_model_options(p, relax_point=False)
+        _add_progress(p)
     p = sub.add_parser("fit", help="fit C_s and C_b to a measured shape or to observables")
     p.add_argument("shape", nargs="?", default=None,
                    help="an .npy (or .txt/.csv) file with an (M, 3) array of surface points, "
@@ -79,6 +93,7 @@ def _parser():
     p.add_argument("--sigma", type=_finite_float, default=1.0)
     p.add_argument("--max-iterations", type=int, default=30,
                    help="Levenberg-Marquardt iterations per start (default 30)")
+    _add_progress(p)
     p = sub.add_parser("reproduce", help="Figures 2-5, summary.json and table.md (paper vs ours)")
     p.add_argument("--cs", default=None, help="C_s rows (default: those of Figures 3 and 5 "
                    "plus 50, 75, 150, 200 near the critical point)")
@@ -86,6 +101,7 @@ def _parser():
     p.add_argument("--rows-per-chunk", type=int, default=1,
                    help="C_s rows per saved chunk (default 1: fastest on CPU, see benchmarks)")
     _add_model_options(p, relax_point=False)
+    _add_progress(p)
     p.set_defaults(max_iterations=50000)  # snap steps need up to ~25000 (reproduce.py)
     p = sub.add_parser("phase-diagram", help="observables on a (C_s, C_b) grid -> DIR/phase.npz")
     p.add_argument("--cs", required=True, help="C_s values: a,b,c or start:stop:step (inclusive)")
@@ -97,6 +113,7 @@ def _parser():
                    help="C_s rows per saved chunk (a rerun resumes from finished chunks)")
     p.add_argument("--positions", action="store_true", help="also store relaxed positions")
     _add_model_options(p, relax_point=False)
+    _add_progress(p)
     return parser
 
 
@@ -149,7 +166,7 @@ def _cmd_relax(args):
     matplotlib.use("Agg")
     from .archive import save_shell
     from .observables import observe
-    from .plot import draw_view
+    from .plot import bead_values, draw_view, view3d
     from .solve import DEFAULT_PERTURBATION, relax
 
     r = relax(params, mesh, seed=args.seed, **options)
@@ -161,13 +178,20 @@ def _cmd_relax(args):
         json.dump(_jsonable(obs), f, indent=1)
     import matplotlib.pyplot as plt
 
+    color = None if args.color == "none" else args.color
+    values, label = (None, "") if color is None else bead_values(r, mesh, color)
+    norm = None if values is None else matplotlib.colors.Normalize(values.min(), values.max())
     for view in ("side", "bottom"):
         fig, ax = plt.subplots(figsize=(4, 4))
-        draw_view(ax, r.positions, mesh.faces, view, title=f"{view}: {_summary(obs)[:40]}")
+        draw_view(ax, r.positions, mesh.faces, view, values=values, norm=norm,
+                  title=f"{view}: {_summary(obs)[:40]}" + (f"\ncolour: {label}" if label else ""))
         fig.savefig(os.path.join(args.out, f"{view}.png"), dpi=120)
         plt.close(fig)
+    ax = view3d(r, mesh, color=color)
+    ax.figure.savefig(os.path.join(args.out, "view3d.png"), dpi=120)
+    plt.close(ax.figure)
     print(_summary(obs))
-    print(f"wrote {args.out}/shell.npz, side.png, bottom.png, observables.json")
+    print(f"wrote {args.out}/shell.npz, side.png, bottom.png, view3d.png, observables.json")
     return 0 if obs["converged"] else 1
 
 
@@ -229,7 +253,8 @@ def _cmd_figure(args):
     from . import figures
 
     study = figures.branch_study(cs, cb, mesh, out_dir=args.out, seed=args.seed,
-                                 rows_per_chunk=args.rows_per_chunk, **options)
+                                 rows_per_chunk=args.rows_per_chunk, progress=args.progress,
+                                 **options)
     n = args.command[-1]
     draw = getattr(figures, f"draw_figure{n}")
     fig = draw(study, float(cs[0])) if n == "4" else draw(study, [float(v) for v in cs])
@@ -298,7 +323,7 @@ def _cmd_fit(args):
 
     mesh = icosphere(args.nu, args.radius)
     result = fit(target, mesh, eps=args.eps, sigma=args.sigma,
-                 max_iterations=args.max_iterations)
+                 max_iterations=args.max_iterations, progress=args.progress)
     print(f"C_s = {result.C_s:.6g} +- {result.C_s_std:.2g}, C_b = {result.C_b:.6g} +- "
           f"{result.C_b_std:.2g} (eps units); loss {result.loss:.3g}; "
           f"{'converged' if result.converged else 'NOT CONVERGED'}: {result.message}")
@@ -324,7 +349,7 @@ def _cmd_reproduce(args):
     _, options = _setup(args)
     summary = reproduce(args.out, cs, cb, nu=args.nu, radius=args.radius,
                         orientation=args.orientation, seed=args.seed,
-                        rows_per_chunk=args.rows_per_chunk, **options)
+                        rows_per_chunk=args.rows_per_chunk, progress=args.progress, **options)
     with open(os.path.join(args.out, "table.md")) as f:
         print(f.read())
     print(f"wrote {args.out}/figure2.png ... figure5.png, summary.json, table.md "
@@ -341,12 +366,25 @@ def _cmd_phase_diagram(args):
     mesh, options = _setup(args)
     diagram = phase_diagram(cs, cb, args.protocol, mesh=mesh, eps=args.eps, sigma=args.sigma,
                             seed=args.seed, keep_positions=args.positions, out_dir=args.out,
-                            rows_per_chunk=args.rows_per_chunk, **options)
+                            rows_per_chunk=args.rows_per_chunk, progress=args.progress,
+                            **options)
     path = os.path.join(args.out, "phase.npz")
     save_phase(path, diagram, eps=args.eps, sigma=args.sigma, seed=args.seed, nu=args.nu,
                radius=args.radius, orientation=args.orientation, **options)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .plot import phase_map
+
+    for quantity, name in (("shape_class", "phase.png"), ("H_over_R", "phase_H_over_R.png")):
+        ax = phase_map(diagram, quantity)
+        ax.figure.savefig(os.path.join(args.out, name), dpi=120)
+        plt.close(ax.figure)
     conv = diagram["converged"]
-    print(f"{args.protocol}: {conv.sum()}/{conv.size} grid points converged; wrote {path}")
+    print(f"{args.protocol}: {conv.sum()}/{conv.size} grid points converged; wrote {path}, "
+          f"phase.png, phase_H_over_R.png")
     if not conv.all():
         bad = np.argwhere(~conv)
         print("not converged at (C_s, C_b): " + ", ".join(

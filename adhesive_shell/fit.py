@@ -64,9 +64,10 @@ from .figures import FIGURE2_POINTS
 from .implicit import equilibrium, sensitivity
 from .mesh import Mesh, icosphere
 from .observables import asphericity, indentation
+from .progress import resolve_progress
 
 __all__ = ["FitResult", "fit", "contact_radius", "OBSERVABLES",
-           "DEFAULT_UNCERTAINTY", "observable_values"]
+           "DEFAULT_UNCERTAINTY", "observable_values", "sample_cloud", "loss_landscape"]
 
 OBSERVABLES = ("H_over_R", "Delta", "contact_radius")
 #: Default uncertainty of each observable target: absolute for H/R and the
@@ -101,7 +102,11 @@ class FitResult:
     """C_s, C_b (eps units) and their standard errors; ``loss`` (sum of squared
     residuals) and ``history`` (loss per accepted iteration) of the best start;
     ``converged``; ``message``; ``starts``: per start its initial and final
-    constants, loss and convergence; ``positions``: the fitted shape."""
+    constants, loss and convergence; ``positions``: the fitted shape (N, 3),
+    sigma; ``cov_log``: the (2, 2) covariance of (log C_s, log C_b), pose
+    marginalised (None where J^T J is singular); ``pose``: for a point cloud,
+    (phi, tx, ty) (radians, sigma) that moves the measured points onto the
+    model (:func:`loss_landscape` takes it), else an empty array."""
 
     C_s: float
     C_b: float
@@ -113,6 +118,8 @@ class FitResult:
     history: list
     starts: list
     positions: np.ndarray | None = None
+    cov_log: np.ndarray | None = None
+    pose: np.ndarray | None = None
 
     def as_dict(self) -> dict:
         out = dataclasses.asdict(self)
@@ -153,6 +160,108 @@ def _check_target(target):
         i = int(np.argmax(~np.isfinite(cloud).all(axis=1)))
         raise ValueError(f"point-cloud target has a non-finite point: row {i} = {cloud[i].tolist()}")
     return "cloud", cloud
+
+
+def sample_cloud(x, faces, rng, m: int = 400, noise: float = 1e-3, move: bool = True):
+    """A synthetic measurement of a shape: ``m`` points uniform on its triangles
+    (not at the beads), rotated by a random angle about z and shifted by
+    N(0, 2 sigma) in x and y (unless ``move`` is False), plus Gaussian noise of
+    standard deviation ``noise`` (sigma) on every coordinate.
+
+    Args:
+      x: (N, 3) bead positions (sigma); faces: (F, 3) triangles.
+      rng: a ``numpy.random.Generator``.
+
+    Returns:
+      (m, 3) float64 array of points, sigma units, z from the substrate.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    faces = np.asarray(faces)
+    tri = x[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    pick = rng.choice(len(faces), size=m, p=area / area.sum())
+    u, v = rng.random(m), rng.random(m)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tri[pick]
+    pts = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+    if not move:
+        return pts + rng.normal(0, noise, pts.shape)
+    angle = rng.uniform(0, 2 * np.pi)
+    rot = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0],
+                    [0, 0, 1]])
+    pts = pts @ rot.T + np.array([rng.normal(0, 2), rng.normal(0, 2), 0.0])
+    return pts + rng.normal(0, noise, pts.shape)
+
+
+def loss_landscape(target, mesh: Mesh, cs_values, cb_values, *, pose=None,
+                   tol: float = 1e-8, progress=None, **options) -> dict:
+    """The point-cloud loss of :func:`fit` on a (C_s, C_b) grid.
+
+    Every grid point is relaxed from the seeded start (``phase_diagram``
+    "fresh", one vmapped call per C_s row) and compared with the measured
+    points: ``loss`` is the mean squared point-to-plane distance (sigma^2) to
+    the nearest model triangles, the quantity ``fit`` minimises, minimised
+    over the pose (rotation about z, x/y translation) at each grid point by
+    Gauss-Newton steps. Minimising over the pose, not holding it fixed, is
+    what makes the landscape a function of the constants alone: relaxed
+    shapes are free to turn about z and slide (zero modes), and two grid
+    points' shapes differ by such a motion as well as by the constants.
+
+    Args:
+      target: (M, 3) measured points, sigma units.
+      mesh: the model shell.
+      cs_values: (S,), cb_values: (B,) constants, eps units.
+      pose: start of the pose search, (phi, tx, ty) in radians and sigma,
+        e.g. ``FitResult.pose``; default: at every grid point the start pose
+        of ``fit`` (centroids matched, the best of 72 angles).
+      tol, progress, **options: as :func:`~adhesive_shell.sweep.phase_diagrams`.
+
+    Returns:
+      dict: ``C_s`` (S,), ``C_b`` (B,), ``loss`` (S, B) (NaN where the
+      relaxation did not converge), ``converged`` (S, B), ``shape_class`` (S, B).
+    """
+    from .sweep import phase_diagram
+
+    kind, cloud = _check_target(target)
+    if kind != "cloud":
+        raise ValueError("loss_landscape needs a point-cloud target, (M, 3)")
+    if pose is not None:
+        pose = np.asarray(pose, dtype=np.float64)
+        if pose.shape != (3,) or not np.isfinite(pose).all():
+            raise ValueError(f"pose must be three finite numbers (phi, tx, ty), got {pose!r}")
+    problem = _Cloud(cloud, mesh)
+    pd = phase_diagram(cs_values, cb_values, "fresh", mesh=mesh, keep_positions=True, tol=tol,
+                       progress=progress, **options)
+    res = jax.jit(problem.residuals)
+    pose_jac = jax.jit(jax.jacfwd(problem.residuals, argnums=1))
+    loss = np.full(pd["converged"].shape, np.nan)
+    for i, j in np.argwhere(pd["converged"]):
+        y = jnp.asarray(pd.positions[i, j])
+        q = problem.pose0(y) if pose is None else pose
+        loss[i, j] = _best_pose(problem, res, pose_jac, y, q)[1]
+    return dict(C_s=pd.C_s, C_b=pd.C_b, loss=loss, converged=pd["converged"],
+                shape_class=pd["shape_class"])
+
+
+def _best_pose(problem, res, pose_jac, x, pose, iterations: int = 20):
+    """Gauss-Newton in the pose alone (shape x fixed), correspondences renewed
+    at every step; a step is kept only if it lowers the loss. Returns
+    ``(pose, loss)``."""
+    pose = np.asarray(pose, dtype=np.float64)
+    corr = problem.correspond(x, pose)
+    r = np.asarray(res(x, jnp.asarray(pose), corr))
+    loss = float(r @ r)
+    for _ in range(iterations):
+        J = np.asarray(pose_jac(x, jnp.asarray(pose), corr))
+        step = -np.linalg.lstsq(J, r, rcond=None)[0]
+        trial = pose + step
+        corr_t = problem.correspond(x, trial)
+        r_t = np.asarray(res(x, jnp.asarray(trial), corr_t))
+        if float(r_t @ r_t) >= loss * (1 - 1e-12):
+            break
+        pose, corr, r, loss = trial, corr_t, r_t, float(r_t @ r_t)
+    return pose, loss
 
 
 class _Problem:
@@ -314,7 +423,7 @@ def _lm(q0, problem, res, relax_at, jacobian, max_iterations, rtol):
 
 def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigma: float = 1.0,
         scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_iterations: int = 30,
-        rtol: float = 1e-6, seed: int = 0) -> FitResult:
+        rtol: float = 1e-6, seed: int = 0, progress=None) -> FitResult:
     """Fit (C_s, C_b) to a point cloud or to observables (module docstring).
 
     Args:
@@ -325,9 +434,14 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
       eps, sigma: the adhesion constants, held fixed.
       tol: max |grad E| of each relaxation (tight: the Jacobian assumes a minimum).
       max_iterations: Levenberg-Marquardt iterations per start.
+      progress: ``True``/``False``/a callable ``progress(done, total, message)``;
+        default: a bar on stderr, one step per start, when there are several
+        starts (:mod:`adhesive_shell.progress`).
 
     Returns:
-      :class:`FitResult`.
+      :class:`FitResult`. Units: C_s, C_b and their standard errors in eps;
+      ``loss`` in sigma^2 for a point cloud (mean squared distance),
+      dimensionless for observables.
     """
     kind, data = _check_target(target)
     mesh = icosphere(9, 0.75) if mesh is None else mesh
@@ -336,6 +450,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     starts = [(p[1], p[2]) for p in FIGURE2_POINTS] if starts is None else list(starts)
     for cs, cb in starts:
         Params.create(cs, cb, eps, sigma)  # validates
+    report = resolve_progress(progress, len(starts), "fit")
     problem = _Observables(data, mesh, sigma) if kind == "observables" else _Cloud(data, mesh)
 
     def params_at(theta):
@@ -372,13 +487,18 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
 
     res = jax.jit(problem.residuals)  # once per fit: every start reuses the compilation
     runs = []
-    for cs, cb in starts:
+    for k, (cs, cb) in enumerate(starts):
+        report(k, len(starts), f"start ({cs:g}, {cb:g})")
         out = _lm(np.log([cs, cb]), problem, res, relax_at, jacobian, max_iterations, rtol)
         out["start"] = (float(cs), float(cb))
         runs.append(out)
+        C = np.exp(out["q"][:2])
+        report(k + 1, len(starts), f"start ({cs:g}, {cb:g}) -> ({C[0]:.4g}, {C[1]:.4g}), "
+               f"loss {out['loss']:.3g}")
     best = min(runs, key=lambda o: o["loss"])
     C_s, C_b = (float(v) for v in np.exp(best["q"][:2]))
     std = (float("inf"), float("inf"))
+    cov_log = None
     if np.isfinite(best["loss"]):
         J = jacobian(best["q"], best["x"], best["corr"])  # at the optimum itself
         if J is not None:
@@ -387,6 +507,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
             s2 = best["loss"] / max(best["n_res"] - n_q, 1) if kind == "cloud" else 1.0
             if np.linalg.cond(JTJ) < 1e12:
                 cov = s2 * np.linalg.inv(JTJ)
+                cov_log = cov[:2, :2]
                 std = (C_s * float(np.sqrt(cov[0, 0])), C_b * float(np.sqrt(cov[1, 1])))
     message = best["message"]
     if not np.isfinite(std[0]):
@@ -398,4 +519,5 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                                   C_s=float(np.exp(o["q"][0])), C_b=float(np.exp(o["q"][1])),
                                   loss=o["loss"], converged=bool(o["converged"]),
                                   message=o["message"]) for o in runs],
-                     positions=np.asarray(best["x"]))
+                     positions=np.asarray(best["x"]), cov_log=cov_log,
+                     pose=np.asarray(best["q"][2:], dtype=float))

@@ -44,6 +44,10 @@ Definitions (all lengths in sigma; ``L0`` is the mesh's mean spring length):
   weight along the outline of a regular k-gon: the strip is then closer to a
   k-gon than to a circle. The threshold is that midpoint and nothing else.
 * Effective thickness ``h = sqrt(8 C_b L0^2 / C_s)`` (paper's continuum mapping).
+* Per-bead energies (``bead_energies``, for colouring pictures): each
+  spring's energy split half to each end bead, each hinge's split in equal
+  quarters over its four beads (the two on the shared edge and the two
+  opposite it), each bead's adhesion its own. They sum to E_s, E_b and W.
 """
 
 from __future__ import annotations
@@ -54,10 +58,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import geometry
-from .energy import WELL_HEIGHT
+from .energy import WELL_HEIGHT, Params, adhesion_potential
 
 __all__ = ["inertia_tensor", "asphericity", "indentation", "contact", "ridge_spectrum",
-           "classify", "observe", "effective_thickness", "SHAPE_CLASSES",
+           "classify", "observe", "effective_thickness", "bead_energies", "SHAPE_CLASSES",
            "SPHERE_H", "RING_LIFT", "POLYGON_FRACTION"]
 
 SPHERE_H = 0.25
@@ -94,6 +98,49 @@ def indentation(x, radius, rest_height=None):
     z = jnp.asarray(x)[..., 2]
     ref = 2 * radius if rest_height is None else rest_height
     return (ref - (jnp.max(z, axis=-1) - jnp.min(z, axis=-1))) / radius
+
+
+@functools.lru_cache(maxsize=8)
+def _hinge_beads(mesh):
+    """(E, 4) int: for each hinge the two beads of its shared edge and the two
+    opposite them (hinge n is the pair of triangles sharing spring n)."""
+    faces = np.asarray(mesh.faces)
+    edges = np.asarray(mesh.edges)
+    hinges = np.asarray(mesh.hinges)
+    edge_sum = edges.sum(axis=1)
+    wings = [faces[hinges[:, k]].sum(axis=1) - edge_sum for k in (0, 1)]
+    return np.stack([edges[:, 0], edges[:, 1], wings[0], wings[1]], axis=1).astype(np.int32)
+
+
+def bead_energies(x, params: Params, mesh) -> dict:
+    """Each bead's share of the paper's three energies, for one shape.
+
+    Args:
+      x: (N, 3) bead positions, sigma units.
+      params: scalar :class:`~adhesive_shell.energy.Params`.
+      mesh: the shell's :class:`~adhesive_shell.mesh.Mesh`.
+
+    Returns:
+      dict with ``"E_s"``, ``"E_b"``, ``"W"``, each an (N,) array in eps
+      units: every spring's energy (eq. 1) split half to each end bead, every
+      hinge's (eq. 2) in quarters over its four beads, every bead's adhesion
+      (eq. 3) its own. Each sums over the beads to the term's energy. Divide
+      by :func:`~adhesive_shell.geometry.bead_areas` for an energy per area
+      (eps/sigma^2).
+    """
+    x = jnp.asarray(x)
+    n = x.shape[0]
+    edges = jnp.asarray(mesh.edges)
+    strain = geometry.edge_lengths(x, edges) / jnp.asarray(mesh.rest_lengths, x.dtype) - 1
+    spring = 0.5 * params.C_s * strain * strain
+    e_s = jnp.zeros(n, x.dtype).at[edges.reshape(-1)].add(jnp.repeat(0.5 * spring, 2))
+    normals = geometry.face_normals(x, jnp.asarray(mesh.faces))
+    hinges = jnp.asarray(mesh.hinges)
+    diff = normals[hinges[:, 0]] - normals[hinges[:, 1]]
+    hinge = 0.5 * params.C_b * geometry.dot3(diff, diff)
+    e_b = jnp.zeros(n, x.dtype).at[jnp.asarray(_hinge_beads(mesh)).reshape(-1)].add(
+        jnp.repeat(0.25 * hinge, 4))
+    return {"E_s": e_s, "E_b": e_b, "W": adhesion_potential(x[:, 2], params.eps, params.sigma)}
 
 
 def effective_thickness(C_s, C_b, mean_spring_length):

@@ -46,8 +46,6 @@ import dataclasses
 import functools
 import hashlib
 import os
-import sys
-import time
 
 import jax
 import jax.numpy as jnp
@@ -57,6 +55,7 @@ from .archive import write_npz_atomic
 from .energy import PAPER_SCENE, Params, Scene
 from .mesh import Mesh, icosphere
 from .observables import asphericity, classify, indentation
+from .progress import resolve_progress
 from .solve import (DEFAULT_PERTURBATION, _relax_flat, initial_positions, resolve_dtype,
                     solver_config)
 
@@ -310,8 +309,10 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         arguments loads the finished chunks instead of recomputing them; a
         killed sweep loses only the chunk in flight. Chunk files carry a digest
         of every setting, so a rerun with other arguments never mixes them in.
-      progress: a callable ``progress(done, total, message)``; default: a line
-        on stderr per chunk when ``out_dir`` is given, silence otherwise.
+      progress: ``True`` for a progress bar on stderr (one step per chunk),
+        ``False`` for silence, or a callable ``progress(done, total, message)``;
+        default (``None``): a bar when there is more than one chunk
+        (:mod:`adhesive_shell.progress`).
       Other arguments as :func:`~adhesive_shell.solve.relax`.
 
     Returns:
@@ -330,17 +331,15 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
     mesh = icosphere(9, 0.75) if mesh is None else mesh
     config = solver_config(dt, solver, tol, max_iterations, **solver_options)
     x0 = initial_positions(mesh, seed, perturbation, sigma)
-    if progress is None:
-        progress = _stderr_progress if out_dir is not None else (lambda *a: None)
-
     chunks = [cs[i:i + rows_per_chunk] for i in range(0, len(cs), rows_per_chunk)]
+    progress = resolve_progress(progress, len(chunks), "phase diagram")
     key = _run_key(chunk_format=CHUNK_FORMAT, protocols=sorted(protocols), cs=cs, cb=cb, eps=float(eps),
                    sigma=float(sigma), seed=seed, perturbation=float(perturbation),
                    mesh=mesh.digest, scene=repr(scene), config=repr(config), dtype=dt.name,
                    rows=rows_per_chunk)
     parts = []
-    start = time.perf_counter()
     for k, rows in enumerate(chunks):
+        label = "C_s=" + ", ".join(f"{v:g}" for v in rows)
         path = None if out_dir is None else os.path.join(out_dir, "chunks", f"{key}-{k:04d}.npz")
         if path is not None and os.path.exists(path):
             with np.load(path, allow_pickle=False) as f:
@@ -348,8 +347,9 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
                     stored = {n.split(".", 1)[0] for n in f.files if "." in n}
                     parts.append({p: {n.split(".", 1)[1]: f[n] for n in f.files
                                       if n.startswith(p + ".")} for p in stored})
-                    progress(k + 1, len(chunks), f"chunk {k + 1}/{len(chunks)} loaded from {path}")
+                    progress(k + 1, len(chunks), f"{label} loaded from {path}")
                     continue
+        progress(k, len(chunks), f"{label} computing")
         data = _compute_rows(rows, cb, protocols, mesh, scene, eps, sigma, x0, dt, config)
         if path is not None:
             flat = {f"{p}.{n}": v for p, d in data.items() for n, v in d.items()}
@@ -357,8 +357,7 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         parts.append(data)
         counts = ", ".join(f"{p} {int(np.sum(d['converged']))}/{d['converged'].size}"
                            for p, d in data.items() if p in protocols)
-        progress(k + 1, len(chunks), f"chunk {k + 1}/{len(chunks)} (C_s={', '.join(f'{v:g}' for v in rows)}) "
-                 f"done: converged {counts}; {time.perf_counter() - start:.1f} s elapsed")
+        progress(k + 1, len(chunks), f"{label} done, converged: {counts}")
 
     result = {}
     for p in protocols:
@@ -373,12 +372,6 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
 
 def _concat(parts, name):
     return {n: np.concatenate([part[name][n] for part in parts], axis=0) for n in parts[0][name]}
-
-
-def _stderr_progress(done, total, message):
-    width = 24
-    filled = int(width * done / total)
-    print(f"[{'#' * filled}{'.' * (width - filled)}] {message}", file=sys.stderr, flush=True)
 
 
 def save_phase(path, diagram: PhaseDiagram, **meta) -> None:

@@ -14,7 +14,6 @@ condition number: large where one combination of the constants is not seen.
 """
 
 import os
-import sys
 
 import _report
 import jax
@@ -22,12 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import adhesive_shell as a
-from adhesive_shell.fit import _Cloud
+from adhesive_shell.fit import _Cloud, loss_landscape, sample_cloud
 from adhesive_shell.implicit import equilibrium, sensitivity
-from adhesive_shell.sweep import phase_diagram
-
-sys.path.insert(0, _report.HERE + "/../tests")
-from test_fit import _measured  # noqa: E402
 
 TARGETS = [("a", 1000.0, 300.0), ("b", 100.0, 4.0), ("c", 50.0, 2.0), ("d", 150.0, 0.6)]
 NOISE = 1e-3
@@ -52,7 +47,7 @@ def main():
         x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9)
         found = a.classify(np.asarray(x), mesh)[0]
         rng = np.random.default_rng(7)
-        cloud = _measured(np.asarray(x), faces, rng, noise=NOISE, move=False)
+        cloud = sample_cloud(np.asarray(x), faces, rng, noise=NOISE, move=False)
         problem = _Cloud(cloud, mesh)
         pose = jnp.zeros(3)
         # Gauss-Newton curvature at the truth
@@ -68,16 +63,8 @@ def main():
         # landscape
         ls = np.log(cs) + np.linspace(-np.log(3), np.log(3), 15)
         lb = np.log(cb) + np.linspace(-np.log(3), np.log(3), 15)
-        pd = phase_diagram(np.exp(ls), np.exp(lb), "fresh", mesh=mesh, keep_positions=True,
-                           tol=1e-8)
-        loss = np.full((15, 15), np.nan)
-        res = jax.jit(problem.residuals)
-        for i in range(15):
-            for j in range(15):
-                if pd["converged"][i, j]:
-                    y = jnp.asarray(pd.positions[i, j])
-                    r = np.asarray(res(y, pose, problem.correspond(y, np.zeros(3))))
-                    loss[i, j] = float(r @ r)
+        loss = loss_landscape(cloud, mesh, np.exp(ls), np.exp(lb), pose=np.zeros(3),
+                              tol=1e-8, progress=False)["loss"]
         im = ax.contourf(lb / np.log(10), ls / np.log(10), np.log10(loss), 20, cmap="viridis")
         fig.colorbar(im, ax=ax, label="log10 loss")
         ax.plot(np.log10(cb), np.log10(cs), "r*", ms=12)

@@ -92,3 +92,28 @@ def energies(x, mesh, C_s, C_b, eps=1.0, sigma=1.0) -> dict[str, float]:
         "E_b": bending_energy(x, C_b, faces),
         "W": adhesion_energy(x, eps, sigma),
     }
+
+
+def bead_energies(x, mesh, C_s, C_b, eps=1.0, sigma=1.0) -> dict[str, np.ndarray]:
+    """Per-bead shares, by plain loops over springs and triangle pairs: half of
+    each spring's eq. (1) energy to each of its ends; a quarter of each pair's
+    eq. (2) energy to each of the four beads of the two triangles; each bead's
+    own eq. (3) term."""
+    x = np.asarray(x, dtype=np.float64)
+    x0 = np.asarray(mesh.rest_positions, dtype=np.float64)
+    faces = np.asarray(mesh.faces)
+    n = len(x)
+    e_s, e_b = np.zeros(n), np.zeros(n)
+    for i, j in springs(faces).tolist():
+        strain = np.linalg.norm(x[j] - x[i]) / np.linalg.norm(x0[j] - x0[i]) - 1
+        for k in (i, j):
+            e_s[k] += 0.25 * C_s * strain ** 2
+    normals = triangle_normals(x, faces)
+    for ta, tb in hinge_pairs(faces).tolist():
+        d = normals[ta] - normals[tb]
+        beads = set(faces[ta].tolist()) | set(faces[tb].tolist())
+        assert len(beads) == 4
+        for k in beads:
+            e_b[k] += 0.25 * 0.5 * C_b * float(d @ d)
+    s = sigma / x[:, 2]
+    return {"E_s": e_s, "E_b": e_b, "W": ADHESION_PREFACTOR * eps * (s ** 12 - s ** 3)}

@@ -12,9 +12,10 @@ from adhesive_shell import archive, cli
 
 def test_relax_writes_documented_files(tmp_path):
     out = tmp_path / "run"
-    rc = cli.main(["relax", "--cs", "150", "--cb", "9", "--nu", "3", "--out", str(out)])
+    rc = cli.main(["relax", "--cs", "150", "--cb", "9", "--nu", "3", "--color", "E_b",
+                   "--out", str(out)])
     assert rc in (0, 1)
-    for name in ("shell.npz", "side.png", "bottom.png", "observables.json"):
+    for name in ("shell.npz", "side.png", "bottom.png", "view3d.png", "observables.json"):
         assert (out / name).stat().st_size > 0
     data = archive.load_shell(out / "shell.npz")
     required = ["positions", "rest_positions", "faces", "C_s", "C_b", "eps", "sigma", "E_s",

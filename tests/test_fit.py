@@ -8,7 +8,7 @@ import pytest
 
 import adhesive_shell as a
 from adhesive_shell import cli
-from adhesive_shell.fit import contact_radius, fit, observable_values
+from adhesive_shell.fit import contact_radius, fit, observable_values, sample_cloud
 from adhesive_shell.implicit import equilibrium
 
 MESH_NU = 5
@@ -19,25 +19,8 @@ def mesh():
     return a.icosphere(MESH_NU, 0.75)
 
 
-def _measured(x, faces, rng, m=400, noise=1e-3, move=True):
-    """Points sampled uniformly on the triangles (not at the beads), rotated
-    about z and shifted in x and y (unless ``move`` is False), with Gaussian
-    noise."""
-    tri = x[faces]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    pick = rng.choice(len(faces), size=m, p=area / area.sum())
-    u, v = rng.random(m), rng.random(m)
-    flip = u + v > 1
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    t = tri[pick]
-    pts = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
-    if not move:
-        return pts + rng.normal(0, noise, pts.shape)
-    angle = rng.uniform(0, 2 * np.pi)
-    rot = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0],
-                    [0, 0, 1]])
-    pts = pts @ rot.T + np.array([rng.normal(0, 2), rng.normal(0, 2), 0.0])
-    return pts + rng.normal(0, noise, pts.shape)
+# Points sampled on the triangles, moved and noisy (the package's synthetic measurement).
+_measured = sample_cloud
 
 
 # Points of classes b, c, d on this coarser mesh (its L0 is larger, so the
@@ -110,3 +93,44 @@ def test_cli_fit_json_and_errors(tmp_path, mesh):
     assert cli.main(["fit", str(bad)]) == 2
     assert cli.main(["fit", "--observables", "H_R=5"]) == 2
     assert cli.main(["fit", str(tmp_path / "missing.npy")]) == 2
+
+
+def test_loss_landscape_is_lowest_at_the_true_constants_whatever_the_pose():
+    """3 x 3 grid a factor 1.5 around the truth: the truth is the grid's
+    minimum, its loss is at most the fixed-pose loss of the true shape
+    (recomputed here with NumPy) and not below the noise, and moving the
+    measured points (rotation about z, shift) leaves the landscape unchanged,
+    since the pose is minimised over."""
+    from adhesive_shell.fit import loss_landscape
+
+    mesh = a.icosphere(2, 0.75)
+    cs, cb, noise = 100.0, 3.0, 1e-3
+    x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-8)
+    assert bool(ok)
+    x = np.asarray(x)
+    cloud = sample_cloud(x, np.asarray(mesh.faces), np.random.default_rng(3), m=300,
+                         noise=noise, move=False)
+    axes = (cs * 1.5 ** np.arange(-1, 2), cb * 1.5 ** np.arange(-1, 2))
+    land = loss_landscape(cloud, mesh, *axes, pose=np.zeros(3), progress=False)
+    assert land["loss"].shape == (3, 3) and land["converged"].all()
+    assert np.unravel_index(np.argmin(land["loss"]), (3, 3)) == (1, 1)
+    tri = x[np.asarray(mesh.faces)]
+    nearest = np.argmin(((cloud[:, None] - tri.mean(1)[None]) ** 2).sum(-1), axis=1)
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    dist = np.sum(normal[nearest] * (cloud - tri[nearest].mean(1)), axis=1)
+    assert 0.5 * noise ** 2 < land["loss"][1, 1] <= np.mean(dist ** 2) * (1 + 1e-9)
+    turn = 0.7
+    rot = np.array([[np.cos(turn), -np.sin(turn), 0], [np.sin(turn), np.cos(turn), 0], [0, 0, 1]])
+    shift = np.array([0.3, -0.2, 0.0])
+    moved = cloud @ rot.T + shift
+    back = np.array([-turn, *(-(rot.T @ shift)[:2])])  # the pose that undoes the move
+    land_moved = loss_landscape(moved, mesh, *axes, pose=back + [0.03, 0.02, -0.02],
+                                progress=False)
+    # At the truth the pose minimum is sharp; away from it, nearest triangles
+    # switch along the pose search and Gauss-Newton from two starts ends
+    # within about 1% (measured: 0.9% at most on this grid).
+    np.testing.assert_allclose(land_moved["loss"][1, 1], land["loss"][1, 1], rtol=1e-3)
+    np.testing.assert_allclose(land_moved["loss"], land["loss"], rtol=2e-2)
+    with pytest.raises(ValueError, match="pose"):
+        loss_landscape(cloud, mesh, [cs], [cb], pose=[0.0, 1.0])

@@ -86,3 +86,20 @@ def test_regular_polygon_harmonic_is_between_circle_and_star():
     values = [obs._regular_polygon_harmonic(k) for k in range(3, 9)]
     assert all(0 < v < 1 for v in values)
     assert values == sorted(values, reverse=True)  # more sides: closer to a circle
+
+
+def test_bead_energies_match_reference_and_sum_to_the_terms(small_mesh, rng):
+    import reference
+
+    x = np.asarray(small_mesh.rest_positions) * 1.02 + rng.normal(0, 0.02, (small_mesh.n_beads, 3))
+    x[:, 2] += 1.2 - x[:, 2].min()
+    p = a.Params.create(C_s=130.0, C_b=3.5, eps=1.3, sigma=0.9)
+    got = {k: np.asarray(v) for k, v in obs.bead_energies(jnp.asarray(x), p, small_mesh).items()}
+    ref = reference.bead_energies(x, small_mesh, 130.0, 3.5, 1.3, 0.9)
+    totals = reference.energies(x, small_mesh, 130.0, 3.5, 1.3, 0.9)
+    for name in ("E_s", "E_b", "W"):
+        assert got[name].shape == (small_mesh.n_beads,)
+        np.testing.assert_allclose(got[name], ref[name], rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(got[name].sum(), totals[name], rtol=1e-12)
+    # shares of sums of squares are never negative
+    assert np.all(got["E_s"] >= 0) and np.all(got["E_b"] >= 0)

@@ -149,6 +149,8 @@ def test_cli_phase_diagram_writes_grid(tmp_path):
             assert d[name].shape == (2, 3)
         assert rc == (0 if d["converged"].all() else 1)
         assert str(d["protocol"]) == "fresh"
+    for name in ("phase.png", "phase_H_over_R.png"):
+        assert (out / name).stat().st_size > 0, name
 
 
 _FOUR_DEVICES = """
