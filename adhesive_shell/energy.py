@@ -134,7 +134,9 @@ class Params:
 
 
 def adhesion_potential(z, eps=1.0, sigma=1.0):
-    """Per-bead adhesion energy of eq. (3) at height ``z`` (any shape)."""
+    """Per-bead adhesion energy of eq. (3), eps units, at height ``z`` (sigma;
+    any shape, returned in the same shape) for well depth ``eps`` and length
+    ``sigma``: minimum -eps at z = 2^(2/9) sigma."""
     s3 = (sigma / z) ** 3
     return ADHESION_PREFACTOR * eps * (s3 ** 4 - s3)
 
@@ -229,7 +231,8 @@ class Adhesion:
 
 @dataclasses.dataclass(frozen=True)
 class Scene:
-    """The terms acting on the shell; the total energy is their sum.
+    """The terms acting on the shell; the total energy is their sum (eps units)
+    of the terms' energies of positions x (N, 3), sigma units.
 
     A scene is hashable and passed to jitted functions as a static argument, so
     the compiled computation contains exactly the terms listed.

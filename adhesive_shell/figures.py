@@ -117,6 +117,10 @@ def branch_study(cs_values, cb_values=DEFAULT_CB, mesh=None, out_dir=None, **opt
     """Both continuation branches on a (C_s, C_b) grid, the transition of every
     row and the critical point from all rows (:mod:`adhesive_shell.transition`).
 
+    ``cs_values`` (S,) and ``cb_values`` (B,) are the grid (eps units); ``mesh``
+    defaults to the paper's; ``out_dir`` and ``options`` (``progress``,
+    solver settings...) go to :func:`~adhesive_shell.sweep.phase_diagrams`.
+
     Returns a dict: ``C_s`` (S,), ``C_b`` (B,), ``down`` and ``up``
     (:class:`~adhesive_shell.sweep.PhaseDiagram`), ``transitions`` (S dicts),
     ``critical`` (dict), ``mesh``.

@@ -432,8 +432,13 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
       mesh: the model shell; default ``icosphere(9, 0.75)``.
       starts: initial (C_s, C_b) pairs; default Figure 2's four points.
       eps, sigma: the adhesion constants, held fixed.
-      tol: max |grad E| of each relaxation (tight: the Jacobian assumes a minimum).
+      scene: the energy terms (default the paper's).
+      tol: max |grad E| of each relaxation, eps/sigma (tight: the Jacobian
+        assumes a minimum).
       max_iterations: Levenberg-Marquardt iterations per start.
+      rtol: stop when the loss falls by less than this fraction and the step
+        in log C is below 1e-5.
+      seed: of the fresh start each trial step also relaxes from.
       progress: ``True``/``False``/a callable ``progress(done, total, message)``;
         default: a bar on stderr, one step per start, when there are several
         starts (:mod:`adhesive_shell.progress`).

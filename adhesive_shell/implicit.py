@@ -182,7 +182,8 @@ def equilibrium(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPE
         of ``seed`` at the well height of ``params.sigma``.
       linear_tol: relative residual of the Hessian solve in the backward pass.
       linear_max_iterations: its iteration limit.
-      Other arguments as :func:`~adhesive_shell.solve.relax`. The derivative is
+      scene, seed, perturbation, solver, tol, max_iterations, dtype: as
+        :func:`~adhesive_shell.solve.relax` (tol in eps/sigma). The derivative is
       only as good as the minimum: use a tight ``tol`` (1e-9 in float64 gives
       1e-6-relative derivatives in the tests).
 
@@ -231,6 +232,9 @@ def sensitivity(params: Params, mesh: Mesh, positions, names=("C_s", "C_b"), *,
     """Forward mode: dx*/dtheta for each parameter in ``names`` at a relaxed
     shape ``positions`` (N, 3) of ``params`` (scalar leaves), one Hessian solve
     each (H dx = -d/dtheta grad_x E, on the complement of the zero modes).
+
+    ``mesh`` and ``scene`` as for the relaxation; ``linear_tol`` (relative
+    residual) and ``linear_max_iterations`` bound each conjugate-gradient solve.
 
     Returns ``(tangents, solves)``: tangents (len(names), N, 3) and the
     :class:`LinearSolveResult` of each solve (check ``converged``). Cheaper

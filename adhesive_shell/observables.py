@@ -72,14 +72,16 @@ _HARMONICS = tuple(range(2, 9))
 
 
 def inertia_tensor(x):
-    """(..., 3, 3) inertia tensor of eq. (4): the covariance of the positions."""
+    """(..., 3, 3) inertia tensor of eq. (4) (sigma^2) of positions ``x``
+    (..., N, 3): the covariance of the positions."""
     x = jnp.asarray(x)
     c = x - jnp.mean(x, axis=-2, keepdims=True)
     return jnp.einsum("...ip,...iq->...pq", c, c) / x.shape[-2]
 
 
 def asphericity(x):
-    """(...) Delta of eq. (5); 0 for an isotropic shape."""
+    """(...) Delta of eq. (5) (dimensionless) of positions ``x`` (..., N, 3);
+    0 for an isotropic shape, 1 for a rod."""
     lam = jnp.linalg.eigvalsh(inertia_tensor(x))
     l1, l2, l3 = lam[..., 0], lam[..., 1], lam[..., 2]
     # l1^2 + l2^2 + l3^2 - (l1 l2 + l2 l3 + l3 l1), written as a sum of squares
@@ -89,7 +91,8 @@ def asphericity(x):
 
 
 def indentation(x, radius, rest_height=None):
-    """(...) H/R with H = rest_height - (z_max - z_min).
+    """(...) H/R (dimensionless) of positions ``x`` (..., N, 3), sigma units,
+    with H = rest_height - (z_max - z_min) and R = ``radius`` (sigma).
 
     ``rest_height`` is the height of the undeformed mesh as oriented
     (``Mesh.rest_height``); it defaults to 2R, which it equals whenever beads
@@ -144,12 +147,14 @@ def bead_energies(x, params: Params, mesh) -> dict:
 
 
 def effective_thickness(C_s, C_b, mean_spring_length):
-    """h = (8 C_b L0^2 / C_s)^(1/2), sigma units."""
+    """Effective thickness h = (8 C_b L0^2 / C_s)^(1/2), sigma units, with L0 =
+    ``mean_spring_length`` (sigma); C_s, C_b (eps) scalars or arrays."""
     return np.sqrt(8 * np.asarray(C_b) * mean_spring_length ** 2 / np.asarray(C_s))
 
 
 def contact(x, mesh, sigma=1.0):
-    """Contact analysis of one shape.
+    """Contact analysis of one shape ``x`` (N, 3), sigma units, on ``mesh``;
+    beads below 2^(2/9) ``sigma`` are in contact.
 
     Returns a dict: ``mask`` (N,) bool, ``n_contact``, ``area`` (sigma^2),
     ``radius`` (largest xy distance of a contact bead from the centre axis),
@@ -215,7 +220,8 @@ def ridge_spectrum(x, mesh):
 
 
 def classify(x, mesh, sigma=1.0):
-    """Shape class of one relaxed shape. Returns ``(letter, ridges, details)``:
+    """Shape class of one relaxed shape ``x`` (N, 3), sigma units, on ``mesh``
+    (adhesion length ``sigma``). Returns ``(letter, ridges, details)``:
     letter in "abcd" (see SHAPE_CLASSES), ridges k for class d (else 0)."""
     x = np.asarray(x, dtype=np.float64)
     L0 = float(np.mean(np.asarray(mesh.rest_lengths)))
@@ -234,7 +240,9 @@ def classify(x, mesh, sigma=1.0):
 
 
 def observe(relaxation, mesh):
-    """All observables of one relaxed shell, as a dict of plain Python values.
+    """All observables of one relaxed shell, as a dict of plain Python values:
+    energies (eps), Delta and H/R (dimensionless), contact area (sigma^2) and
+    radius (sigma), shape class, ridges, solver status; ``contact_mask`` (N,).
 
     Args:
       relaxation: an unbatched :class:`~adhesive_shell.solve.Relaxation`.

@@ -51,6 +51,9 @@ SOLVERS = ("lbfgs", "cg")
 
 
 class Status(enum.IntEnum):
+    """Why a minimisation stopped (``Relaxation.status``); readable text in
+    :data:`STATUS_MESSAGES`. Only ``CONVERGED`` means max |grad E| <= tol."""
+
     CONVERGED = 0
     MAX_ITERATIONS = 1
     LINESEARCH_FAILED = 2

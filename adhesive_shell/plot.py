@@ -199,6 +199,7 @@ def shell_views(shell, mesh, color=None, params=None, title=None, cmap="viridis"
       params: the constants for an energy colour when ``shell`` is an array.
       title: figure title; default for a Relaxation: its constants, and
         "NOT CONVERGED" when it did not converge.
+      cmap: matplotlib colormap name.
 
     Returns:
       matplotlib Figure.
@@ -271,7 +272,8 @@ def gallery(batch, mesh, labels=None, color=None, params=None, cmap="viridis"):
       mesh: their mesh.
       labels: K column titles; default for a Relaxation: each member's
         constants (and "NOT CONVERGED" where it did not converge).
-      color: as :func:`shell_views` (each column has its own colour scale).
+      color, params, cmap: as :func:`shell_views` (each column has its own
+        colour scale).
 
     Returns:
       matplotlib Figure.

@@ -142,7 +142,11 @@ def reproduce(out_dir, cs_values=REPRODUCE_CS, cb_values=DEFAULT_CB, nu: int = 9
               rows_per_chunk: int = 1, progress=None, max_iterations: int = 50000,
               **options) -> dict:
     """Figures 2-5, ``summary.json`` and ``table.md`` into ``out_dir`` (module
-    docstring). Returns the summary. ``options`` go to the solver (tol, dtype...).
+    docstring). Returns the summary. ``cs_values`` (S,) and ``cb_values`` (B,)
+    (eps units) are the grid of the branch study; ``nu``, ``radius`` (sigma),
+    ``orientation``, ``seed`` the mesh and start; ``rows_per_chunk`` and
+    ``progress`` as :func:`~adhesive_shell.sweep.phase_diagrams`; ``options``
+    go to the solver (tol in eps/sigma, dtype...).
 
     ``max_iterations`` defaults to 50000, not 20000: the continuation step
     where the disc snaps into the ring takes up to ~25000 iterations

@@ -68,7 +68,8 @@ def resolve_dtype(dtype=None) -> np.dtype:
 
 
 def default_tol(dtype) -> float:
-    """Default convergence tolerance on max |grad E| for a dtype."""
+    """Default convergence tolerance on max |grad E| (eps/sigma) for a dtype:
+    1e-6 for float64, 1e-2 for float32 (its round-off floor)."""
     return _DEFAULT_TOL[np.dtype(dtype).name]
 
 
@@ -84,7 +85,13 @@ def initial_positions(mesh: Mesh, seed: int = 0, perturbation: float = DEFAULT_P
                       sigma: float = 1.0) -> np.ndarray:
     """The documented start: perturbed sphere with its lowest bead at 2^(2/9) sigma.
 
-    Returns an (N, 3) float64 NumPy array.
+    Args:
+      mesh: the shell; its rest positions are the sphere.
+      seed: of the Gaussian perturbation (the same seed, the same start).
+      perturbation: its standard deviation per coordinate, sigma units.
+      sigma: the adhesion length (sets the well height).
+
+    Returns an (N, 3) float64 NumPy array, sigma units.
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got seed={seed!r}")

@@ -121,6 +121,10 @@ def lowest_modes(params: Params, mesh: Mesh, positions, k: int = 6, *,
       mesh: the shell; positions: (N, 3), normally a relaxed shape.
       k: how many; iterations: Lanczos steps (default min(3N - 3, 1000)).
       seed: of the random start vector.
+      scene: the energy terms (default the paper's).
+
+    Returns :class:`Modes`: eigenvalues (k,) in eps/sigma^2, eigenvectors
+    (k, N, 3), residuals (k,).
 
     Example:
       >>> r = relax(Params.create(150.0, 9.0), mesh)               # doctest: +SKIP

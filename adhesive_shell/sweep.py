@@ -309,11 +309,14 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         arguments loads the finished chunks instead of recomputing them; a
         killed sweep loses only the chunk in flight. Chunk files carry a digest
         of every setting, so a rerun with other arguments never mixes them in.
+      scene, eps, sigma, seed, perturbation, solver, tol, max_iterations, dtype:
+        as :func:`~adhesive_shell.solve.relax` (eps in eps units, sigma and
+        perturbation in sigma, tol in eps/sigma).
       progress: ``True`` for a progress bar on stderr (one step per chunk),
         ``False`` for silence, or a callable ``progress(done, total, message)``;
         default (``None``): a bar when there is more than one chunk
         (:mod:`adhesive_shell.progress`).
-      Other arguments as :func:`~adhesive_shell.solve.relax`.
+      **solver_options: further :class:`~adhesive_shell.optim.SolverConfig` fields.
 
     Returns:
       dict protocol -> :class:`PhaseDiagram`.
