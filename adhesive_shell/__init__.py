@@ -54,6 +54,9 @@ Derivatives, fits and stability
   * ``lowest_modes(params, mesh, positions)``: the lowest Hessian eigenvalues
     (eps/sigma^2): is a state a minimum or a saddle?
 
+``fit`` and ``reproduce`` here are the functions; their modules are reached as
+``from adhesive_shell.fit import ...`` and ``from adhesive_shell.reproduce import ...``.
+
 Long computations (phase diagrams, branch studies, reproduce, fit) draw a
 progress bar on stderr; ``progress=False`` silences it (``adhesive_shell.progress``).
 """

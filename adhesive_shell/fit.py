@@ -195,7 +195,8 @@ def sample_cloud(x, faces, rng, m: int = 400, noise: float = 1e-3, move: bool = 
 
 
 def loss_landscape(target, mesh: Mesh, cs_values, cb_values, *, pose=None,
-                   tol: float = 1e-8, progress=None, **options) -> dict:
+                   optimise_pose: bool = True, tol: float = 1e-8, progress=None,
+                   **options) -> dict:
     """The point-cloud loss of :func:`fit` on a (C_s, C_b) grid.
 
     Every grid point is relaxed from the seeded start (``phase_diagram``
@@ -215,6 +216,8 @@ def loss_landscape(target, mesh: Mesh, cs_values, cb_values, *, pose=None,
       pose: start of the pose search, (phi, tx, ty) in radians and sigma,
         e.g. ``FitResult.pose``; default: at every grid point the start pose
         of ``fit`` (centroids matched, the best of 72 angles).
+      optimise_pose: False holds the pose at ``pose`` (which must then be
+        given): for a cloud whose pose is known, with the caveat above.
       tol, progress, **options: as :func:`~adhesive_shell.sweep.phase_diagrams`.
 
     Returns:
@@ -226,6 +229,8 @@ def loss_landscape(target, mesh: Mesh, cs_values, cb_values, *, pose=None,
     kind, cloud = _check_target(target)
     if kind != "cloud":
         raise ValueError("loss_landscape needs a point-cloud target, (M, 3)")
+    if not optimise_pose and pose is None:
+        raise ValueError("optimise_pose=False needs the pose: pass pose=(phi, tx, ty)")
     if pose is not None:
         pose = np.asarray(pose, dtype=np.float64)
         if pose.shape != (3,) or not np.isfinite(pose).all():
@@ -239,7 +244,7 @@ def loss_landscape(target, mesh: Mesh, cs_values, cb_values, *, pose=None,
     for i, j in np.argwhere(pd["converged"]):
         y = jnp.asarray(pd.positions[i, j])
         q = problem.pose0(y) if pose is None else pose
-        loss[i, j] = _best_pose(problem, res, pose_jac, y, q)[1]
+        loss[i, j] = _best_pose(problem, res, pose_jac, y, q, 20 if optimise_pose else 0)[1]
     return dict(C_s=pd.C_s, C_b=pd.C_b, loss=loss, converged=pd["converged"],
                 shape_class=pd["shape_class"])
 

@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -132,6 +133,13 @@ def bead_energies(x, params: Params, mesh) -> dict:
       (eps/sigma^2).
     """
     x = jnp.asarray(x)
+    params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, x.dtype), params)
+    return _bead_energies(x, params, mesh.astype(x.dtype))
+
+
+@functools.partial(jax.jit, static_argnames=("mesh",))
+def _bead_energies(x, params, mesh):
+    # Jitted with the mesh static: one compilation instead of one per eager op.
     n = x.shape[0]
     edges = jnp.asarray(mesh.edges)
     strain = geometry.edge_lengths(x, edges) / jnp.asarray(mesh.rest_lengths, x.dtype) - 1

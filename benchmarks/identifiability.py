@@ -64,7 +64,7 @@ def main():
         ls = np.log(cs) + np.linspace(-np.log(3), np.log(3), 15)
         lb = np.log(cb) + np.linspace(-np.log(3), np.log(3), 15)
         loss = loss_landscape(cloud, mesh, np.exp(ls), np.exp(lb), pose=np.zeros(3),
-                              tol=1e-8, progress=False)["loss"]
+                              optimise_pose=False, tol=1e-8, progress=False)["loss"]
         im = ax.contourf(lb / np.log(10), ls / np.log(10), np.log10(loss), 20, cmap="viridis")
         fig.colorbar(im, ax=ax, label="log10 loss")
         ax.plot(np.log10(cb), np.log10(cs), "r*", ms=12)

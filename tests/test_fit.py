@@ -134,3 +134,5 @@ def test_loss_landscape_is_lowest_at_the_true_constants_whatever_the_pose():
     np.testing.assert_allclose(land_moved["loss"], land["loss"], rtol=2e-2)
     with pytest.raises(ValueError, match="pose"):
         loss_landscape(cloud, mesh, [cs], [cb], pose=[0.0, 1.0])
+    with pytest.raises(ValueError, match="optimise_pose=False needs the pose"):
+        loss_landscape(cloud, mesh, [cs], [cb], optimise_pose=False)

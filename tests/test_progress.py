@@ -58,7 +58,9 @@ def test_phase_diagram_prints_progress_only_when_asked(capsys):
 def test_fit_reports_each_start(monkeypatch):
     """The reporting around the starts (the Levenberg-Marquardt run itself is
     replaced: its numbers are tested in test_fit.py)."""
-    from adhesive_shell import fit as fit_module
+    import importlib
+
+    fit_module = importlib.import_module("adhesive_shell.fit")  # a.fit is the function
 
     def fake_lm(q0, *args):
         return dict(q=np.asarray(q0) + np.log(2.0), x=None, loss=np.inf, history=[],
