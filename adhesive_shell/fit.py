@@ -482,20 +482,25 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
             out.append((x, bool(ok)))
         return out
 
+    # Jitted once per fit (every start and iteration reuses them): run eagerly,
+    # the JVP and the pose Jacobian compile op by op on their first call.
+    res = jax.jit(problem.residuals)
+    res_jvp = jax.jit(lambda y, t, pose, corr: jax.jvp(
+        lambda z: problem.residuals(z, pose, corr), (y,), (t,))[1])
+    pose_jac = jax.jit(jax.jacfwd(problem.residuals, argnums=1))
+
     def jacobian(q, x, corr):
         tangents, solves = sensitivity(params_at(q[:2]), mesh, x, ("C_s", "C_b"), scene=scene)
         if not all(bool(s.converged) for s in solves):
             return None
         pose = jnp.asarray(q[2:])
-        cols = [np.asarray(jax.jvp(lambda y: problem.residuals(y, pose, corr), (x,), (t,))[1])
-                * np.exp(q[k]) for k, t in enumerate(tangents)]  # d/dlog C = C d/dC
+        cols = [np.asarray(res_jvp(x, t, pose, corr)) * np.exp(q[k])
+                for k, t in enumerate(tangents)]  # d/dlog C = C d/dC
         J = np.stack(cols, axis=1)
         if problem.n_pose:
-            Jp = np.asarray(jax.jacfwd(lambda pp: problem.residuals(x, pp, corr))(pose))
-            J = np.concatenate([J, Jp], axis=1)
+            J = np.concatenate([J, np.asarray(pose_jac(x, pose, corr))], axis=1)
         return J
 
-    res = jax.jit(problem.residuals)  # once per fit: every start reuses the compilation
     runs = []
     for k, (cs, cb) in enumerate(starts):
         report(k, len(starts), f"start ({cs:g}, {cb:g})")
