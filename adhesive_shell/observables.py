@@ -58,6 +58,10 @@ Definitions (all lengths in sigma; ``L0`` is the mesh's mean spring length):
   there is any. A scene without self-avoidance (the paper's) does not stop
   the surface passing through itself, so every observed shape says whether it
   did.
+* Per-bead energies (``bead_energies``, for colouring pictures): each
+  spring's energy split half to each end bead, each hinge's split in equal
+  quarters over its four beads (the two on the shared edge and the two
+  opposite it), each bead's adhesion its own. They sum to E_s, E_b and W.
 """
 
 from __future__ import annotations
@@ -69,12 +73,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import checks, geometry
-from .energy import WELL_HEIGHT, Params
+from .energy import WELL_HEIGHT, Params, adhesion_potential
 from .mesh import Mesh
 from .selfcontact import self_intersections
 
 __all__ = ["inertia_tensor", "asphericity", "indentation", "contact", "ridge_spectrum",
-           "classify", "observe", "effective_thickness", "bending_strip", "SHAPE_CLASSES",
+           "classify", "observe", "effective_thickness", "bending_strip", "bead_energies",
+           "SHAPE_CLASSES",
            "SPHERE_H", "RING_LIFT", "POLYGON_FRACTION"]
 
 SPHERE_H = 0.25
@@ -107,14 +112,16 @@ def _one_shape(x, mesh, sigma=1.0):
 
 
 def inertia_tensor(x):
-    """(..., 3, 3) inertia tensor of eq. (4): the covariance of the positions."""
+    """(..., 3, 3) inertia tensor of eq. (4) (sigma^2) of positions ``x``
+    (..., N, 3): the covariance of the positions."""
     x = _array_shape(x)
     c = x - jnp.mean(x, axis=-2, keepdims=True)
     return jnp.einsum("...ip,...iq->...pq", c, c) / x.shape[-2]
 
 
 def asphericity(x):
-    """(...) Delta of eq. (5); 0 for an isotropic shape."""
+    """(...) Delta of eq. (5) (dimensionless) of positions ``x`` (..., N, 3);
+    0 for an isotropic shape, 1 for a rod."""
     lam = jnp.linalg.eigvalsh(inertia_tensor(x))
     l1, l2, l3 = lam[..., 0], lam[..., 1], lam[..., 2]
     # l1^2 + l2^2 + l3^2 - (l1 l2 + l2 l3 + l3 l1), written as a sum of squares
@@ -124,7 +131,8 @@ def asphericity(x):
 
 
 def indentation(x, radius, rest_height=None):
-    """(...) H/R with H = rest_height - (z_max - z_min).
+    """(...) H/R (dimensionless) of positions ``x`` (..., N, 3), sigma units,
+    with H = rest_height - (z_max - z_min) and R = ``radius`` (sigma).
 
     ``rest_height`` is the height of the undeformed mesh as oriented
     (``Mesh.rest_height``); it defaults to 2R, which it equals whenever beads
@@ -140,16 +148,67 @@ def indentation(x, radius, rest_height=None):
     return (ref - (jnp.max(z, axis=-1) - jnp.min(z, axis=-1))) / radius
 
 
+@functools.lru_cache(maxsize=8)
+def _hinge_beads(mesh):
+    """(E, 4) int: for each hinge the two beads of its shared edge and the two
+    opposite them (hinge n is the pair of triangles sharing spring n)."""
+    faces = np.asarray(mesh.faces)
+    edges = np.asarray(mesh.edges)
+    hinges = np.asarray(mesh.hinges)
+    edge_sum = edges.sum(axis=1)
+    wings = [faces[hinges[:, k]].sum(axis=1) - edge_sum for k in (0, 1)]
+    return np.stack([edges[:, 0], edges[:, 1], wings[0], wings[1]], axis=1).astype(np.int32)
+
+
+def bead_energies(x, params: Params, mesh) -> dict:
+    """Each bead's share of the paper's three energies, for one shape.
+
+    Args:
+      x: (N, 3) bead positions, sigma units.
+      params: scalar :class:`~adhesive_shell.energy.Params`.
+      mesh: the shell's :class:`~adhesive_shell.mesh.Mesh`.
+
+    Returns:
+      dict with ``"E_s"``, ``"E_b"``, ``"W"``, each an (N,) array in eps
+      units: every spring's energy (eq. 1) split half to each end bead, every
+      hinge's (eq. 2) in quarters over its four beads, every bead's adhesion
+      (eq. 3) its own. Each sums over the beads to the term's energy. Divide
+      by :func:`~adhesive_shell.geometry.bead_areas` for an energy per area
+      (eps/sigma^2).
+    """
+    x = jnp.asarray(x)
+    params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, x.dtype), params)
+    return _bead_energies(x, params, mesh.astype(x.dtype))
+
+
+@functools.partial(jax.jit, static_argnames=("mesh",))
+def _bead_energies(x, params, mesh):
+    # Jitted with the mesh static: one compilation instead of one per eager op.
+    n = x.shape[0]
+    edges = jnp.asarray(mesh.edges)
+    strain = geometry.edge_lengths(x, edges) / jnp.asarray(mesh.rest_lengths, x.dtype) - 1
+    spring = 0.5 * params.C_s * strain * strain
+    e_s = jnp.zeros(n, x.dtype).at[edges.reshape(-1)].add(jnp.repeat(0.5 * spring, 2))
+    normals = geometry.face_normals(x, jnp.asarray(mesh.faces))
+    hinges = jnp.asarray(mesh.hinges)
+    diff = normals[hinges[:, 0]] - normals[hinges[:, 1]]
+    hinge = 0.5 * params.C_b * geometry.dot3(diff, diff)
+    e_b = jnp.zeros(n, x.dtype).at[jnp.asarray(_hinge_beads(mesh)).reshape(-1)].add(
+        jnp.repeat(0.25 * hinge, 4))
+    return {"E_s": e_s, "E_b": e_b, "W": adhesion_potential(x[:, 2], params.eps, params.sigma)}
+
+
 def effective_thickness(C_s, C_b, mean_spring_length):
-    """h = (8 C_b L0^2 / C_s)^(1/2), sigma units (C_s, C_b > 0, arrays broadcast;
-    L0 > 0)."""
+    """Effective thickness h = (8 C_b L0^2 / C_s)^(1/2), sigma units, with L0 =
+    ``mean_spring_length`` (sigma); C_s, C_b (eps) scalars or arrays."""
     Params.create(C_s, C_b)  # the constants' one rule
     checks.real(mean_spring_length, "mean_spring_length", minimum=0)
     return np.sqrt(8 * np.asarray(C_b) * mean_spring_length ** 2 / np.asarray(C_s))
 
 
 def contact(x, mesh, sigma=1.0):
-    """Contact analysis of one shape.
+    """Contact analysis of one shape ``x`` (N, 3), sigma units, on ``mesh``;
+    beads below 2^(2/9) ``sigma`` are in contact.
 
     Returns a dict: ``mask`` (N,) bool, ``n_contact``, ``area`` (sigma^2),
     ``radius`` (largest xy distance of a contact bead from the centre axis),
@@ -233,7 +292,8 @@ def bending_strip(x, mesh):
 
 
 def classify(x, mesh, sigma=1.0):
-    """Shape class of one relaxed shape. Returns ``(letter, ridges, details)``:
+    """Shape class of one relaxed shape ``x`` (N, 3), sigma units, on ``mesh``
+    (adhesion length ``sigma``). Returns ``(letter, ridges, details)``:
     letter in "abcd" (see SHAPE_CLASSES), ridges k for class d (else 0)."""
     x = _one_shape(x, mesh, sigma)
     L0 = float(np.mean(np.asarray(mesh.rest_lengths)))
@@ -252,7 +312,9 @@ def classify(x, mesh, sigma=1.0):
 
 
 def observe(relaxation, mesh):
-    """All observables of one relaxed shell, as a dict of plain Python values.
+    """All observables of one relaxed shell, as a dict of plain Python values:
+    energies (eps), Delta and H/R (dimensionless), contact area (sigma^2) and
+    radius (sigma), shape class, ridges, solver status; ``contact_mask`` (N,).
 
     Args:
       relaxation: an unbatched :class:`~adhesive_shell.solve.Relaxation`.

@@ -69,8 +69,8 @@ def resolve_dtype(dtype=None) -> np.dtype:
 
 
 def default_tol(dtype) -> float:
-    """Default convergence tolerance on max |grad E| for a dtype ("float32" or
-    "float64"), eps/sigma units."""
+    """Default convergence tolerance on max |grad E| (eps/sigma) for a dtype:
+    1e-6 for float64, 1e-2 for float32 (its round-off floor)."""
     try:
         name = np.dtype(dtype).name
     except TypeError:

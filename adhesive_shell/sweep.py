@@ -46,8 +46,6 @@ import dataclasses
 import functools
 import hashlib
 import os
-import sys
-import time
 
 import jax
 import jax.numpy as jnp
@@ -58,6 +56,7 @@ from .archive import write_npz_atomic
 from .energy import PAPER_SCENE, Params, Scene
 from .mesh import Mesh, icosphere
 from .observables import asphericity, classify, indentation
+from .progress import resolve_progress
 from .solve import (DEFAULT_PERTURBATION, _relax_flat, initial_positions, resolve_dtype,
                     solver_config)
 
@@ -327,9 +326,14 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         arguments loads the finished chunks instead of recomputing them; a
         killed sweep loses only the chunk in flight. Chunk files carry a digest
         of every setting, so a rerun with other arguments never mixes them in.
-      progress: a callable ``progress(done, total, message)``; default: a line
-        on stderr per chunk when ``out_dir`` is given, silence otherwise.
-      Other arguments as :func:`~adhesive_shell.solve.relax`.
+      scene, eps, sigma, seed, perturbation, solver, tol, max_iterations, dtype:
+        as :func:`~adhesive_shell.solve.relax` (eps in eps units, sigma and
+        perturbation in sigma, tol in eps/sigma).
+      progress: ``True`` for a progress bar on stderr (one step per chunk),
+        ``False`` for silence, or a callable ``progress(done, total, message)``;
+        default (``None``): a bar when there is more than one chunk
+        (:mod:`adhesive_shell.progress`).
+      **solver_options: further :class:`~adhesive_shell.optim.SolverConfig` fields.
 
     Returns:
       dict protocol -> :class:`PhaseDiagram`.
@@ -351,21 +355,17 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
                          "with them instead")
     config = solver_config(dt, solver, tol, max_iterations, **solver_options)
     x0 = initial_positions(mesh, seed, perturbation, sigma)
-    if progress is not None and not callable(progress):
-        raise ValueError(f"progress must be a callable (done, total, message), got {progress!r}")
     if out_dir is not None:
         checks.writable_directory(out_dir, "out_dir")
-    if progress is None:
-        progress = _stderr_progress if out_dir is not None else (lambda *a: None)
-
     chunks = [cs[i:i + rows_per_chunk] for i in range(0, len(cs), rows_per_chunk)]
+    progress = resolve_progress(progress, len(chunks), "phase diagram")
     key = _run_key(chunk_format=CHUNK_FORMAT, protocols=sorted(protocols), cs=cs, cb=cb, eps=float(eps),
                    sigma=float(sigma), seed=seed, perturbation=float(perturbation),
                    mesh=mesh.digest, scene=repr(scene), config=repr(config), dtype=dt.name,
                    rows=rows_per_chunk)
     parts = []
-    start = time.perf_counter()
     for k, rows in enumerate(chunks):
+        label = "C_s=" + ", ".join(f"{v:g}" for v in rows)
         path = None if out_dir is None else os.path.join(out_dir, "chunks", f"{key}-{k:04d}.npz")
         if path is not None and os.path.exists(path):
             with np.load(path, allow_pickle=False) as f:
@@ -373,8 +373,9 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
                     stored = {n.split(".", 1)[0] for n in f.files if "." in n}
                     parts.append({p: {n.split(".", 1)[1]: f[n] for n in f.files
                                       if n.startswith(p + ".")} for p in stored})
-                    progress(k + 1, len(chunks), f"chunk {k + 1}/{len(chunks)} loaded from {path}")
+                    progress(k + 1, len(chunks), f"{label} loaded from {path}")
                     continue
+        progress(k, len(chunks), f"{label} computing")
         data = _compute_rows(rows, cb, protocols, mesh, scene, eps, sigma, x0, dt, config)
         if path is not None:
             flat = {f"{p}.{n}": v for p, d in data.items() for n, v in d.items()}
@@ -382,8 +383,7 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         parts.append(data)
         counts = ", ".join(f"{p} {int(np.sum(d['converged']))}/{d['converged'].size}"
                            for p, d in data.items() if p in protocols)
-        progress(k + 1, len(chunks), f"chunk {k + 1}/{len(chunks)} (C_s={', '.join(f'{v:g}' for v in rows)}) "
-                 f"done: converged {counts}; {time.perf_counter() - start:.1f} s elapsed")
+        progress(k + 1, len(chunks), f"{label} done, converged: {counts}")
 
     result = {}
     for p in protocols:
@@ -398,12 +398,6 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
 
 def _concat(parts, name):
     return {n: np.concatenate([part[name][n] for part in parts], axis=0) for n in parts[0][name]}
-
-
-def _stderr_progress(done, total, message):
-    width = 24
-    filled = int(width * done / total)
-    print(f"[{'#' * filled}{'.' * (width - filled)}] {message}", file=sys.stderr, flush=True)
 
 
 def save_phase(path, diagram: PhaseDiagram, **meta) -> None:
