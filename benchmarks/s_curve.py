@@ -28,18 +28,34 @@ SETTINGS = dict(direction=-1, bounds=(3.0, 6.5), ds=0.05, ds_max=0.3, n_steps=15
 CB_START = 6.0
 
 
-def traced(cs, mesh):
-    path = os.path.join(DATA, f"branch_cs{cs:g}.npz")
-    if os.path.exists(path):
-        return dict(np.load(path)), True
-    r = a.relax(a.Params.create(cs, CB_START), mesh, tol=1e-9, max_iterations=50000)
-    t0 = time.perf_counter()
-    b = follow(r.params, mesh, r.positions, progress=lambda i, v: print(
+def _trace(params, mesh, x0, direction, t0, cs):
+    b = follow(params, mesh, x0, progress=lambda i, v: print(
         f"  C_s={cs:g} point {i} C_b={v:.4f} {time.perf_counter() - t0:.0f} s", flush=True),
-        **SETTINGS)
-    out = dict(values=b.values, positions=b.positions, E_tot=b.E_tot, H_over_R=b.H_over_R,
-               Delta=b.Delta, dlam_ds=b.dlam_ds, index=b.index, eigenvalues=b.eigenvalues,
-               max_grad=b.max_grad, wall=time.perf_counter() - t0, message=b.message)
+        **dict(SETTINGS, direction=direction))
+    return dict(values=b.values, positions=b.positions, E_tot=b.E_tot, H_over_R=b.H_over_R,
+                Delta=b.Delta, dlam_ds=b.dlam_ds, index=b.index, eigenvalues=b.eigenvalues,
+                max_grad=b.max_grad, message=b.message)
+
+
+def traced(cs, mesh):
+    """The branch at C_s, from the cache if there; a branch cut off by n_steps
+    is continued from its last point (same direction) and the pieces joined."""
+    path = os.path.join(DATA, f"branch_cs{cs:g}.npz")
+    t0 = time.perf_counter()
+    if os.path.exists(path):
+        out = dict(np.load(path))
+        if not str(out["message"]).startswith("stopped after n_steps"):
+            return out, True
+        last = -1
+        more = _trace(a.Params.create(cs, float(out["values"][last])), mesh,
+                      out["positions"][last], int(np.sign(out["dlam_ds"][last])), t0, cs)
+        joined = {k: np.concatenate([out[k], more[k][1:]]) for k in more if k != "message"}
+        joined.update(message=more["message"], wall=float(out["wall"]) + time.perf_counter() - t0)
+        out = joined
+    else:
+        r = a.relax(a.Params.create(cs, CB_START), mesh, tol=1e-9, max_iterations=50000)
+        out = _trace(r.params, mesh, r.positions, SETTINGS["direction"], t0, cs)
+        out["wall"] = time.perf_counter() - t0
     os.makedirs(DATA, exist_ok=True)
     np.savez(path, **out)
     return out, False

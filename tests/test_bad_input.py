@@ -11,6 +11,7 @@ check the exit status 2 and a single stderr line "adhesive-shell: error: ...";
 two subprocess runs check that the real program prints no traceback.
 """
 
+import importlib
 import os
 import subprocess
 import sys
@@ -21,12 +22,15 @@ import numpy as np
 import pytest
 
 import adhesive_shell as a
-from adhesive_shell import archive, cli, fit, implicit, observables, plot, solve
+from adhesive_shell import archive, cli, implicit, observables, plot, solve
 from adhesive_shell import stability, sweep, transition
 from adhesive_shell.figures import (branch_study, branches, draw_figure3, draw_figure4,
                                     draw_figure5, figure2, figure4)
 from adhesive_shell.mesh import MAX_NU
 from adhesive_shell.reproduce import reproduce
+
+# adhesive_shell.fit is the function; the module by its full name.
+fit = importlib.import_module("adhesive_shell.fit")
 
 matplotlib.use("Agg")
 
@@ -194,7 +198,7 @@ def test_solver_helpers(call, match):
     (dict(rows_per_chunk=0), "rows_per_chunk=0"), (dict(rows_per_chunk=1.5), "rows_per_chunk"),
     (dict(mesh=object()), "mesh must be"), (dict(tol=0.0), "tol"),
     (dict(max_iterations=0), "max_iterations=0"), (dict(seed=-3), "seed=-3"),
-    (dict(progress="yes"), "progress must be a callable"),
+    (dict(progress="yes"), "progress must be True, False, None or a callable"),
     (dict(dtype="float16"), "dtype"),
 ])
 def test_phase_diagram(kwargs, match):
