@@ -1,0 +1,93 @@
+"""The benchmark baselines of issue 5 compute the package's model: the plain-NumPy
+energy with hand-written gradients (benchmarks/numpy_model.py) against the
+package, the independent reference and central finite differences; the LAMMPS
+model (benchmarks/lammps_model.py) against the package, where LAMMPS loads."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import adhesive_shell as a
+import reference as ref
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+import lammps_model  # noqa: E402
+from numpy_model import NumpyShell, minimize  # noqa: E402
+
+CONSTANTS = dict(C_s=300.0, C_b=5.0, eps=1.3, sigma=1.1)
+
+
+def random_config(mesh, seed, noise=0.02, z_min=1.0):
+    r = np.random.default_rng(seed)
+    x = np.asarray(mesh.rest_positions) + r.normal(scale=noise, size=(mesh.n_beads, 3))
+    x[:, 2] += z_min - x[:, 2].min()
+    return x
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_numpy_model_equals_package_and_reference(small_mesh, seed):
+    x = random_config(small_mesh, seed)
+    shell = NumpyShell(small_mesh, **CONSTANTS)
+    e, g = shell.value_and_grad(x.reshape(-1))
+    p = a.Params.create(**CONSTANTS)
+    e_pkg, g_pkg = a.PAPER_SCENE.value_and_grad(jnp.asarray(x), p, small_mesh)
+    assert abs(e / float(e_pkg) - 1) < 1e-10
+    np.testing.assert_allclose(g.reshape(-1, 3), np.asarray(g_pkg), rtol=0,
+                               atol=1e-10 * float(np.max(np.abs(g_pkg))))
+    want = ref.energies(x, small_mesh, **CONSTANTS)
+    got = shell.components(x)
+    for k in want:
+        assert abs(got[k] - want[k]) <= 1e-10 * abs(want[k]), k
+
+
+def test_numpy_model_gradient_matches_finite_differences(small_mesh):
+    x = random_config(small_mesh, 3).reshape(-1)
+    shell = NumpyShell(small_mesh, **CONSTANTS)
+    _, g = shell.value_and_grad(x)
+    h = 1e-6
+    for i in np.random.default_rng(4).choice(x.size, 24, replace=False):
+        up, down = x.copy(), x.copy()
+        up[i] += h
+        down[i] -= h
+        fd = (shell.value_and_grad(up)[0] - shell.value_and_grad(down)[0]) / (2 * h)
+        assert abs(fd - g[i]) <= 1e-6 * max(1.0, abs(g[i])), (i, fd, g[i])
+
+
+def test_numpy_model_is_infinite_below_the_substrate(small_mesh):
+    x = random_config(small_mesh, 0)
+    x[5, 2] = -0.1
+    e, g = NumpyShell(small_mesh, **CONSTANTS).value_and_grad(x.reshape(-1))
+    assert e == np.inf and np.all(g == 0)
+
+
+def test_scipy_baseline_reaches_the_package_minimum(small_mesh):
+    p = a.Params.create(150.0, 9.0)
+    ours = a.relax(p, small_mesh, tol=1e-7)
+    assert bool(ours.converged)
+    x0 = a.initial_positions(small_mesh, 0)
+    out = minimize(NumpyShell(small_mesh, 150.0, 9.0), x0, "L-BFGS-B", tol=1e-7)
+    assert np.all(out["x"][:, 2] > 0)
+    assert abs(out["E_tot"] / float(ours.E_tot) - 1) < 1e-8
+    with pytest.raises(ValueError, match="method"):
+        minimize(NumpyShell(small_mesh, 150.0, 9.0), x0, "BFGS")
+
+
+@pytest.mark.skipif(not lammps_model.available()[0], reason=lammps_model.available()[1])
+def test_lammps_model_equals_package(small_mesh):
+    shell = lammps_model.LammpsShell(small_mesh, 300.0, 5.0, eps=1.3)
+    try:
+        p = a.Params.create(300.0, 5.0, eps=1.3)
+        for seed in (0, 1):
+            x = random_config(small_mesh, seed)
+            got = shell.energies(x)
+            want = {k: float(v) for k, v in
+                    a.PAPER_SCENE.components(jnp.asarray(x), p, small_mesh).items()}
+            for k in want:
+                assert abs(got[k] - want[k]) <= 1e-10 * abs(want[k]), (k, got[k], want[k])
+    finally:
+        shell.close()
