@@ -1,11 +1,14 @@
 # make demo: create .venv, install the package, compute the paper's Figure 2 into ./figures
 # make test: the test suite (what CI runs)
+# make bench: speed against accuracy, SciPy and LAMMPS baselines -> benchmarks/RESULTS.md, pareto.png
+#   (~30 min on 2 cores; `make bench-quick` is a smoke run; `make bench-extra` reruns the older,
+#   longer studies speed.py, solvers.py, batch.py)
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install bench clean
+.PHONY: demo test install bench bench-quick bench-extra bench-deps clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,8 +24,16 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-bench: $(STAMP)
+bench-deps: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e ".[bench]"
+
+bench: bench-deps
+	$(BIN)/python benchmarks/speed_accuracy.py
+
+bench-quick: bench-deps
+	$(BIN)/python benchmarks/speed_accuracy.py --quick
+
+bench-extra: bench-deps
 	$(BIN)/python benchmarks/speed.py
 	$(BIN)/python benchmarks/solvers.py
 	$(BIN)/python benchmarks/batch.py
