@@ -307,7 +307,13 @@ def mesh_study(quick, raw):
         # N = 10242: point (b) only and no batched grid (minutes each on 2 cores).
         for label, cs, cb in (points if nu <= BATCH_MAX_NU else points[:1]):
             p = scaled_params(mesh, cs, cb, ref_mesh)
-            first, wall, r = timed(lambda: relax_blocked(p, mesh, tol=tol, max_iterations=200000),
+            if nu > BATCH_MAX_NU:
+                # Minutes per call: one call, less the compile time measured above.
+                t = time.perf_counter()
+                r = relax_blocked(p, mesh, tol=tol, max_iterations=200000)
+                wall = time.perf_counter() - t - comp
+            else:
+                _, wall, r = timed(lambda: relax_blocked(p, mesh, tol=tol, max_iterations=200000),
                                    repeats=3, slow=2.0)
             h, d = shape_numbers(r.positions, mesh)
             row["points"][label] = dict(C_s=float(p.C_s), eps=float(p.eps), H=h, Delta=d,
@@ -345,7 +351,9 @@ def mesh_lines(rows, points, quick):
              "R = 0.75 sigma; C_s(N) = C_s (L0(N)/L0(812))^2, C_b fixed, eps(N) = 812/N "
              "(SPEC section 4); float64 L-BFGS, tol(N) = "
              f"{MESH_TOL:g} * 812/N, max_iterations 200000. Differences are against the finest "
-             f"mesh that ran the point (N = {finest['N']} for (b)).", "",
+             f"mesh that ran the point (N = {finest['N']} for (b)). Wall: median of 3 calls after "
+             "compiling (1 when the first call took over 2 s); at N = 10242 one call, less the "
+             "compile time.", "",
              "| N | point | C_s(N) | status | iterations | H/R | Delta | E_tot | dH/R vs finest | dDelta vs finest | rel dE_tot vs finest | wall s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -397,6 +405,19 @@ def mesh_lines(rows, points, quick):
                                        f"dDelta {abs(r['points'][label]['Delta'] - f['points'][label]['Delta']):.1e}")
         lines += ["", "Convergence in N (differences from the finest mesh of each point): "
                   + "; ".join(convergence) + "."]
+        needs = []
+        for label, _, _ in points:
+            f = finest_of(rows, label)
+            coarser = [r for r in rows if r is not f and label in r["points"]]
+            for key, name in (("H", "H/R"), ("Delta", "Delta")):
+                for acc in (1e-2, 1e-3):
+                    ok = [abs(r["points"][label][key] - f["points"][label][key]) <= acc for r in coarser]
+                    # smallest N from which every finer mesh is within acc
+                    first = next((coarser[i]["N"] for i in range(len(ok)) if all(ok[i:])), None)
+                    needs.append(f"{label} {name} to {acc:g}: "
+                                 + (f"N >= {first}" if first else f"more than N = {coarser[-1]['N'] if coarser else '?'}"))
+        lines += ["", "Resolution needed (every mesh from this N up agrees with the finest to the "
+                  "accuracy given): " + "; ".join(needs) + "."]
     return lines + [""]
 
 
@@ -467,7 +488,7 @@ def baselines(quick, raw):
         lines.append(f"| {s['name']} | {s['wall']:.3f} | {s['wall'] / single[0]['wall']:.1f} | "
                      f"{s['iterations']} | {s['evals'] if s['evals'] is not None else 'n/a'} | "
                      f"{s['grad']:.1e} | {s['E']:.9f} | {abs(s['E'] / e_ours - 1):.1e} |")
-    notes = [f"{s['name']}: {s['note']}" for s in single if s.get("note")]
+    notes = [f"{s['name']}: {s['note'].rstrip('.')}" for s in single if s.get("note")]
     lines += ["", "SciPy's own stop messages: " + "; ".join(notes) + ".", ""]
     raw["baselines_single"] = single
     save_raw(raw)
