@@ -1,7 +1,7 @@
 # make demo: create .venv, install the package, compute the paper's Figure 2 into ./figures
 # make test: the test suite (what CI runs)
 # make bench: speed against accuracy, SciPy and LAMMPS baselines -> benchmarks/RESULTS.md, pareto.png
-#   (~30 min on 2 cores; `make bench-quick` is a smoke run; `make bench-extra` reruns the older,
+#   (~70 min on 2 shared cores; `make bench-quick` is a ~7 min smoke run; `make bench-extra` reruns the older,
 #   longer studies speed.py, solvers.py, batch.py)
 PYTHON ?= python3
 VENV := .venv

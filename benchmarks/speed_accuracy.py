@@ -55,13 +55,14 @@ Sections:
    of a vmapped grid (members waiting for the slowest), the SciPy run split
    into our energy and L-BFGS-B's own code, LAMMPS per iteration.
 
-Threads: every engine runs on one thread. XLA is started with
-``--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1`` (before
-jax loads; ``--xla-default-threads`` turns it off): on this 2-core machine,
-shared with other jobs, XLA's default thread pool made one relaxation 3x slower
-(the profile section measures both in subprocesses), and under ``nice`` up to
-100x. LAMMPS runs serially (one MPI rank, no OpenMP), and SciPy's OpenBLAS is
-pinned as below. The comparison is then one core against one core.
+Threads: every engine runs on one thread, so that the comparison is one core
+against one core. XLA is started with ``--xla_cpu_multi_thread_eigen=false
+intra_op_parallelism_threads=1`` (before jax loads; ``--xla-default-threads``
+leaves XLA's pool alone); LAMMPS runs serially (one MPI rank, no OpenMP);
+SciPy's OpenBLAS is pinned as below. On this 2-core machine, shared with other
+jobs, XLA's default pool was sometimes faster and sometimes several times
+slower (28 s against 0.24 s for one relaxation, once, under nice); the profile section
+measures both in fresh subprocesses.
 
 SciPy note: OpenBLAS is pinned to one thread (``OPENBLAS_NUM_THREADS=1``, set
 before numpy loads). With its default threads on this 2-core machine, shared
