@@ -139,13 +139,26 @@ def main():
             lines += [f"| {c:g} | {bar['first'][k]:.4f} | {bar['saddle'][k]:.4f} | "
                       f"{bar['second'][k]:.4f} | {bar['forward'][k]:.4f} | "
                       f"{bar['backward'][k]:.4f} |" for k, c in enumerate(cbs)]
+            # Near a fold (saddle-node) a barrier vanishes as |C_b - C_b,fold|^(3/2).
+            f1, f2 = b.folds[0]["value"], b.folds[1]["value"]
+            fine = np.linspace(lo, hi, 41)[1:-1]
+            fb = barriers(b, fine)
+            for name, fold, vals in (("forward", f1, fb["forward"]), ("backward", f2, fb["backward"])):
+                near = np.argsort(np.abs(fine - fold))[:8]
+                slope, _ = np.polyfit(np.log(np.abs(fine[near] - fold)), np.log(vals[near]), 1)
+                lines.append(f"{name} barrier vanishes at its fold C_b = {fold:.4f} as "
+                             f"|C_b - fold|^{slope:.2f} (log-log fit over the 8 of 39 "
+                             f"evenly spaced C_b nearest it; a saddle-node gives 3/2).")
             lines.append("")
             axes[1].plot(cbs, bar["forward"], "o-", label=f"$C_s$={cs:g} disc -> ring")
             axes[1].plot(cbs, bar["backward"], "s--", label=f"$C_s$={cs:g} ring -> disc")
         stable = idx == 0
-        for k in range(len(b.values) - 1):
-            axes[0].plot(b.values[k:k + 2], b.H_over_R[k:k + 2], "-" if stable[k] and
-                         stable[k + 1] else "--", color="C0", lw=1.5)
+        cuts = [0] + [k + 1 for k in range(len(idx) - 1) if stable[k] != stable[k + 1]] + [len(idx)]
+        for lo_, hi_ in zip(cuts[:-1], cuts[1:]):
+            seg = slice(lo_, min(hi_ + 1, len(idx)))  # overlap one point: no gaps
+            axes[0].plot(b.values[seg], b.H_over_R[seg], "-" if stable[lo_] else "--",
+                         color="C0" if stable[lo_] else "C3", lw=1.5,
+                         label=None if lo_ else f"$C_s$={cs:g} traced (red dashed: unstable)")
         for name, mk in (("down", "v"), ("up", "^")):
             s = sweeps[name]
             axes[0].plot(cb_grid, np.where(s["converged"][0], s["H_over_R"][0], np.nan), mk,
