@@ -9,7 +9,9 @@ every fold, within 3 <= C_b <= 6.5, with the 4 Hessian eigenvalues closest
 to zero at every point. For comparison, the two continuation sweeps of the
 phase diagram (``sweep.phase_diagrams``, step 0.1) on the same row. A traced
 branch is cached in benchmarks/s_curve_data/ (not in git) as soon as it is
-done, so a rerun resumes.
+done, so a rerun only redoes the sweeps; ``--extend`` continues a branch that
+stopped at n_steps by another n_steps points (the committed result: one
+extension).
 """
 
 import argparse
@@ -37,14 +39,15 @@ def _trace(params, mesh, x0, direction, t0, cs):
                 max_grad=b.max_grad, message=b.message)
 
 
-def traced(cs, mesh):
-    """The branch at C_s, from the cache if there; a branch cut off by n_steps
-    is continued from its last point (same direction) and the pieces joined."""
+def traced(cs, mesh, extend=False):
+    """The branch at C_s, from the cache if there; with ``extend``, a branch
+    cut off by n_steps is continued from its last point (same direction) and
+    the pieces joined."""
     path = os.path.join(DATA, f"branch_cs{cs:g}.npz")
     t0 = time.perf_counter()
     if os.path.exists(path):
         out = dict(np.load(path))
-        if not str(out["message"]).startswith("stopped after n_steps"):
+        if not (extend and str(out["message"]).startswith("stopped after n_steps")):
             return out, True
         last = -1
         more = _trace(a.Params.create(cs, float(out["values"][last])), mesh,
@@ -81,6 +84,8 @@ def as_branch(d):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--cs", type=float, nargs="+", default=[300.0])
+    ap.add_argument("--extend", action="store_true",
+                    help="continue a cached branch that stopped at n_steps by another n_steps")
     args = ap.parse_args()
     import matplotlib
     matplotlib.use("Agg")
@@ -90,12 +95,12 @@ def main():
     cb_grid = np.round(np.arange(3.0, 6.501, 0.1), 6)
     lines = ["# The S-curve: pseudo-arclength continuation through the transition (issue 8)", "",
              "Command: `python benchmarks/s_curve.py --cs " + " ".join(f"{c:g}" for c in args.cs)
-             + "`. N = 812, float64, every point Newton-converged to max|grad E| <= 1e-8; "
+             + "` (the cached branch: a first run plus one `--extend`). N = 812, float64, every point Newton-converged to max|grad E| <= 1e-8; "
              "stability from the 4 Hessian eigenvalues closest to zero (zero modes removed). "
              "Sweeps: `phase_diagrams` down/up on C_b = 3 ... 6.5 step 0.1.", ""]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for cs in args.cs:
-        d, cached = traced(cs, mesh)
+        d, cached = traced(cs, mesh, args.extend)
         b = as_branch(d)
         sweeps = phase_diagrams([cs], cb_grid, ("down", "up"), mesh=mesh)
         idx = b.index
