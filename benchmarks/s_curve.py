@@ -145,6 +145,7 @@ def main():
                       f"{bar['second'][k]:.4f} | {bar['forward'][k]:.4f} | "
                       f"{bar['backward'][k]:.4f} |" for k, c in enumerate(cbs)]
             # Near a fold (saddle-node) a barrier vanishes as |C_b - C_b,fold|^(3/2).
+            lines.append("")
             f1, f2 = b.folds[0]["value"], b.folds[1]["value"]
             fine = np.linspace(lo, hi, 41)[1:-1]
             fb = barriers(b, fine)
