@@ -11,18 +11,14 @@ off by factors (1.3, 1/1.2). Reports the fitted constants, their standard
 errors, the errors in units of those, the loss and the wall time.
 """
 
-import sys
 import time
 
 import _report
 import numpy as np
 
 import adhesive_shell as a
-from adhesive_shell.fit import fit
+from adhesive_shell.fit import fit, sample_cloud
 from adhesive_shell.implicit import equilibrium
-
-sys.path.insert(0, _report.HERE + "/../tests")
-from test_fit import _measured  # noqa: E402  (the same sampling as the tests)
 
 CASES = {5: [(100.0, 4.0), (50.0, 2.0), (150.0, 0.6)], 9: [(150.0, 9.0), (150.0, 2.0), (100.0, 1.1)]}
 
@@ -40,7 +36,7 @@ def main():
             rng = np.random.default_rng(int(cs * cb))
             x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9)
             cls = a.classify(np.asarray(x), mesh)
-            cloud = _measured(np.asarray(x), np.asarray(mesh.faces), rng)
+            cloud = sample_cloud(np.asarray(x), np.asarray(mesh.faces), rng)
             t = time.perf_counter()
             r = fit(cloud, mesh, starts=[(cs * 1.3, cb / 1.2)])
             wall = time.perf_counter() - t
