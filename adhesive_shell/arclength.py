@@ -66,7 +66,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .energy import PAPER_SCENE, Params, Scene
-from .implicit import zero_modes
+from .implicit import _gradient, zero_modes
 from .mesh import Mesh
 from .observables import asphericity, indentation
 
@@ -122,22 +122,25 @@ class Branch:
 def _kernels(mesh: Mesh, scene: Scene, parameter: str):
     """Jitted gradient, d(gradient)/dlam and dense Hessian for one mesh/scene."""
 
+    grad_x, hvp_at = _gradient(scene, mesh)
+
+    def at(params, lam):
+        return dataclasses.replace(params, **{parameter: lam})
+
     def grad(x, lam, params):
-        p = dataclasses.replace(params, **{parameter: lam})
-        return scene.value_and_grad(x, p, mesh)[1]
+        return grad_x(x, at(params, lam))
 
     def energies(x, lam, params):
-        p = dataclasses.replace(params, **{parameter: lam})
-        return scene.components(x, p, mesh)
+        return scene.components(x, at(params, lam), mesh)
 
     def dgrad_dlam(x, lam, params):
         return jax.jvp(lambda l: grad(x, l, params), (lam,), (jnp.ones_like(lam),))[1]
 
     def hessian(x, lam, params):
-        n = x.size
-        flat = lambda y: grad(y.reshape(x.shape), lam, params).reshape(-1)  # noqa: E731
-        hvp = lambda v: jax.jvp(flat, (x.reshape(-1),), (v,))[1]  # noqa: E731
-        return jax.lax.map(hvp, jnp.eye(n, dtype=x.dtype), batch_size=256)
+        hvp = hvp_at(x, at(params, lam))
+        columns = jax.lax.map(lambda v: hvp(v.reshape(x.shape)).reshape(-1),
+                              jnp.eye(x.size, dtype=x.dtype), batch_size=256)
+        return columns  # symmetric: rows are columns
 
     return (jax.jit(grad), jax.jit(energies), jax.jit(dgrad_dlam), jax.jit(hessian))
 
