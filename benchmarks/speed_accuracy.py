@@ -683,7 +683,6 @@ def pareto(raw):
                            alpha=0.75, label=f"{dt} {sv} (N=812; larger = tighter tol)")
         mesh = raw.get("mesh", [])
         if len(mesh) > 1:
-            finest = mesh[-1]
             pk = {"err_H": "H", "err_Delta": "Delta", "err_E": "E"}[key]
             for r in mesh:
                 for lab in r["points"]:
@@ -694,7 +693,10 @@ def pareto(raw):
                     err = abs(q[pk] / f[pk] - 1) if key == "err_E" else abs(q[pk] - f[pk])
                     ax.scatter(q["wall"], max(err, floor), c="k", marker="D", s=18)
                     ax.annotate(f"N={r['N']}", (q["wall"], max(err, floor)), fontsize=6)
-            ax.scatter([], [], c="k", marker="D", s=18, label=f"mesh N vs N={finest['N']} (b, c)")
+            refs = ", ".join(sorted({f"{lab}: N={finest_of(mesh, lab)['N']}"
+                                     for r in mesh for lab in r["points"]}))
+            ax.scatter([], [], c="k", marker="D", s=18,
+                       label=f"mesh N vs the finest that ran the point ({refs})")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("wall time per relaxation [s]")
