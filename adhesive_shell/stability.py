@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import checks
 from .energy import PAPER_SCENE, Params, Scene
@@ -37,7 +38,7 @@ from .implicit import _check_scalar_params, zero_modes
 from .mesh import Mesh
 from .solve import _shape_at
 
-__all__ = ["Modes", "lowest_modes"]
+__all__ = ["Modes", "lowest_modes", "screen"]
 
 
 class Modes(NamedTuple):
@@ -143,3 +144,67 @@ def lowest_modes(params: Params, mesh: Mesh, positions, k: int = 6, *,
     seed = checks.integer(seed, "seed", minimum=0)
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, x.dtype), params)
     return _modes(p, x, jax.random.PRNGKey(seed), mesh.astype(x.dtype), scene, k, iterations)
+
+
+def screen(diagram, mesh: Mesh, *, k: int = 2, eps: float = 1.0, sigma: float = 1.0,
+           scene: Scene = PAPER_SCENE, iterations: int | None = None, seed: int = 0,
+           chunk: int = 16) -> dict:
+    """Stability of every converged state of a phase diagram, batched.
+
+    A sweep's "converged" means max |grad E| <= tol: an equilibrium, which can
+    be a saddle (a continuation that keeps a symmetry converges to symmetric
+    saddles; README, issue 8). This runs :func:`lowest_modes` on every
+    converged point of ``diagram`` (a :class:`~adhesive_shell.sweep.PhaseDiagram`
+    computed with ``keep_positions=True``), vmapped over chunks of ``chunk``
+    points, one compilation.
+
+    Args:
+      diagram: the phase diagram (S, B) with positions (S, B, N, 3).
+      mesh: its shell; eps, sigma: the adhesion constants it was computed with.
+      k, iterations, seed, scene: as for :func:`lowest_modes`.
+
+    Returns:
+      dict of arrays over the grid: ``eigenvalues`` (S, B, k) and ``residuals``
+      (S, B, k), NaN where the point did not converge; ``index`` (S, B) int,
+      the number of negative eigenvalues among the k (-1 where not
+      converged); ``minimum`` (S, B) bool, converged with all k eigenvalues > 0.
+    """
+    positions = getattr(diagram, "positions", None)
+    if positions is None:
+        raise ValueError("screen needs the relaxed positions: compute the diagram with "
+                         "keep_positions=True")
+    checks.instance(mesh, Mesh, "mesh")
+    checks.instance(scene, Scene, "scene")
+    chunk = checks.integer(chunk, "chunk", minimum=1)
+    positions = np.asarray(positions, dtype=np.float64)
+    S, B = len(diagram.C_s), len(diagram.C_b)
+    if positions.shape != (S, B, mesh.n_beads, 3):
+        raise ValueError(f"diagram positions have shape {positions.shape}, expected "
+                         f"({S}, {B}, {mesh.n_beads}, 3) for this mesh")
+    free = 3 * mesh.n_beads - 3
+    iterations = (min(free, 1000) if iterations is None else
+                  checks.integer(iterations, "iterations", minimum=1, maximum=free))
+    k = checks.integer(k, "k", minimum=1, maximum=iterations)
+    seed = checks.integer(seed, "seed", minimum=0)
+    cs, cb = np.meshgrid(diagram.C_s, diagram.C_b, indexing="ij")
+    Params.create(cs, cb, eps, sigma)  # validates the constants
+    done = np.asarray(diagram.data["converged"], dtype=bool)
+    todo = np.argwhere(done)
+    eig = np.full((S, B, k), np.nan)
+    res = np.full((S, B, k), np.nan)
+    key = jax.random.PRNGKey(seed)
+    m = mesh.astype(jnp.float64)
+    batched = jax.vmap(lambda p, x: _modes(p, x, key, m, scene, k, iterations))
+    for start in range(0, len(todo), chunk):
+        part = todo[start:start + chunk]
+        pad = np.concatenate([part, np.repeat(part[-1:], chunk - len(part), axis=0)])
+        p = Params(C_s=jnp.asarray(cs[pad[:, 0], pad[:, 1]]),
+                   C_b=jnp.asarray(cb[pad[:, 0], pad[:, 1]]),
+                   eps=jnp.full(chunk, float(eps)), sigma=jnp.full(chunk, float(sigma)))
+        out = batched(p, jnp.asarray(positions[pad[:, 0], pad[:, 1]]))
+        w, r = np.asarray(out.eigenvalues)[:len(part)], np.asarray(out.residuals)[:len(part)]
+        eig[part[:, 0], part[:, 1]] = w
+        res[part[:, 0], part[:, 1]] = r
+    index = np.where(done, np.sum(np.nan_to_num(eig, nan=1.0) < 0, axis=2), -1)
+    return {"eigenvalues": eig, "residuals": res, "index": index,
+            "minimum": done & (index == 0)}

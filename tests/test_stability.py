@@ -83,3 +83,28 @@ def test_bad_arguments(relaxed):
         lowest_modes(p, mesh, x[:-1])
     with pytest.raises(ValueError, match="k="):
         lowest_modes(p, mesh, x, k=0)
+
+
+def test_screen_of_a_phase_diagram_equals_single_calls():
+    import dataclasses
+
+    from adhesive_shell.stability import screen
+    from adhesive_shell.sweep import phase_diagram
+    mesh = a.icosphere(2, 0.75)
+    pd = phase_diagram([100.0, 300.0], [2.0, 6.0], "fresh", mesh=mesh, keep_positions=True,
+                       progress=False)
+    assert pd["converged"].all()
+    # Mark one point unconverged: it must be left out, not screened.
+    data = dict(pd.data, converged=pd["converged"].copy())
+    data["converged"][1, 0] = False
+    pd = dataclasses.replace(pd, data=data)
+    out = screen(pd, mesh, k=3, chunk=2)
+    assert np.all(np.isnan(out["eigenvalues"][1, 0])) and out["index"][1, 0] == -1
+    assert not out["minimum"][1, 0]
+    for i, j in [(0, 0), (0, 1), (1, 1)]:
+        m = lowest_modes(a.Params.create(pd.C_s[i], pd.C_b[j]), mesh, pd.positions[i, j], k=3)
+        np.testing.assert_allclose(out["eigenvalues"][i, j], m.eigenvalues, rtol=1e-8, atol=1e-10)
+        assert out["index"][i, j] == int(np.sum(np.asarray(m.eigenvalues) < 0))
+        assert out["minimum"][i, j] == bool(np.all(np.asarray(m.eigenvalues) > 0))
+    with pytest.raises(ValueError, match="keep_positions"):
+        screen(dataclasses.replace(pd, positions=None), mesh)
