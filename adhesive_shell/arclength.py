@@ -70,7 +70,7 @@ from .implicit import _gradient, zero_modes
 from .mesh import Mesh
 from .observables import asphericity, indentation
 
-__all__ = ["Branch", "follow", "barriers", "MAX_BEADS", "PARAMETERS"]
+__all__ = ["Branch", "follow", "find_folds", "barriers", "MAX_BEADS", "PARAMETERS"]
 
 #: The largest mesh the dense bordered solve accepts (see the module docstring).
 MAX_BEADS = 3000
@@ -338,14 +338,7 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
     dlam = np.array([r["dlam_ds"] for r in rows])
     E = np.array([r["E_tot"] for r in rows])
     hr = np.array([r["H_over_R"] for r in rows])
-    folds = []
-    for i in range(len(rows) - 1):
-        if np.sign(dlam[i]) != np.sign(dlam[i + 1]) and dlam[i] != 0:
-            w = dlam[i] / (dlam[i] - dlam[i + 1])  # linear in the point index
-            folds.append(dict(value=float(values[i] + w * (values[i + 1] - values[i])),
-                              E_tot=float(E[i] + w * (E[i + 1] - E[i])),
-                              H_over_R=float(hr[i] + w * (hr[i + 1] - hr[i])),
-                              between=(i, i + 1)))
+    folds = find_folds(values, dlam, E, hr)
     return Branch(parameter=parameter, values=values,
                   positions=np.stack([r["x"] for r in rows]), E_tot=E,
                   energies={name: np.array([r["energies"][name] for r in rows])
@@ -355,6 +348,21 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
                   eigenvalues=np.stack([r["eigenvalues"] for r in rows]) if stability else None,
                   index=np.array([r["index"] for r in rows]) if stability else None,
                   folds=folds, converged=converged, message=message)
+
+
+def find_folds(values, dlam_ds, E_tot, H_over_R) -> list:
+    """The folds of a traced branch (arrays (K,) in the order traced): where
+    ``dlam_ds`` changes sign, the constant, E_tot and H/R interpolated
+    linearly to its zero, and ``between``, the two point indices."""
+    folds = []
+    for i in range(len(values) - 1):
+        if np.sign(dlam_ds[i]) != np.sign(dlam_ds[i + 1]) and dlam_ds[i] != 0:
+            w = dlam_ds[i] / (dlam_ds[i] - dlam_ds[i + 1])  # linear in the point index
+            folds.append(dict(value=float(values[i] + w * (values[i + 1] - values[i])),
+                              E_tot=float(E_tot[i] + w * (E_tot[i + 1] - E_tot[i])),
+                              H_over_R=float(H_over_R[i] + w * (H_over_R[i + 1] - H_over_R[i])),
+                              between=(i, i + 1)))
+    return folds
 
 
 def barriers(branch: Branch, values) -> dict:

@@ -22,7 +22,7 @@ import _report
 import numpy as np
 
 import adhesive_shell as a
-from adhesive_shell.arclength import barriers, follow
+from adhesive_shell.arclength import barriers, find_folds, follow
 from adhesive_shell.sweep import phase_diagrams
 
 DATA = os.path.join(_report.HERE, "s_curve_data")
@@ -65,16 +65,10 @@ def traced(cs, mesh, extend=False):
 
 
 def as_branch(d):
-    """A Branch from the cached arrays (folds recomputed the way follow does)."""
+    """A Branch from the cached arrays (folds found as follow finds them)."""
     from adhesive_shell.arclength import Branch
     v, dl, E, hr = d["values"], d["dlam_ds"], d["E_tot"], d["H_over_R"]
-    folds = []
-    for i in range(len(v) - 1):
-        if np.sign(dl[i]) != np.sign(dl[i + 1]) and dl[i] != 0:
-            w = dl[i] / (dl[i] - dl[i + 1])
-            folds.append(dict(value=float(v[i] + w * (v[i + 1] - v[i])),
-                              E_tot=float(E[i] + w * (E[i + 1] - E[i])),
-                              H_over_R=float(hr[i] + w * (hr[i + 1] - hr[i])), between=(i, i + 1)))
+    folds = find_folds(v, dl, E, hr)
     return Branch(parameter="C_b", values=v, positions=d["positions"], E_tot=E, energies={},
                   H_over_R=hr, Delta=d["Delta"], max_grad=d["max_grad"], dlam_ds=dl,
                   eigenvalues=d["eigenvalues"], index=d["index"], folds=folds, converged=True,
