@@ -70,7 +70,8 @@ from .implicit import _gradient, zero_modes
 from .mesh import Mesh
 from .observables import asphericity, indentation
 
-__all__ = ["Branch", "follow", "find_folds", "barriers", "MAX_BEADS", "PARAMETERS"]
+__all__ = ["Branch", "follow", "find_folds", "stability_changes", "barriers", "MAX_BEADS",
+           "PARAMETERS"]
 
 #: The largest mesh the dense bordered solve accepts (see the module docstring).
 MAX_BEADS = 3000
@@ -183,7 +184,7 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
            bounds=(1.0, 12.0), ds: float = 0.05, ds_max: float = 0.5, n_steps: int = 200,
            scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_newton: int = 15,
            stability: bool = True, k: int = 4, max_folds: int | None = None,
-           progress=None) -> Branch:
+           stop_at_instability: bool = False, progress=None) -> Branch:
     """Trace the branch of equilibria through ``x0`` in ``parameter`` (module docstring).
 
     Args:
@@ -200,6 +201,10 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
       stability: compute the k lowest eigenvalues and the index at each point.
       max_folds: stop at the point after this many folds (e.g. 1 to locate one
         spinodal); None: no limit.
+      stop_at_instability: stop at the first point whose index differs from
+        the start's (needs ``stability``): the branch's stability limit,
+        whether a fold or a symmetry-breaking bifurcation, is then
+        ``stability_changes(branch)[0]``.
       progress: optional callable(i, value) called after each point.
 
     Returns:
@@ -215,6 +220,8 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
         raise ValueError(f"direction must be +1 or -1, got {direction!r}")
     if max_folds is not None and not (isinstance(max_folds, int) and max_folds >= 1):
         raise ValueError(f"max_folds must be a positive integer or None, got {max_folds!r}")
+    if stop_at_instability and not stability:
+        raise ValueError("stop_at_instability=True needs stability=True (the index)")
     p64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), params)
     m64 = mesh.astype(jnp.float64)
     grad, energies, dgrad, hessian = _kernels(m64, scene, parameter)
@@ -333,6 +340,10 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
         if max_folds is not None and turns >= max_folds:
             message = f"stopped after max_folds={max_folds} fold(s)"
             break
+        if stop_at_instability and rows[-1]["index"] != rows[0]["index"]:
+            message = (f"stopped where the index changed ({rows[0]['index']} -> "
+                       f"{rows[-1]['index']}) near {parameter}={lam:g}")
+            break
 
     values = np.array([r["value"] for r in rows])
     dlam = np.array([r["dlam_ds"] for r in rows])
@@ -363,6 +374,49 @@ def find_folds(values, dlam_ds, E_tot, H_over_R) -> list:
                               H_over_R=float(H_over_R[i] + w * (H_over_R[i + 1] - H_over_R[i])),
                               between=(i, i + 1)))
     return folds
+
+
+def stability_changes(branch: Branch) -> list:
+    """Where a traced branch changes stability: every change of its index.
+
+    A change that coincides with a fold (a sign change of ``dlam_ds`` at the
+    same or a neighbouring point pair) is a saddle-node: ``kind`` "fold" and
+    ``value`` the fold's. Otherwise an eigenvalue crossed zero while the
+    branch went on in the same direction, a bifurcation that breaks a
+    symmetry: ``kind`` "bifurcation", and ``value`` the constant where the
+    eigenvalue that changed sign is zero, interpolated linearly between the
+    two points: the eigenvalue number min(a, b) in ascending order (counting
+    from 0) when the index goes from a to b, the one whose sign differs.
+
+    Returns a list of dicts: ``value``, ``kind``, ``index`` (before, after),
+    ``between`` (the two point indices), ``E_tot`` and ``H_over_R``
+    interpolated at ``value``.
+    """
+    if branch.index is None:
+        raise ValueError("stability_changes needs a branch traced with stability=True")
+    idx, w, v = branch.index, branch.eigenvalues, branch.values
+    out = []
+    for i in range(len(idx) - 1):
+        a_, b_ = int(idx[i]), int(idx[i + 1])
+        if a_ == b_:
+            continue
+        fold = next((f for f in branch.folds if abs(f["between"][0] - i) <= 1), None)
+        change = dict(index=(a_, b_), between=(i, i + 1))
+        if fold is not None:
+            change.update(kind="fold", value=fold["value"], E_tot=fold["E_tot"],
+                          H_over_R=fold["H_over_R"])
+        else:
+            j = min(a_, b_)  # the eigenvalue (in ascending order) whose sign differs
+            w0, w1 = float(w[i, j]), float(w[i + 1, j])
+            t = w0 / (w0 - w1) if w0 != w1 else 0.5
+
+            def at(y):
+                return float(y[i] + t * (y[i + 1] - y[i]))
+
+            change.update(kind="bifurcation", value=at(v), E_tot=at(branch.E_tot),
+                          H_over_R=at(branch.H_over_R))
+        out.append(change)
+    return out
 
 
 def barriers(branch: Branch, values) -> dict:

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import adhesive_shell as a
-from adhesive_shell.arclength import barriers, follow
+from adhesive_shell.arclength import barriers, follow, stability_changes
 
 FOLD = 2 / (3 * np.sqrt(3))
 
@@ -43,6 +43,21 @@ class Anchor:
 
 
 TOY = a.Scene((a.Stretching(), TiltedWell(), Anchor()))
+
+
+@dataclasses.dataclass(frozen=True)
+class PitchforkWell:
+    """N g(zbar), g(z) = (z - 1)^4 / 4 + (C_b - 1) (z - 1)^2 / 2: zbar = 1 is an
+    equilibrium at every C_b, stable above C_b = 1 and unstable below, with
+    g''(1) = C_b - 1; no fold on that branch (a pitchfork)."""
+    name: str = "P"
+
+    def energy(self, x, params, mesh):
+        d = jnp.mean(x[:, 2]) - 1
+        return x.shape[0] * (d ** 4 / 4 + (params.C_b - 1) * d ** 2 / 2)
+
+
+PITCHFORK = a.Scene((a.Stretching(), PitchforkWell(), Anchor()))
 
 
 def _roots(cb):
@@ -99,6 +114,43 @@ def test_max_folds_stops_after_the_first_spinodal(toy_branch):
     assert len(b.values) == full.folds[0]["between"][1] + 1
 
 
+def test_stability_changes_are_the_two_folds(toy_branch):
+    _, b = toy_branch
+    changes = stability_changes(b)
+    assert [c["kind"] for c in changes] == ["fold", "fold"]
+    assert [c["index"] for c in changes] == [(0, 1), (1, 0)]
+    np.testing.assert_allclose([c["value"] for c in changes], [1 + FOLD, 1 - FOLD], atol=2e-3)
+
+
+def test_stop_at_instability_ends_at_the_first_spinodal(toy_branch):
+    mesh, full = toy_branch
+    rest = np.asarray(mesh.rest_positions)
+    x0 = rest + np.array([0.0, 0.0, _roots(0.3)[-1] - rest[:, 2].mean()])
+    b = follow(a.Params.create(C_s=10.0, C_b=0.3), mesh, x0, scene=TOY, direction=1,
+               bounds=(0.2, 1.8), ds=0.05, ds_max=0.15, n_steps=400, stop_at_instability=True)
+    assert "index changed (0 -> 1)" in b.message
+    first = stability_changes(b)
+    assert len(first) == 1 and first[0]["kind"] == "fold"
+    assert first[0]["value"] == pytest.approx(stability_changes(full)[0]["value"], abs=1e-9)
+    assert len(b.values) == first[0]["between"][1] + 1
+
+
+def test_a_symmetry_breaking_bifurcation_is_not_a_fold():
+    mesh = a.icosphere(2, 0.75)
+    rest = np.asarray(mesh.rest_positions)
+    x0 = rest + np.array([0.0, 0.0, 1.0 - rest[:, 2].mean()])
+    b = follow(a.Params.create(C_s=10.0, C_b=1.5), mesh, x0, scene=PITCHFORK, direction=-1,
+               bounds=(0.5, 2.0), ds=0.05, ds_max=0.1, n_steps=100, stop_at_instability=True)
+    assert not b.folds and np.all(np.diff(b.values) < 0)
+    np.testing.assert_allclose(b.positions[:, :, 2].mean(axis=1), 1.0, atol=1e-8)
+    (change,) = stability_changes(b)
+    assert change["kind"] == "bifurcation" and change["index"] == (0, 1)
+    # The soft eigenvalue is C_b - 1, linear in C_b: the interpolated zero is exact.
+    assert change["value"] == pytest.approx(1.0, abs=1e-6)
+    assert change["value"] < b.values[change["between"][0]]
+    assert change["value"] > b.values[change["between"][1]]
+
+
 def test_toy_barriers_match_the_analytic_ones(toy_branch):
     mesh, b = toy_branch
     n = mesh.n_beads
@@ -146,6 +198,7 @@ def test_paper_scene_branch_is_the_relaxed_one_with_the_dense_spectrum():
     (dict(direction=0), "direction"),
     (dict(n_steps=0), "n_steps"),
     (dict(max_folds=0), "max_folds"),
+    (dict(stop_at_instability=True, stability=False), "stop_at_instability"),
 ])
 def test_bad_arguments_raise_before_any_work(kw, match):
     mesh = a.icosphere(2, 0.75)

@@ -1,0 +1,240 @@
+"""The spinodal lines in the (C_b, C_s) plane: where each branch of the
+transition stops being a minimum, row by row (issue 8, item 2).
+
+    python benchmarks/spinodal_lines.py [--cs 100 200 ...]   # writes spinodal_lines.{md,png}
+
+For each C_s row of the committed study (docs/summary.json gives its sweeps'
+coexistence interval [lo, hi] and C_b*), on the paper's mesh (N = 812,
+float64):
+
+* **disc limit**: relax the seeded start at C_b = hi + 0.5 (a disc: the down
+  sweep is still unbuckled there) and follow the branch downwards in C_b by
+  pseudo-arclength continuation (``arclength.follow``) with the 4 Hessian
+  eigenvalues closest to zero at every point, until the index first changes
+  (``stop_at_instability``). ``arclength.stability_changes`` says whether
+  that is a fold (the disc stops existing: a saddle-node) or a bifurcation
+  (an eigenvalue through zero without a turn in C_b: the disc goes on as a
+  saddle, a symmetry-breaking instability), and where.
+* **ring limit**: the "up" sweep (``sweep.phase_diagrams``, both of its
+  starts) on C_b = lo - 1 ... lo - 0.25, step 0.25, gives the buckled state
+  just below the coexistence interval; it is followed upwards the same way
+  until its index changes. A start that is not a minimum (index > 0) is
+  reported as such and not followed.
+
+Between the two limits both shapes are minima: that interval, not the sweeps'
+(which overstate it where they converge to saddles, and understate it where a
+continuation step leaves a basin early), is the coexistence region, and the
+rows where it closes bound the critical point. Every trace is cached in
+benchmarks/s_curve_data/ (git-ignored) as soon as it is done, and the report
+is rewritten after every trace, so a killed run loses only the trace in
+flight. The disc traces of C_s = 150 and 300 are the cached S-curves of
+``s_curve.py`` (their first index change); C_s = 500's is re-traced here with a
+lower bound.
+"""
+
+import argparse
+import json
+import os
+import time
+
+import _report
+import numpy as np
+from s_curve import DATA, as_branch
+
+import adhesive_shell as a
+from adhesive_shell.arclength import follow, stability_changes
+from adhesive_shell.sweep import phase_diagrams
+
+DEFAULT_CS = (75.0, 100.0, 150.0, 200.0, 260.0, 300.0, 380.0, 500.0, 700.0)
+SETTINGS = dict(ds=0.05, ds_max=0.3, n_steps=150, stop_at_instability=True)
+BOUNDS = (1.0, 10.0)
+
+
+def _rows():
+    with open(os.path.join(_report.HERE, "..", "docs", "summary.json")) as f:
+        return {float(r["C_s"]): r for r in json.load(f)["rows"]}
+
+
+def _save(path, b, **meta):
+    np.savez(path, values=b.values, positions=b.positions, E_tot=b.E_tot,
+             H_over_R=b.H_over_R, Delta=b.Delta, dlam_ds=b.dlam_ds, index=b.index,
+             eigenvalues=b.eigenvalues, max_grad=b.max_grad, message=b.message, **meta)
+
+
+def _progress(cs, kind, t0):
+    return lambda i, v: print(f"  {kind} C_s={cs:g} point {i} C_b={v:.4f} "
+                              f"{time.perf_counter() - t0:.0f} s", flush=True)
+
+
+def disc_trace(cs, row, mesh):
+    path = os.path.join(DATA, f"spin_disc_cs{cs:g}.npz")
+    if os.path.exists(path):
+        return dict(np.load(path)), True
+    cached = os.path.join(DATA, f"branch_cs{cs:g}.npz")
+    t0 = time.perf_counter()
+    if os.path.exists(cached):
+        d = dict(np.load(cached))
+        idx = d["index"]
+        change = [i for i in range(len(idx) - 1) if idx[i] != idx[i + 1]]
+        if change:  # the S-curve already has the disc's first index change
+            cut = change[0] + 2
+            out = {k: (v[:cut] if isinstance(v, np.ndarray) and v.ndim and len(v) == len(idx)
+                       else v) for k, v in d.items()}
+            out.update(start_C_b=d["values"][0], wall=0.0, source=f"s_curve.py {cached}")
+            np.savez(path, **out)
+            return out, False
+        # No change inside the S-curve's bounds: go on from its last point.
+        start = a.Params.create(cs, float(d["values"][-1]))
+        x0, direction = d["positions"][-1], int(np.sign(d["dlam_ds"][-1]))
+    else:
+        cb0 = row["coexistence"][1] + 0.5
+        r = a.relax(a.Params.create(cs, cb0), mesh, tol=1e-9, max_iterations=50000)
+        if not bool(r.converged):
+            raise RuntimeError(f"disc start at C_s={cs:g}, C_b={cb0:g} did not converge: "
+                               f"{r.message}")
+        start, x0, direction = r.params, r.positions, -1
+    b = follow(start, mesh, x0, direction=direction, bounds=BOUNDS,
+               progress=_progress(cs, "disc", t0), **SETTINGS)
+    _save(path, b, start_C_b=float(start.C_b), wall=time.perf_counter() - t0,
+          source="this script")
+    return dict(np.load(path)), False
+
+
+def ring_trace(cs, row, mesh):
+    path = os.path.join(DATA, f"spin_ring_cs{cs:g}.npz")
+    if os.path.exists(path):
+        return dict(np.load(path)), True
+    t0 = time.perf_counter()
+    lo = row["coexistence"][0]
+    cb = np.round(np.arange(lo - 1.0, lo - 0.24, 0.25), 6)
+    cb = cb[cb > 0.5]
+    up = phase_diagrams([cs], cb, ("up",), mesh=mesh, keep_positions=True,
+                        max_iterations=50000)["up"]
+    ok = np.asarray(up["converged"][0])
+    if not ok[-1]:
+        raise RuntimeError(f"up sweep at C_s={cs:g} did not converge at C_b={cb[-1]:g}")
+    x0 = np.asarray(up.positions[0, -1])
+    start = a.Params.create(cs, float(cb[-1]))
+    b = follow(start, mesh, x0, direction=1, bounds=BOUNDS,
+               progress=_progress(cs, "ring", t0), **SETTINGS)
+    _save(path, b, start_C_b=float(cb[-1]), wall=time.perf_counter() - t0,
+          start_class=str(up["shape_class"][0, -1]), source="this script")
+    return dict(np.load(path)), False
+
+
+def limit(d):
+    """(first stability change or None, start index, the branch)."""
+    b = as_branch(d)
+    ch = stability_changes(b)
+    return (ch[0] if ch else None), int(b.index[0]), b
+
+
+def report(results, rows):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lines = ["# Spinodal lines: where the disc and the ring stop being minima (issue 8)", "",
+             "Command: `python benchmarks/spinodal_lines.py` (protocol in its docstring). "
+             "N = 812, float64; pseudo-arclength continuation (`arclength.follow`, every point "
+             "an equilibrium to max|grad E| <= 1e-8) with the 4 Hessian eigenvalues closest to "
+             "zero; stopped at the first change of the index; "
+             "`arclength.stability_changes` classifies it. Sweeps: the committed study "
+             "(`docs/summary.json`, grid step 0.25).", "",
+             "| C_s | disc limit C_b | kind | H/R there | ring start C_b (index) | ring limit C_b "
+             "| kind | H/R there | coexistence of minima | sweeps' coexistence | sweeps' C_b* "
+             "| wall s (disc, ring) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    pts = []
+    for cs in sorted(results):
+        r, row = results[cs], rows[cs]
+        cells, walls = [f"{cs:g}"], []
+        lim = {}
+        for kind in ("disc", "ring"):
+            d = r.get(kind)
+            if d is None:
+                cells += ["-"] * (3 if kind == "disc" else 4)
+                walls.append("-")
+                continue
+            ch, i0, b = limit(d)
+            walls.append(f"{float(d['wall']):.0f}")
+            if kind == "ring":
+                cells.append(f"{float(d['start_C_b']):g} ({i0})")
+            if i0 != 0:
+                cells += ["start not a minimum", "-", "-"]
+            elif ch is None:
+                cells += [f"none in [{b.values.min():.3f}, {b.values.max():.3f}]", "-", "-"]
+            else:
+                lim[kind] = ch["value"]
+                cells += [f"{ch['value']:.4f}", f"{ch['kind']} {ch['index'][0]}->{ch['index'][1]}",
+                          f"{ch['H_over_R']:.4f}"]
+        if "disc" in lim and "ring" in lim:
+            cells.append(f"[{lim['disc']:.3f}, {lim['ring']:.3f}]" if lim["ring"] > lim["disc"]
+                         else "none (ring ends below the disc's limit)")
+        else:
+            cells.append("-")
+        co = row.get("coexistence")
+        cells.append("-" if co is None else f"[{co[0]:g}, {co[1]:g}]")
+        cells.append("-" if row.get("cb_star") is None else f"{row['cb_star']:.3f}")
+        cells.append(", ".join(walls))
+        lines.append("| " + " | ".join(cells) + " |")
+        pts.append((cs, lim.get("disc"), lim.get("ring"), co, row.get("cb_star")))
+    lines += ["", "A ring start at the lower end of the sweeps' interval that is not a minimum, "
+              "or a limit outside the traced range, is said so in the table rather than "
+              "guessed.", "", "![spinodal lines](spinodal_lines.png)", ""]
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for k, (cs, dl, rl, co, star) in enumerate(pts):
+        if co is not None:
+            ax.plot(co, [cs, cs], color="0.75", lw=5, solid_capstyle="butt",
+                    label="coexistence in the sweeps" if k == 0 else None)
+        if star is not None:
+            ax.plot(star, cs, "k|", ms=10, label="sweeps' $C_b^*$" if k == 0 else None)
+    for key, col, mk, name in ((1, "C3", "v", "disc stops being a minimum"),
+                               (2, "C2", "^", "ring stops being a minimum")):
+        xy = [(p[key], p[0]) for p in pts if p[key] is not None]
+        if xy:
+            ax.plot(*zip(*xy), mk + "-", color=col, label=name)
+    ax.set_xlabel("$C_b/\\epsilon$")
+    ax.set_ylabel("$C_s/\\epsilon$")
+    ax.set_title("Stability limits (pseudo-arclength, Hessian index)", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(_report.HERE, "spinodal_lines.png"), dpi=120)
+    plt.close(fig)
+    _report.write_markdown("spinodal_lines.md", lines)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cs", type=float, nargs="+", default=list(DEFAULT_CS))
+    ap.add_argument("--only", choices=("disc", "ring"), default=None)
+    args = ap.parse_args()
+    rows = _rows()
+    unknown = [c for c in args.cs if c not in rows or rows[c]["coexistence"] is None]
+    if unknown:
+        raise SystemExit(f"no coexistence interval in docs/summary.json for C_s = {unknown}")
+    mesh = a.icosphere(9, 0.75)
+    os.makedirs(DATA, exist_ok=True)
+    results = {}
+    for kind, trace in (("disc", disc_trace), ("ring", ring_trace)):
+        if args.only not in (None, kind):
+            continue
+        for cs in args.cs:
+            try:
+                d, _ = trace(cs, rows[cs], mesh)
+            except RuntimeError as err:
+                print(f"{kind} C_s={cs:g}: {err}", flush=True)
+                continue
+            results.setdefault(cs, {})[kind] = d
+            report(results, rows)
+    # Cached traces of rows not asked for this time stay in the report.
+    for cs in rows:
+        for kind in ("disc", "ring"):
+            path = os.path.join(DATA, f"spin_{kind}_cs{cs:g}.npz")
+            if os.path.exists(path) and kind not in results.get(cs, {}):
+                results.setdefault(cs, {})[kind] = dict(np.load(path))
+    report(results, rows)
+
+
+if __name__ == "__main__":
+    main()
