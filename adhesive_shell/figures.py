@@ -215,11 +215,12 @@ def draw_figure5(study, cs_values=FIGURE5_CS, spinodals=None):
     """H/R against C_b for the rows cs_values, coexistence shaded, the critical
     point (from every row of the study) marked with its uncertainty.
 
-    ``spinodals``: optional list of dicts with ``C_s`` and the fold values
-    ``C_b`` (a list: where each branch ends, from
-    :func:`~adhesive_shell.arclength.follow`); then a second panel shows the
-    (C_b, C_s) plane: each row's coexistence interval from the sweeps, C_b*,
-    the spinodal lines and the critical point."""
+    ``spinodals``: optional list of dicts, one per C_s row, with ``C_s`` and
+    ``disc`` and ``ring``: the C_b where each branch stops being a minimum
+    (``arclength.stability_changes`` of a traced branch; None where not
+    found); then a second panel shows the (C_b, C_s) plane: each row's
+    coexistence interval from the sweeps, C_b*, the two stability-limit lines
+    and the critical point."""
     import matplotlib.pyplot as plt
 
     if spinodals:
@@ -266,13 +267,11 @@ def _draw_plane(ax, study, spinodals):
         if t["cb_star"] is not None:
             ax.plot(t["cb_star"], cs[i], "k|", ms=8)
     rows = sorted(spinodals, key=lambda d: d["C_s"])
-    with_two = [d for d in rows if len(d["C_b"]) >= 2]
-    if with_two:
-        lo = [min(d["C_b"][:2]) for d in with_two]
-        hi = [max(d["C_b"][:2]) for d in with_two]
-        y = [d["C_s"] for d in with_two]
-        ax.plot(lo, y, "v-", color="C3", label="spinodal: disc ends (fold)")
-        ax.plot(hi, y, "^-", color="C2", label="spinodal: ring ends (fold)")
+    for key, color, marker in (("disc", "C3", "v"), ("ring", "C2", "^")):
+        pts = [(d[key], d["C_s"]) for d in rows if d.get(key) is not None]
+        if pts:
+            ax.plot(*zip(*pts), marker + "-", color=color,
+                    label=f"spinodal: {key} stops being a minimum")
     c = study["critical"]
     if np.isfinite(c["C_s"]):
         ax.errorbar([c["C_b"]], [c["C_s"]], xerr=[np.nan_to_num(c["C_b_std"])],
@@ -280,6 +279,6 @@ def _draw_plane(ax, study, spinodals):
                     label="critical point (fit)")
     ax.set_xlabel("$C_b/\\epsilon$")
     ax.set_ylabel("$C_s/\\epsilon$")
-    ax.set_title("grey: coexistence in the sweeps, |: $C_b^*$; lines: spinodals "
-                 "(pseudo-arclength folds)", fontsize=8)
+    ax.set_title("grey: coexistence in the sweeps, |: $C_b^*$; lines: stability limits "
+                 "(pseudo-arclength, Hessian index)", fontsize=8)
     ax.legend(fontsize=7)

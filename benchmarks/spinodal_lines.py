@@ -43,11 +43,17 @@ from s_curve import DATA, as_branch
 
 import adhesive_shell as a
 from adhesive_shell.arclength import follow, stability_changes
+from adhesive_shell.stability import lowest_modes
 from adhesive_shell.sweep import phase_diagrams
 
-DEFAULT_CS = (75.0, 100.0, 150.0, 200.0, 260.0, 300.0, 380.0, 500.0, 700.0)
-SETTINGS = dict(ds=0.05, ds_max=0.3, n_steps=150, stop_at_instability=True)
+#: In the order traced: the most informative rows first (C_s = 75, next to the
+#: critical point, creeps: its disc branch bends slowly, ~0.002 in C_b per point).
+DEFAULT_CS = (150.0, 300.0, 100.0, 200.0, 500.0, 260.0, 380.0, 700.0, 75.0)
+#: Ring traces cost ~10 s per point and need 40-60 points: fewer rows, dense near the critical point.
+RING_CS = (150.0, 300.0, 200.0, 100.0, 500.0, 75.0)
+SETTINGS = dict(ds=0.1, ds_max=0.3, max_newton=30, stop_at_instability=True)
 BOUNDS = (1.0, 10.0)
+MESH = a.icosphere(9, 0.75)
 
 
 def _rows():
@@ -55,10 +61,13 @@ def _rows():
         return {float(r["C_s"]): r for r in json.load(f)["rows"]}
 
 
-def _save(path, b, **meta):
-    np.savez(path, values=b.values, positions=b.positions, E_tot=b.E_tot,
-             H_over_R=b.H_over_R, Delta=b.Delta, dlam_ds=b.dlam_ds, index=b.index,
-             eigenvalues=b.eigenvalues, max_grad=b.max_grad, message=b.message, **meta)
+FIELDS = ("values", "positions", "E_tot", "H_over_R", "Delta", "dlam_ds", "index",
+          "eigenvalues", "max_grad")
+#: A trace is run in segments of this many points, each cached, so a killed run
+#: loses at most one segment; it ends at the first index change, at a bound,
+#: or after MAX_POINTS points (then the table says "none in [...]").
+SEGMENT = 15
+MAX_POINTS = 90
 
 
 def _progress(cs, kind, t0):
@@ -66,21 +75,58 @@ def _progress(cs, kind, t0):
                               f"{time.perf_counter() - t0:.0f} s", flush=True)
 
 
-def disc_trace(cs, row, mesh):
+def _segmented(path, cs, kind, start, x0, direction, meta):
+    """follow() in cached segments from (start, x0); returns the joined trace."""
+    part = path.replace(".npz", ".part.npz")
+    t0 = time.perf_counter()
+    if os.path.exists(part):
+        out = dict(np.load(part))
+    else:
+        out = None
+    while True:
+        if out is not None:
+            last = str(out["message"])
+            if ("index changed" in last or "left the bounds" in last or "Newton failed" in last
+                    or len(out["values"]) >= MAX_POINTS):
+                break
+            p = a.Params.create(cs, float(out["values"][-1]))
+            x, d = out["positions"][-1], int(np.sign(out["dlam_ds"][-1]))
+        else:
+            p, x, d = start, x0, direction
+        b = follow(p, MESH, x, direction=d, bounds=BOUNDS, n_steps=SEGMENT + 1,
+                   progress=_progress(cs, kind, t0), **SETTINGS)
+        piece = {f: getattr(b, f) for f in FIELDS}
+        if out is None:
+            out = dict(piece, wall=0.0, **meta)
+        else:
+            # The first point of a segment is the last of the one before; a
+            # segment's index change is relative to its own start, which is
+            # the trace's index so far (it has not changed yet).
+            out.update({f: np.concatenate([out[f], piece[f][1:]]) for f in FIELDS})
+        out["message"] = b.message
+        out["wall"] = float(out["wall"]) + time.perf_counter() - t0
+        t0 = time.perf_counter()
+        np.savez(part, **out)
+    np.savez(path, **out)
+    os.remove(part)
+    return dict(np.load(path))
+
+
+def disc_trace(cs, row):
     path = os.path.join(DATA, f"spin_disc_cs{cs:g}.npz")
     if os.path.exists(path):
         return dict(np.load(path)), True
     cached = os.path.join(DATA, f"branch_cs{cs:g}.npz")
-    t0 = time.perf_counter()
     if os.path.exists(cached):
         d = dict(np.load(cached))
         idx = d["index"]
         change = [i for i in range(len(idx) - 1) if idx[i] != idx[i + 1]]
         if change:  # the S-curve already has the disc's first index change
             cut = change[0] + 2
-            out = {k: (v[:cut] if isinstance(v, np.ndarray) and v.ndim and len(v) == len(idx)
-                       else v) for k, v in d.items()}
-            out.update(start_C_b=d["values"][0], wall=0.0, source=f"s_curve.py {cached}")
+            out = {f: d[f][:cut] for f in FIELDS}
+            out.update(start_C_b=d["values"][0], wall=float(d["wall"]) * cut / len(idx),
+                       message="s_curve.py branch, cut after its first index change",
+                       source=f"s_curve.py {os.path.basename(cached)}")
             np.savez(path, **out)
             return out, False
         # No change inside the S-curve's bounds: go on from its last point.
@@ -88,38 +134,54 @@ def disc_trace(cs, row, mesh):
         x0, direction = d["positions"][-1], int(np.sign(d["dlam_ds"][-1]))
     else:
         cb0 = row["coexistence"][1] + 0.5
-        r = a.relax(a.Params.create(cs, cb0), mesh, tol=1e-9, max_iterations=50000)
+        r = a.relax(a.Params.create(cs, cb0), MESH, tol=1e-9, max_iterations=50000)
         if not bool(r.converged):
             raise RuntimeError(f"disc start at C_s={cs:g}, C_b={cb0:g} did not converge: "
                                f"{r.message}")
         start, x0, direction = r.params, r.positions, -1
-    b = follow(start, mesh, x0, direction=direction, bounds=BOUNDS,
-               progress=_progress(cs, "disc", t0), **SETTINGS)
-    _save(path, b, start_C_b=float(start.C_b), wall=time.perf_counter() - t0,
-          source="this script")
-    return dict(np.load(path)), False
+    return _segmented(path, cs, "disc", start, x0, direction,
+                      dict(start_C_b=float(start.C_b), source="this script")), False
 
 
-def ring_trace(cs, row, mesh):
+def ring_trace(cs, row):
+    """The up sweep's buckled state just below the coexistence interval; where
+    it is a saddle (the sweeps converge to symmetric saddles), it is pushed
+    along its most negative Hessian mode both ways and relaxed, and the lower
+    of the two minima is followed."""
     path = os.path.join(DATA, f"spin_ring_cs{cs:g}.npz")
     if os.path.exists(path):
         return dict(np.load(path)), True
-    t0 = time.perf_counter()
+    part = path.replace(".npz", ".part.npz")
     lo = row["coexistence"][0]
-    cb = np.round(np.arange(lo - 1.0, lo - 0.24, 0.25), 6)
-    cb = cb[cb > 0.5]
-    up = phase_diagrams([cs], cb, ("up",), mesh=mesh, keep_positions=True,
-                        max_iterations=50000)["up"]
-    ok = np.asarray(up["converged"][0])
-    if not ok[-1]:
-        raise RuntimeError(f"up sweep at C_s={cs:g} did not converge at C_b={cb[-1]:g}")
-    x0 = np.asarray(up.positions[0, -1])
-    start = a.Params.create(cs, float(cb[-1]))
-    b = follow(start, mesh, x0, direction=1, bounds=BOUNDS,
-               progress=_progress(cs, "ring", t0), **SETTINGS)
-    _save(path, b, start_C_b=float(cb[-1]), wall=time.perf_counter() - t0,
-          start_class=str(up["shape_class"][0, -1]), source="this script")
-    return dict(np.load(path)), False
+    cb0 = round(lo - 0.25, 6)
+    start = a.Params.create(cs, cb0)
+    meta = dict(start_C_b=cb0, source="this script")
+    x0 = None
+    if not os.path.exists(part):
+        t0 = time.perf_counter()
+        cb = np.round(np.arange(lo - 1.0, lo - 0.24, 0.25), 6)
+        cb = cb[cb > 0.5]
+        up = phase_diagrams([cs], cb, ("up",), mesh=MESH, keep_positions=True,
+                            max_iterations=50000)["up"]
+        if not bool(np.asarray(up["converged"][0])[-1]):
+            raise RuntimeError(f"up sweep at C_s={cs:g} did not converge at C_b={cb[-1]:g}")
+        x0 = np.asarray(up.positions[0, -1])
+        modes = lowest_modes(start, MESH, x0, k=4)
+        w = np.asarray(modes.eigenvalues)
+        meta.update(start_class=str(up["shape_class"][0, -1]), sweep_lowest=float(w[0]))
+        if w[0] < 0:
+            v = np.asarray(modes.eigenvectors[0])
+            v = v / np.linalg.norm(v)
+            tries = [a.relax(start, MESH, x0=x0 + s * 0.5 * v, tol=1e-9, max_iterations=50000)
+                     for s in (1.0, -1.0)]
+            tries = [r for r in tries if bool(r.converged)]
+            if not tries:
+                raise RuntimeError(f"C_s={cs:g}: neither push off the saddle converged")
+            best = min(tries, key=lambda r: float(r.E_tot))
+            meta.update(pushed_E_drop=float(up["E_tot"][0, -1]) - float(best.E_tot))
+            x0 = np.asarray(best.positions)
+        meta["prep_wall"] = time.perf_counter() - t0
+    return _segmented(path, cs, "ring", start, x0, 1, meta), False
 
 
 def limit(d):
@@ -159,7 +221,9 @@ def report(results, rows):
             ch, i0, b = limit(d)
             walls.append(f"{float(d['wall']):.0f}")
             if kind == "ring":
-                cells.append(f"{float(d['start_C_b']):g} ({i0})")
+                sweep = (f"; sweep state's lowest eigenvalue {float(d['sweep_lowest']):.3f}"
+                         if "sweep_lowest" in d else "")
+                cells.append(f"{float(d['start_C_b']):g} ({i0}{sweep})")
             if i0 != 0:
                 cells += ["start not a minimum", "-", "-"]
             elif ch is None:
@@ -179,8 +243,11 @@ def report(results, rows):
         cells.append(", ".join(walls))
         lines.append("| " + " | ".join(cells) + " |")
         pts.append((cs, lim.get("disc"), lim.get("ring"), co, row.get("cb_star")))
-    lines += ["", "A ring start at the lower end of the sweeps' interval that is not a minimum, "
-              "or a limit outside the traced range, is said so in the table rather than "
+    lines += ["", "Ring start: the up sweep's state at the C_b given, the index of the state "
+              "followed in brackets; where the sweep state is a saddle (negative lowest "
+              "eigenvalue) it was pushed off along that mode and relaxed first. A start that "
+              "is not a minimum, or a limit outside the traced range ('none in [...]': "
+              f"stopped after {MAX_POINTS} points or at a bound), is said so rather than "
               "guessed.", "", "![spinodal lines](spinodal_lines.png)", ""]
     fig, ax = plt.subplots(figsize=(6, 4.5))
     for k, (cs, dl, rl, co, star) in enumerate(pts):
@@ -207,21 +274,23 @@ def report(results, rows):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--cs", type=float, nargs="+", default=list(DEFAULT_CS))
-    ap.add_argument("--only", choices=("disc", "ring"), default=None)
+    ap.add_argument("--only", choices=("disc", "ring", "none"), default=None,
+                    help="trace only this kind; 'none': rewrite the report from the cache")
     args = ap.parse_args()
     rows = _rows()
     unknown = [c for c in args.cs if c not in rows or rows[c]["coexistence"] is None]
     if unknown:
         raise SystemExit(f"no coexistence interval in docs/summary.json for C_s = {unknown}")
-    mesh = a.icosphere(9, 0.75)
     os.makedirs(DATA, exist_ok=True)
     results = {}
     for kind, trace in (("disc", disc_trace), ("ring", ring_trace)):
-        if args.only not in (None, kind):
+        if args.only not in (None, kind) or args.only == "none":
             continue
         for cs in args.cs:
+            if kind == "ring" and args.cs == list(DEFAULT_CS) and cs not in RING_CS:
+                continue
             try:
-                d, _ = trace(cs, rows[cs], mesh)
+                d, _ = trace(cs, rows[cs])
             except RuntimeError as err:
                 print(f"{kind} C_s={cs:g}: {err}", flush=True)
                 continue

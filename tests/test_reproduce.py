@@ -43,15 +43,17 @@ def test_summary_and_table(small_study):
 
 def test_figure5_draws_the_spinodal_lines_in_the_plane(small_study):
     from adhesive_shell.figures import draw_figure5
-    spin = [{"C_s": 300.0, "C_b": [4.1, 5.2]}, {"C_s": 200.0, "C_b": [5.0, 5.6]},
-            {"C_s": 500.0, "C_b": [3.0]}]  # one fold only: not on the lines
+    spin = [{"C_s": 300.0, "disc": 4.1, "ring": 5.2}, {"C_s": 200.0, "disc": 5.0, "ring": 5.6},
+            {"C_s": 500.0, "disc": None, "ring": 4.4}]  # no disc limit found: not on its line
     fig = draw_figure5(small_study, cs_values=(200.0, 300.0), spinodals=spin)
     plane = fig.axes[1]
     lines = {ln.get_label(): ln for ln in plane.get_lines()}
-    disc, ring = lines["spinodal: disc ends (fold)"], lines["spinodal: ring ends (fold)"]
+    disc = lines["spinodal: disc stops being a minimum"]
+    ring = lines["spinodal: ring stops being a minimum"]
     np.testing.assert_array_equal(disc.get_xdata(), [5.0, 4.1])
-    np.testing.assert_array_equal(ring.get_xdata(), [5.6, 5.2])
+    np.testing.assert_array_equal(ring.get_xdata(), [5.6, 5.2, 4.4])
     np.testing.assert_array_equal(disc.get_ydata(), [200.0, 300.0])
+    np.testing.assert_array_equal(ring.get_ydata(), [200.0, 300.0, 500.0])
     assert len(draw_figure5(small_study, cs_values=(200.0,)).axes) == 1
 
 
