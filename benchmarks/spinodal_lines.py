@@ -191,6 +191,33 @@ def limit(d):
     return (ch[0] if ch else None), int(b.index[0]), b
 
 
+STUDY = os.path.join(_report.HERE, "..", "docs")
+
+
+def load_study(directory=STUDY):
+    """The committed branch study (``adhesive-shell reproduce --out docs``: its
+    down.npz and up.npz) as :func:`figures.branch_study` returns it, or None."""
+    from adhesive_shell.sweep import PhaseDiagram
+    from adhesive_shell.transition import branch_transition, critical_point
+
+    paths = [os.path.join(directory, f"{p}.npz") for p in ("down", "up")]
+    if not all(os.path.exists(p) for p in paths):
+        return None
+    names = ("E_s", "E_b", "W", "E_tot", "Delta", "H_over_R", "converged", "status",
+             "iterations", "n_evals", "max_grad", "shape_class", "ridges")
+    diagrams = []
+    for path in paths:
+        d = np.load(path)
+        diagrams.append(PhaseDiagram(C_s=d["C_s"], C_b=d["C_b"], protocol=str(d["protocol"]),
+                                     data={k: d[k] for k in names}))
+    down, up = diagrams
+    transitions = [branch_transition(down.C_b, {k: v[i] for k, v in down.data.items()},
+                                     {k: v[i] for k, v in up.data.items()})
+                   for i in range(len(down.C_s))]
+    return dict(C_s=down.C_s, C_b=down.C_b, down=down, up=up, transitions=transitions,
+                critical=critical_point(down.C_s, transitions))
+
+
 def report(results, rows):
     import matplotlib
     matplotlib.use("Agg")
@@ -268,6 +295,19 @@ def report(results, rows):
     fig.tight_layout()
     fig.savefig(os.path.join(_report.HERE, "spinodal_lines.png"), dpi=120)
     plt.close(fig)
+    spin = [dict(C_s=cs, disc=dl, ring=rl) for cs, dl, rl, _, _ in pts]
+    with open(os.path.join(_report.HERE, "spinodal_lines.json"), "w") as f:
+        json.dump(spin, f, indent=1)
+    study = load_study()
+    if study is not None:
+        from adhesive_shell.figures import FIGURE5_CS, draw_figure5
+        fig = draw_figure5(study, FIGURE5_CS, spinodals=spin)
+        fig.savefig(os.path.join(_report.HERE, "figure5_spinodals.png"), dpi=120)
+        plt.close(fig)
+        lines += ["Figure 5 of the committed study (`docs/down.npz`, `docs/up.npz`, from "
+                  "`adhesive-shell reproduce --out docs`) with these limits in the "
+                  "(C_b, C_s) plane:", "", "![figure 5 with spinodals](figure5_spinodals.png)",
+                  ""]
     _report.write_markdown("spinodal_lines.md", lines)
 
 
