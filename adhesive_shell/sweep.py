@@ -8,7 +8,10 @@ Contract
 protocols, each one jitted computation over the whole grid:
 
 * ``"fresh"``: every point relaxed from the same perturbed sphere (the seed's
-  start), vmapped over the whole grid.
+  start): vmapped over the whole grid on an accelerator, one relaxation per
+  point in a Python loop on a CPU (``batched``; on a 2-core CPU the loop is
+  several times faster, because a vmapped while_loop runs until its slowest
+  member has converged: README "## Speed", benchmarks/overhead.md).
 * ``"down"``: continuation in decreasing C_b. The largest C_b starts from the
   perturbed sphere; each smaller C_b starts from the previous one's minimum
   (``lax.scan`` over C_b, ``vmap`` over C_s). Follows the spherical/disc branch.
@@ -194,11 +197,12 @@ def _unpack(out):
     return data
 
 
-def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config):
+def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config,
+                  batched=True):
     """Solver outputs for the grid rows ``cs`` (S,) x ``cb`` (B,) for each of
     ``protocols``: {protocol: {name: (S, B, ...) array}}. "fresh" is one jitted
-    call; "down" and "up" together are another. The batch is sharded across
-    the devices when there are several."""
+    call (``batched``) or one call per point; "down" and "up" together are
+    another. The batch is sharded across the devices when there are several."""
     m = mesh.astype(dt)
     S, B = len(cs), len(cb)
     result = {}
@@ -206,8 +210,15 @@ def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config):
         grid = Params(C_s=np.repeat(cs, B), C_b=np.tile(cb, S), eps=np.full(S * B, eps),
                       sigma=np.full(S * B, sigma)).astype(dt)
         starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S * B,) + x0.shape)
-        grid, starts = _shard_batch((grid, starts), S * B)
-        out = _relax_flat(grid, starts, m, scene, config)
+        if batched:
+            grid, starts = _shard_batch((grid, starts), S * B)
+            out = _relax_flat(grid, starts, m, scene, config)
+        else:
+            # One point per call: the program `relax` compiles for one shell,
+            # so every point equals its single relaxation bit for bit.
+            outs = [_relax_flat(jax.tree_util.tree_map(lambda a: a[i:i + 1], grid),
+                                starts[i:i + 1], m, scene, config) for i in range(S * B)]
+            out = jax.tree_util.tree_map(lambda *parts: jnp.concatenate(parts), *outs)
         result["fresh"] = _unpack(jax.tree_util.tree_map(
             lambda a: a[:S * B].reshape((S, B) + a.shape[1:]), out))
     if "down" in protocols or "up" in protocols:
@@ -312,7 +323,7 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
                    keep_positions: bool = False, solver: str = "lbfgs",
                    tol: float | None = None, max_iterations: int = 20000, dtype=None,
                    out_dir=None, rows_per_chunk: int = 1, progress=None,
-                   **solver_options) -> dict:
+                   batched: bool | None = None, **solver_options) -> dict:
     """Several protocols on one (C_s, C_b) grid, computed together: "down" and
     "up" share one jitted call (the up branch starts where down ends).
 
@@ -333,6 +344,13 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         ``False`` for silence, or a callable ``progress(done, total, message)``;
         default (``None``): a bar when there is more than one chunk
         (:mod:`adhesive_shell.progress`).
+      batched: how "fresh" runs a chunk: ``True``, all its points in one
+        vmapped call; ``False``, one call per point (each point is then
+        bitwise its single :func:`~adhesive_shell.solve.relax`). Default
+        (``None``): vmapped where ``jax.default_backend() != "cpu"``, a loop
+        on a CPU, where it measured faster (README "## Speed": 64 points at
+        N = 812 on 2 cores, 37 s looped against 1598 s vmapped). "down" and
+        "up" are vmapped over C_s either way.
       **solver_options: further :class:`~adhesive_shell.optim.SolverConfig` fields.
 
     Returns:
@@ -346,6 +364,11 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         raise ValueError(f"protocol must be one of {PROTOCOLS}, got protocol={bad or protocols!r}")
     cs, cb = _grid_axes(cs_values, cb_values, eps, sigma)
     rows_per_chunk = checks.integer(rows_per_chunk, "rows_per_chunk", minimum=1)
+    if batched is None:
+        batched = jax.default_backend() != "cpu"
+    elif not isinstance(batched, (bool, np.bool_)):
+        raise ValueError(f"batched must be True, False or None, got batched={batched!r}")
+    batched = bool(batched)
     dt = resolve_dtype(dtype)
     mesh = checks.instance(icosphere(9, 0.75) if mesh is None else mesh, Mesh, "mesh")
     checks.instance(scene, Scene, "scene")
@@ -362,7 +385,7 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
     key = _run_key(chunk_format=CHUNK_FORMAT, protocols=sorted(protocols), cs=cs, cb=cb, eps=float(eps),
                    sigma=float(sigma), seed=seed, perturbation=float(perturbation),
                    mesh=mesh.digest, scene=repr(scene), config=repr(config), dtype=dt.name,
-                   rows=rows_per_chunk)
+                   rows=rows_per_chunk, batched=batched)
     parts = []
     for k, rows in enumerate(chunks):
         label = "C_s=" + ", ".join(f"{v:g}" for v in rows)
@@ -376,7 +399,8 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
                     progress(k + 1, len(chunks), f"{label} loaded from {path}")
                     continue
         progress(k, len(chunks), f"{label} computing")
-        data = _compute_rows(rows, cb, protocols, mesh, scene, eps, sigma, x0, dt, config)
+        data = _compute_rows(rows, cb, protocols, mesh, scene, eps, sigma, x0, dt, config,
+                              batched)
         if path is not None:
             flat = {f"{p}.{n}": v for p, d in data.items() for n, v in d.items()}
             write_npz_atomic(path, key=np.asarray(key), C_s=rows, C_b=cb, **flat)

@@ -41,6 +41,49 @@ def test_minimise_rosenbrock(solver):
     assert int(out.n_evals) >= int(out.iterations) >= 1
 
 
+def _shell_value_and_grad(mesh, cs, cb):
+    p = a.Params.create(C_s=cs, C_b=cb)
+    n = mesh.n_beads
+
+    def vg(flat):
+        x = flat.reshape(n, 3)
+        e, g = a.PAPER_SCENE.value_and_grad(x, p, mesh)
+        ok = jnp.isfinite(e) & a.PAPER_SCENE.feasible(x, p, mesh)
+        return jnp.where(ok, e, jnp.inf), g.reshape(-1)
+
+    return vg
+
+
+@pytest.mark.parametrize("solver", ["lbfgs", "cg"])
+def test_minimise_same_iterates_as_before(solver):
+    """The restructured solver (Gram-matrix two-loop recursion, first trial
+    step outside the line search's loop: benchmarks/overhead.md) against a
+    frozen copy of the one before (benchmarks/optim_before.py): the same
+    iterates to round-off over 60 iterations of a small shell, and the same
+    minimum when both run to convergence."""
+    import os
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    import optim_before
+
+    mesh = a.icosphere(3, 0.75)
+    vg = _shell_value_and_grad(mesh, 150.0, 2.0)
+    x0 = jnp.asarray(solve.initial_positions(mesh, 0)).reshape(-1)
+    for iterations, tol in ((60, 1e-300), (20000, 1e-8)):
+        config = SolverConfig(solver=solver, tol=tol, max_iterations=iterations)
+        new = jax.jit(lambda x: minimise(vg, x, config))(x0)
+        old = jax.jit(lambda x: optim_before.minimise(vg, x, config))(x0)
+        if iterations == 60:
+            assert int(new.iterations) == int(old.iterations) == 60
+            assert int(new.n_evals) == int(old.n_evals)
+            scale = float(jnp.max(jnp.abs(old.x - x0)))
+            assert float(jnp.max(jnp.abs(new.x - old.x))) <= 1e-9 * scale
+        else:
+            assert int(new.status) == int(old.status) == Status.CONVERGED
+            np.testing.assert_allclose(float(new.value), float(old.value), rtol=1e-12)
+            np.testing.assert_allclose(np.asarray(new.x), np.asarray(old.x), atol=1e-6)
+
+
 def test_minimise_never_accepts_infeasible_point():
     # f = (x - 3)^2 but x > 1 is "infeasible" (inf): the minimum over the
     # feasible set is at the boundary, which the solver approaches but never passes.

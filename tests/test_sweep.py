@@ -1,5 +1,6 @@
 """Phase-diagram protocols on a small mesh: layout, continuation, flags, bad input."""
 
+import jax
 import numpy as np
 import pytest
 
@@ -37,6 +38,19 @@ def test_grid_point_equals_single_relaxation(diagrams, tiny):
     r = a.relax(a.Params.create(CS[1], CB[2]), tiny)
     np.testing.assert_allclose(pd["E_tot"][1, 2], float(r.E_tot), rtol=1e-10)
     np.testing.assert_allclose(pd["Delta"][1, 2], float(a.asphericity(r.positions)), atol=1e-8)
+
+
+def test_fresh_batched_equals_looped(diagrams, tiny):
+    # On a CPU "fresh" defaults to one call per point; the vmapped call
+    # (the default on accelerators) reaches the same minima.
+    looped = phase_diagram(CS, CB, "fresh", mesh=tiny, batched=False)
+    batched = phase_diagram(CS, CB, "fresh", mesh=tiny, batched=True)
+    np.testing.assert_allclose(batched["E_tot"], looped["E_tot"], rtol=1e-10)
+    np.testing.assert_array_equal(batched["shape_class"], looped["shape_class"])
+    assert looped["converged"].all() and batched["converged"].all()
+    default = diagrams["fresh"]["E_tot"]
+    expected = looped if jax.default_backend() == "cpu" else batched
+    np.testing.assert_array_equal(default, expected["E_tot"])
 
 
 def test_continuation_starts_where_it_says(diagrams):
