@@ -1,8 +1,10 @@
 # make demo: create .venv, install the package, compute the paper's Figure 2 into ./figures
 # make test: the test suite (what CI runs)
 # make bench: speed against accuracy, SciPy and LAMMPS baselines -> benchmarks/RESULTS.md, pareto.png
-#   (~70 min on 2 shared cores; `make bench-quick` is a ~7 min smoke run; `make bench-extra` reruns the older,
-#   longer studies speed.py, solvers.py, batch.py)
+#   (~26 min on 2 shared cores, estimated from the sections of the last full run (67 min) less what was cut:
+#   the baselines' grid is 16 points, not 64; float32 at 2 tolerances; CG to 1e-6; the batched 2x2 grid up
+#   to N = 812. `make bench-quick` is a QUICK_MIN min smoke run; `make bench-extra` reruns the older,
+#   longer studies speed.py, solvers.py, batch.py; benchmarks/overhead.py, ~10 min, the solver's overhead)
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin

@@ -210,9 +210,11 @@ def _line_search(fg, x, f0, g0, p, a0, cfg: SolverConfig):
     zero = jnp.zeros((), dtype)
     init = _LineSearch(jnp.int32(0), a0, zero, f0, d0, x, g0, inf, inf,
                        jnp.array(False), jnp.array(False))
-    # The first trial step is taken outside the loop (it is accepted in ~97% of
-    # the iterations of a relaxation), so the while_loop, and its per-trip
-    # cost, only runs when the search backtracks or expands. Same iterates.
+    # The first trial step is taken outside the loop: it is accepted in ~97%
+    # of the iterations of a relaxation, and a trip through a while_loop costs
+    # far more on XLA:CPU than the few scalar updates it carries
+    # (benchmarks/overhead.md). The loop then only runs when the search
+    # backtracks or expands. Same arithmetic, so the same iterates bit for bit.
     s = lax.while_loop(cond, body, body(init))
     # A point kept in `lo` has passed the sufficient-decrease test even when the
     # curvature condition never did; it is still progress.
@@ -229,8 +231,6 @@ class _State(NamedTuple):
     slope: Any
     S: Any
     Y: Any
-    SY: Any
-    YY: Any
     rho: Any
     stored: Any
     failed_once: Any
@@ -242,56 +242,24 @@ class _State(NamedTuple):
     status: Any
 
 
-def _lbfgs_direction(g, S, Y, SY, YY, rho, stored, history):
-    """Two-loop recursion over a rolling memory, written with Gram matrices.
-
-    ``S``, ``Y`` (m, n) hold the pairs, row m-1 the newest; the last
-    ``min(stored, m)`` rows are in use. ``SY[i, j] = s_i . y_j`` and
-    ``YY[i, j] = y_i . y_j`` are kept up to date with the buffers
-    (:func:`_push_pair`). The recursion is the textbook one (Nocedal & Wright,
-    Algorithm 7.4), only every dot product with a vector of the iteration is
-    expanded into ``S g``, ``Y g`` and the Gram entries: with ``q_j = g -
-    sum_{i>j} alpha_i y_i``, ``s_j . q_j = (S g)_j - sum_{i>j} alpha_i SY[j,
-    i]``, and with ``r_j = gamma q + sum_{i<j} c_i s_i``, ``y_j . r_j = gamma
-    ((Y g)_j - (YY alpha)_j) + sum_{i<j} c_i SY[i, j]``. So the n-sized work
-    is two (m, n) matrix-vector products in and two out, instead of 4m
-    sequential dot products and axpys, each of which XLA:CPU runs as four
-    kernels (benchmarks/overhead.md). Same direction up to round-off."""
-    m = history
-    sg, yg = S @ g, Y @ g
-    use = (m - jnp.arange(m, dtype=jnp.int32)) <= stored
-    alphas = [None] * m
-    for j in range(m - 1, -1, -1):
-        sq = sg[j]
-        for i in range(j + 1, m):
-            sq = sq - alphas[i] * SY[j, i]
-        alphas[j] = jnp.where(use[j], rho[j] * sq, 0)
-    alpha = jnp.stack(alphas)
-    gamma = jnp.where(stored > 0, SY[-1, -1] / jnp.where(YY[-1, -1] > 0, YY[-1, -1], 1), 1)
-    yq = yg - YY @ alpha
-    cs = [None] * m
-    for j in range(m):
-        yr = gamma * yq[j]
-        for i in range(j):
-            yr = yr + cs[i] * SY[i, j]
-        cs[j] = jnp.where(use[j], alpha[j] - rho[j] * yr, 0)
-    return -(gamma * g + jnp.stack(cs) @ S - (gamma * alpha) @ Y)
-
-
-def _push_pair(S, Y, SY, YY, sk, yk):
-    """The buffers with the oldest pair dropped and (sk, yk) appended, their
-    Gram matrices (:func:`_lbfgs_direction`), and (s.s, s.y, y.y), from four
-    (m, n) matrix-vector products with the new buffers (single kernels on
-    XLA:CPU, where a (m, n) x (n, 2) product or a concatenation along the
-    middle axis of a (2, m, n) array is several times slower)."""
-    roll = lambda buf, new: jnp.concatenate([buf[1:], new[None]])
-    S_new, Y_new = roll(S, sk), roll(Y, yk)
-    ss, sy, ys, yy = S_new @ sk, S_new @ yk, Y_new @ sk, Y_new @ yk
-    SY_new = jnp.pad(SY[1:, 1:], ((0, 1), (0, 1)))
-    SY_new = SY_new.at[-1, :].set(ys).at[:, -1].set(sy)
-    YY_new = jnp.pad(YY[1:, 1:], ((0, 1), (0, 1)))
-    YY_new = YY_new.at[-1, :].set(yy).at[:, -1].set(yy)
-    return S_new, Y_new, SY_new, YY_new, (ss[-1], sy[-1], yy[-1])
+def _lbfgs_direction(g, S, Y, rho, stored, history):
+    """Two-loop recursion over a rolling memory: row m-1 is the newest pair and
+    the last ``min(stored, m)`` rows are in use. The loops are unrolled (m is
+    static), which lets XLA fuse them."""
+    alphas = [None] * history
+    q = g
+    for j in range(history - 1, -1, -1):
+        use = (history - j) <= stored
+        alphas[j] = jnp.where(use, rho[j] * jnp.vdot(S[j], q), 0)
+        q = q - alphas[j] * Y[j]
+    sy = jnp.vdot(S[-1], Y[-1])
+    yy = jnp.vdot(Y[-1], Y[-1])
+    r = jnp.where(stored > 0, sy / jnp.where(yy > 0, yy, 1), 1) * q
+    for j in range(history):
+        use = (history - j) <= stored
+        b = rho[j] * jnp.vdot(Y[j], r)
+        r = r + jnp.where(use, alphas[j] - b, 0) * S[j]
+    return -r
 
 
 def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()):
@@ -329,8 +297,6 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
         x=x0, f=f0, g=g0, direction=-g0, step=jnp.zeros((), dtype),
         slope=jnp.zeros((), dtype),
         S=jnp.zeros((m, n), dtype), Y=jnp.zeros((m, n), dtype),
-        SY=jnp.zeros((m, m), dtype),
-        YY=jnp.zeros((m, m), dtype),
         rho=jnp.zeros((m,), dtype), stored=jnp.int32(0),
         failed_once=jnp.array(False), best_grad=jnp.max(jnp.abs(g0)), best_f=f0,
         since_best=jnp.int32(0), iterations=jnp.int32(0), n_evals=jnp.int32(1),
@@ -341,7 +307,7 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
 
     def body(s: _State):
         if cfg.solver == "lbfgs":
-            p = _lbfgs_direction(s.g, s.S, s.Y, s.SY, s.YY, s.rho, s.stored, m)
+            p = _lbfgs_direction(s.g, s.S, s.Y, s.rho, s.stored, m)
             a0 = jnp.where(s.stored > 0, 1.0, 1.0 / jnp.max(jnp.abs(p)) * cfg.max_step)
         else:
             p = s.direction
@@ -360,21 +326,20 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
             value_and_grad, s.x, s.f, s.g, p, a0, cfg)
 
         sk, yk = x_new - s.x, g_new - s.g
+        sy = jnp.vdot(sk, yk)
         if cfg.solver == "lbfgs":
-            S, Y, SY, YY, (ss, sy, yy) = _push_pair(s.S, s.Y, s.SY, s.YY, sk, yk)
             # Keep a pair only with clearly positive curvature along s (a
             # scale-free test: s.y against |s| |y|).
-            sy_floor = 100 * jnp.finfo(dtype).eps * jnp.sqrt(ss * yy)
+            sy_floor = 100 * jnp.finfo(dtype).eps * jnp.sqrt(jnp.vdot(sk, sk) * jnp.vdot(yk, yk))
             store = ok & (sy > sy_floor)
-            keep = lambda new, old: jnp.where(store, new, old)
-            S, Y, SY, YY = keep(S, s.S), keep(Y, s.Y), keep(SY, s.SY), keep(YY, s.YY)
-            rho = jnp.where(store, jnp.concatenate([s.rho[1:], (1 / jnp.where(store, sy, 1))[None]]),
-                            s.rho)
+            roll = lambda buf, new: jnp.where(store, jnp.concatenate([buf[1:], new[None]]), buf)
+            S, Y = roll(s.S, sk), roll(s.Y, yk)
+            rho = roll(s.rho, 1 / jnp.where(store, sy, 1))
             stored = jnp.where(ok, jnp.minimum(s.stored + store.astype(jnp.int32), m), 0)
             # (a failed line search drops the memory)
             direction = s.direction
         else:
-            S, Y, SY, YY, rho = s.S, s.Y, s.SY, s.YY, s.rho
+            S, Y, rho = s.S, s.Y, s.rho
             stored = s.stored
             # Polak-Ribiere+; a failed line search restarts along -g.
             beta = jnp.maximum(jnp.vdot(g_new, g_new - s.g) / jnp.vdot(s.g, s.g), 0)
@@ -397,7 +362,7 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
                                           int(Status.MAX_ITERATIONS), -1))))
         return _State(
             x=x_new, f=f_new, g=g_new, direction=direction, step=step, slope=slope,
-            S=S, Y=Y, SY=SY, YY=YY, rho=rho, stored=jnp.int32(stored), failed_once=~ok,
+            S=S, Y=Y, rho=rho, stored=jnp.int32(stored), failed_once=~ok,
             best_grad=jnp.minimum(s.best_grad, max_grad),
             best_f=jnp.where(f_new < s.best_f - roundoff, f_new, s.best_f),
             since_best=jnp.int32(since_best),

@@ -15,7 +15,9 @@ Sections:
 1. **Knobs at N = 812** (``accuracy``): at one point of each shape class, the
    paper's Figure 2 points (a) (1000, 1000), (b) (150, 9), (c) (150, 2),
    (d) (100, 1.1), every combination of dtype (float64, float32), solver
-   (L-BFGS m = 5, nonlinear CG) and tolerance on max |grad E| (1e-3 ... 1e-8),
+   (L-BFGS m = 5, nonlinear CG) and tolerance on max |grad E| (1e-3 ... 1e-8
+   for float64 L-BFGS, 1e-3 ... 1e-6 for float64 CG; 1e-3 and 1e-6 in
+   float32, which stalls at its round-off floor at every tol <= 1e-3),
    same start (``initial_positions(mesh, 0)``), max_iterations 20000 (the
    default). Error in H/R, Delta (absolute) and E_tot (relative) against a
    float64 L-BFGS reference of the same point at tol = 1e-9 (its status is
@@ -33,7 +35,8 @@ Sections:
    resolution-dependent). Reported per N: H/R, Delta, E_tot and their
    differences from N = 10242; wall time; XLA compile time (``lower().compile()``
    of the single relaxation, like batch.py); throughput of a batched 2 x 2 grid
-   (C_s in {150, 300}, C_b in {6, 9}, scaled the same way) in one vmapped call;
+   (C_s in {150, 300}, C_b in {6, 9}, scaled the same way) in one vmapped call
+   (N <= 812 only);
    peak memory as the peak resident set size (``ru_maxrss``) of a fresh Python
    subprocess that compiles and runs one relaxation at that N, minus its RSS
    after importing jax and building the mesh (XLA's buffers are allocated
@@ -45,10 +48,11 @@ Sections:
    timing: their energies (and the NumPy gradient) against the package's on 3
    random configurations, required to 1e-10 relative. Then one relaxation at
    (150, 9) from the same start to the same tolerance (max |grad E| <= 1e-6,
-   recomputed for every result with the package's gradient), and a 64-point
-   grid (8 x 8, C_s in [100, 900], C_b in [2, 12], the grid of batch.py):
-   package batched (one vmapped call, after compiling it), package loop,
-   LAMMPS loop, SciPy L-BFGS-B loop. Same minimum: E_tot to 1e-8 relative
+   recomputed for every result with the package's gradient), and a 16-point
+   grid (4 x 4 over the ranges of batch.py's 8 x 8 grid, C_s in [100, 900],
+   C_b in [2, 12]; the 64-point grid's vmapped call alone took 1598 s of a
+   4035 s run): package batched (one vmapped call, after compiling it), package
+   loop, LAMMPS loop, SciPy L-BFGS-B loop, all on the same 16 points. Same minimum: E_tot to 1e-8 relative
    against the package.
 4. **Where the time goes** (``profile``): energy+gradient alone against the
    cost per evaluation inside relax, evaluations per iteration, the idle share
@@ -106,6 +110,21 @@ REF_TOL = 1e-9
 MESH_TOL = 1e-7
 NUS = (4, 8, 9, 16, 32)
 BATCH_MAX_NU = 16
+#: The batched 2 x 2 grid of the mesh section runs up to this nu only (at
+#: N = 2562 it took 149 s, twice the four single relaxations, and said
+#: nothing the smaller meshes do not).
+GRID2X2_MAX_NU = 9
+#: float32 stops at its round-off floor (max |grad E| ~ 5e-3 - 1e-2) at every
+#: tol <= 1e-3, with identical rows for 1e-4 ... 1e-8 in the recorded run;
+#: two tolerances show it.
+FLOAT32_TOLS = (1e-3, 1e-6)
+#: Nonlinear CG in float64 down to 1e-6 only: in the recorded run its 1e-7 and
+#: 1e-8 rows repeated 1e-6's verdict (MAX_ITERATIONS at (a), the other
+#: minimum at (d)) at 10% of the whole run's time.
+CG_TOLS = (1e-3, 1e-4, 1e-5, 1e-6)
+#: Side of the grid of the baselines section (issue 5's 64-point grid took
+#: 1598 s batched, 40% of the whole run; 16 points keep the ratios).
+GRID_SIDE = 4
 BASE_TOL = 1e-6
 
 
@@ -200,7 +219,9 @@ def accuracy(quick, raw):
                   "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for dtype in ("float64", "float32"):
             for solver in ("lbfgs", "cg"):
-                for tol in tols:
+                keep = (FLOAT32_TOLS if dtype == "float32" else
+                        CG_TOLS if solver == "cg" else tols)
+                for tol in [t for t in tols if t in keep]:
                     first, wall, r = timed(lambda: relax_blocked(p, mesh, solver=solver, tol=tol,
                                                                  dtype=dtype))
                     h, d = shape_numbers(r.positions, mesh)
@@ -323,7 +344,7 @@ def mesh_study(quick, raw):
                                         iterations=int(r.iterations), evals=int(r.n_evals),
                                         max_grad=float(r.max_grad))
             print(nu, n, label, row["points"][label], flush=True)
-        if nu <= BATCH_MAX_NU:
+        if nu <= GRID2X2_MAX_NU:
             gs = scaled_params(mesh, np.array([150.0, 150.0, 300.0, 300.0]),
                                np.array([6.0, 9.0, 6.0, 9.0]), ref_mesh)
             relax_blocked(gs, mesh, tol=tol, max_iterations=1)  # compile the batched program
@@ -496,7 +517,7 @@ def baselines(quick, raw):
     _report.write_section(RESULTS, "Baselines", lines)
 
     # The grid.
-    side = 2 if quick else 8
+    side = 2 if quick else GRID_SIDE
     cs, cb = np.linspace(100.0, 900.0, side), np.linspace(2.0, 12.0, side)
     pts = [(c, b) for c in cs for b in cb]
     grid = a.Params.create(C_s=[q[0] for q in pts], C_b=[q[1] for q in pts])

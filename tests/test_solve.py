@@ -56,11 +56,11 @@ def _shell_value_and_grad(mesh, cs, cb):
 
 @pytest.mark.parametrize("solver", ["lbfgs", "cg"])
 def test_minimise_same_iterates_as_before(solver):
-    """The restructured solver (Gram-matrix two-loop recursion, first trial
-    step outside the line search's loop: benchmarks/overhead.md) against a
-    frozen copy of the one before (benchmarks/optim_before.py): the same
-    iterates to round-off over 60 iterations of a small shell, and the same
-    minimum when both run to convergence."""
+    """The solver with the line search's first trial step outside its loop
+    (benchmarks/overhead.md) against a frozen copy of the one before
+    (benchmarks/optim_before.py): the same iterates (to round-off, should
+    XLA fuse the two differently) over 60 iterations of a small shell, and
+    the same minimum when both run to convergence."""
     import os
     import sys
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
