@@ -184,9 +184,9 @@ def _shape_at(positions, mesh: Mesh, scene: Scene, name: str = "positions"):
     return jnp.asarray(arr, dt)
 
 
-def _relax_one(p: Params, x_start, mesh: Mesh, scene: Scene, config: SolverConfig):
-    """One shell (scalar params, (N, 3) start), traceable: the body of every
-    relaxation in the package (batched by vmap, differentiated in implicit.py)."""
+def _flat_value_and_grad(p: Params, mesh: Mesh, scene: Scene):
+    """The function the solver minimises: flat (3N,) positions -> (E, grad E),
+    E = +inf where the scene calls the shell infeasible (or E is not finite)."""
     n = mesh.n_beads
 
     def value_and_grad(flat):
@@ -195,7 +195,14 @@ def _relax_one(p: Params, x_start, mesh: Mesh, scene: Scene, config: SolverConfi
         ok = jnp.isfinite(e) & scene.feasible(x, p, mesh)
         return jnp.where(ok, e, jnp.inf), g.reshape(-1)
 
-    out = minimise(value_and_grad, x_start.reshape(-1), config)
+    return value_and_grad
+
+
+def _relax_one(p: Params, x_start, mesh: Mesh, scene: Scene, config: SolverConfig):
+    """One shell (scalar params, (N, 3) start), traceable: the body of every
+    relaxation in the package (batched by vmap, differentiated in implicit.py)."""
+    n = mesh.n_beads
+    out = minimise(_flat_value_and_grad(p, mesh, scene), x_start.reshape(-1), config)
     x = out.x.reshape(n, 3)
     energies = scene.components(x, p, mesh)
     # Only a start the solver refused (status NONFINITE) can carry non-finite

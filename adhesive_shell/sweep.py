@@ -5,10 +5,10 @@ Contract
 ``phase_diagram(cs_values, cb_values, protocol=...)`` returns a
 :class:`PhaseDiagram` whose arrays are laid out on the grid, shape
 ``(len(cs_values), len(cb_values))``, with the axes in the order given. Three
-protocols, each one jitted computation over the whole grid:
+protocols, each jitted over a chunk of C_s rows (``rows_per_chunk``):
 
 * ``"fresh"``: every point relaxed from the same perturbed sphere (the seed's
-  start): vmapped over the whole grid on an accelerator, one relaxation per
+  start): vmapped over the chunk on an accelerator, one relaxation per
   point in a Python loop on a CPU (``batched``; on a 2-core CPU the loop is
   several times faster, because a vmapped while_loop runs until its slowest
   member has converged: README "## Speed", benchmarks/overhead.md).

@@ -57,7 +57,7 @@ import adhesive_shell as a  # noqa: E402
 import optim_before  # noqa: E402
 from adhesive_shell import optim  # noqa: E402
 from adhesive_shell.figures import FIGURE2_POINTS  # noqa: E402
-from adhesive_shell.solve import initial_positions  # noqa: E402
+from adhesive_shell.solve import _flat_value_and_grad, initial_positions  # noqa: E402
 
 
 GRAM_COMMIT = "c72a05e"
@@ -90,15 +90,7 @@ if GRAM is not None:
 
 def shell(nu, cs=150.0, cb=9.0):
     mesh = a.icosphere(nu, 0.75)
-    p = a.Params.create(C_s=cs, C_b=cb)
-    n = mesh.n_beads
-
-    def vg(flat, p=p):
-        x = flat.reshape(n, 3)
-        e, g = a.PAPER_SCENE.value_and_grad(x, p, mesh)
-        ok = jnp.isfinite(e) & a.PAPER_SCENE.feasible(x, p, mesh)
-        return jnp.where(ok, e, jnp.inf), g.reshape(-1)
-
+    vg = _flat_value_and_grad(a.Params.create(C_s=cs, C_b=cb), mesh, a.PAPER_SCENE)
     x0 = jnp.asarray(initial_positions(mesh, 0)).reshape(-1)
     return mesh, vg, x0
 
@@ -243,13 +235,7 @@ def batched(repeats, lines, raw):
 
     def vg_of(c_s, c_b):
         p = a.Params(C_s=c_s, C_b=c_b, eps=jnp.ones_like(c_s), sigma=jnp.ones_like(c_s))
-
-        def vg(flat):
-            x = flat.reshape(n, 3)
-            e, g = a.PAPER_SCENE.value_and_grad(x, p, mesh)
-            ok = jnp.isfinite(e) & a.PAPER_SCENE.feasible(x, p, mesh)
-            return jnp.where(ok, e, jnp.inf), g.reshape(-1)
-        return vg
+        return _flat_value_and_grad(p, mesh, a.PAPER_SCENE)
 
     def evals_one(x, c_s, c_b):
         f_g = vg_of(c_s, c_b)

@@ -41,19 +41,6 @@ def test_minimise_rosenbrock(solver):
     assert int(out.n_evals) >= int(out.iterations) >= 1
 
 
-def _shell_value_and_grad(mesh, cs, cb):
-    p = a.Params.create(C_s=cs, C_b=cb)
-    n = mesh.n_beads
-
-    def vg(flat):
-        x = flat.reshape(n, 3)
-        e, g = a.PAPER_SCENE.value_and_grad(x, p, mesh)
-        ok = jnp.isfinite(e) & a.PAPER_SCENE.feasible(x, p, mesh)
-        return jnp.where(ok, e, jnp.inf), g.reshape(-1)
-
-    return vg
-
-
 @pytest.mark.parametrize("solver", ["lbfgs", "cg"])
 def test_minimise_same_iterates_as_before(solver):
     """The solver with the line search's first trial step outside its loop
@@ -67,7 +54,7 @@ def test_minimise_same_iterates_as_before(solver):
     import optim_before
 
     mesh = a.icosphere(3, 0.75)
-    vg = _shell_value_and_grad(mesh, 150.0, 2.0)
+    vg = solve._flat_value_and_grad(a.Params.create(C_s=150.0, C_b=2.0), mesh, a.PAPER_SCENE)
     x0 = jnp.asarray(solve.initial_positions(mesh, 0)).reshape(-1)
     for iterations, tol in ((60, 1e-300), (20000, 1e-8)):
         config = SolverConfig(solver=solver, tol=tol, max_iterations=iterations)
