@@ -210,7 +210,12 @@ def _line_search(fg, x, f0, g0, p, a0, cfg: SolverConfig):
     zero = jnp.zeros((), dtype)
     init = _LineSearch(jnp.int32(0), a0, zero, f0, d0, x, g0, inf, inf,
                        jnp.array(False), jnp.array(False))
-    s = lax.while_loop(cond, body, init)
+    # The first trial step is taken outside the loop: it is accepted in ~97%
+    # of the iterations of a relaxation, and a trip through a while_loop costs
+    # far more on XLA:CPU than the few scalar updates it carries
+    # (benchmarks/overhead.md). The loop then only runs when the search
+    # backtracks or expands. Same arithmetic, so the same iterates bit for bit.
+    s = lax.while_loop(cond, body, body(init))
     # A point kept in `lo` has passed the sufficient-decrease test even when the
     # curvature condition never did; it is still progress.
     ok = s.lo > 0
