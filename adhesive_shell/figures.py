@@ -279,6 +279,6 @@ def _draw_plane(ax, study, spinodals):
                     label="critical point (fit)")
     ax.set_xlabel("$C_b/\\epsilon$")
     ax.set_ylabel("$C_s/\\epsilon$")
-    ax.set_title("grey: coexistence in the sweeps, |: $C_b^*$; lines: stability limits "
-                 "(pseudo-arclength, Hessian index)", fontsize=8)
+    ax.set_title("grey: coexistence in the sweeps, |: $C_b^*$;\nlines: where each branch "
+                 "stops being a minimum (Hessian index)", fontsize=8)
     ax.legend(fontsize=7)

@@ -254,7 +254,8 @@ def report(results, rows):
             if i0 != 0:
                 cells += ["start not a minimum", "-", "-"]
             elif ch is None:
-                cells += [f"none in [{b.values.min():.3f}, {b.values.max():.3f}]", "-", "-"]
+                cut = " (trace cut short)" if d.get("partial") else ""
+                cells += [f"none in [{b.values.min():.3f}, {b.values.max():.3f}]{cut}", "-", "-"]
             else:
                 lim[kind] = ch["value"]
                 cells += [f"{ch['value']:.4f}", f"{ch['kind']} {ch['index'][0]}->{ch['index'][1]}",
@@ -337,11 +338,17 @@ def main():
             results.setdefault(cs, {})[kind] = d
             report(results, rows)
     # Cached traces of rows not asked for this time stay in the report.
+    # A trace cut short (killed) is shown up to its last cached segment.
     for cs in rows:
         for kind in ("disc", "ring"):
             path = os.path.join(DATA, f"spin_{kind}_cs{cs:g}.npz")
-            if os.path.exists(path) and kind not in results.get(cs, {}):
+            part = path.replace(".npz", ".part.npz")
+            if kind in results.get(cs, {}):
+                continue
+            if os.path.exists(path):
                 results.setdefault(cs, {})[kind] = dict(np.load(path))
+            elif os.path.exists(part):
+                results.setdefault(cs, {})[kind] = dict(np.load(part), partial=True)
     report(results, rows)
 
 
