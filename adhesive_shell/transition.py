@@ -59,13 +59,20 @@ def _interp(cb, values, x, j):
     return float(values[j] + t * (values[j + 1] - values[j]))
 
 
-def branch_transition(cb, down: dict, up: dict) -> dict:
+def branch_transition(cb, down: dict, up: dict, by_class: bool = True) -> dict:
     """Coexistence and transition along one C_s row.
 
     Args:
       cb: (B,) increasing C_b values.
       down, up: dicts with (B,) arrays "H_over_R", "Delta", "E_s", "E_b", "W",
         "E_tot", "converged", "shape_class" for the two protocols.
+      by_class: True (default): the branches coexist only where one is
+        unbuckled (class a/b) and the other buckled (c/d), the module's
+        definition. False: wherever both converged and their H/R differ by
+        more than ``DIFFER_H``, whatever their classes: for branches that are
+        each one continuation, where a buckled branch can flatten into a deep
+        class-b state (centre lift below the ring threshold) before it
+        rejoins the disc, which the class test would cut off.
 
     Returns:
       dict with ``discontinuous`` (bool), ``coexistence`` ((lo, hi) or None),
@@ -93,13 +100,14 @@ def branch_transition(cb, down: dict, up: dict) -> dict:
     disc_u = np.isin(np.asarray(up["shape_class"]), ["a", "b"])
     buckled_d = np.isin(np.asarray(down["shape_class"]), ["c", "d"])
     buckled_u = np.isin(np.asarray(up["shape_class"]), ["c", "d"])
-    differ = ok & ((disc_d & buckled_u) | (buckled_d & disc_u))
+    differ = ok & ((disc_d & buckled_u) | (buckled_d & disc_u)) if by_class else ok.copy()
     differ &= np.abs(np.asarray(up["H_over_R"]) - np.asarray(down["H_over_R"])) > DIFFER_H
     out = dict(discontinuous=bool(differ.any()), coexistence=None, cb_star=None, jumps=None,
                H_at_transition=None, reason=None)
     if not differ.any():
         out["reason"] = ("no C_b where one branch is unbuckled and the other buckled: "
-                         "no coexistence on this grid")
+                         "no coexistence on this grid" if by_class else
+                         "the branches' H/R do not differ anywhere: no coexistence on this grid")
         return out
     out["coexistence"] = (float(cb[differ].min()), float(cb[differ].max()))
     dE = np.asarray(down["E_tot"]) - np.asarray(up["E_tot"])

@@ -31,12 +31,27 @@ Protocol (per N, C_s rows 40, 80, 160, 320, a factor 2 apart):
      steps delta = (C_b_hi - C_b_s)/n, n = max(4, ceil((C_b_hi - C_b_s) /
      (FINE_REL C_b_hi))), i.e. steps of at most 5 % of C_b, until it buckles:
      the refined snap C_b_snap.
-   * up: from the state it buckles into, and from a fresh relaxation (perturbed
-     sphere) at C_b_snap, each continued upward in the same steps until it is
-     no longer buckled (at most MAX_UP steps); at each C_b the up branch is
+   * on down below the snap, to (1 - PAST) C_b_snap = 0.8 C_b_snap: the
+     state the disc snaps into can be a shallow ring that unbuckles one step
+     above the snap, while a deeper ring, reached a little below, lives on to
+     well above it (``sweep``'s docstring, C_s = 300 on the paper's mesh:
+     shallow ring to 4.5, deep ring to 5.7, snap at 4.0); the transition is
+     where the disc meets the lowest buckled state, so the up branch starts
+     from the deep one, as ``sweep``'s "up" protocol starts at the bottom of
+     its axis.
+   * up: from the lowest state of the down branch, and from a fresh
+     relaxation (perturbed sphere) at the same C_b, each continued upward in
+     the same steps until it is no longer buckled (at most MAX_UP steps above
+     the snap); at each C_b the up branch is
      the buckled one of the two, the lower in E_tot if both are (the rule of
      ``sweep``'s "up" protocol). The largest C_b at which it is buckled is the
-     end of the buckled branch C_b_end.
+     end of the buckled branch C_b_end. A chain that is no longer buckled but
+     still differs from the disc (H/R more than 1e-3 deeper: a flat-bottomed
+     class-b state) is followed FOLLOW_FLAT (3) steps further, to see whether
+     it rejoins the disc; on N = 362, C_s = 80 it does not: the ring flattens
+     into a deep disc (H/R 0.03 above the down branch's) that stays a separate
+     minimum up to C_b = 4 at least and crosses the down branch's E_tot at
+     3.30, a disc-disc crossing, not buckling.
    * disc: the disc branch above C_b_hi, continued upward from the coarse disc
      on the same steps, so both branches are known on one axis from C_b_snap
      to the end of the buckled branch.
@@ -51,10 +66,8 @@ branches of ``phase_diagrams`` on 16 equal steps from C_b_s - 0.5 to 1.5 C_b_s
 + 0.5 with C_b_s from an unscaled coarse axis): its C_b* was located in 3 of
 20 rows and its brackets were not monotonic in N ((80, 160), (40, 80),
 (160, 320), below 40). Its window was fixed relative to the snap, so where the
-buckled branch outlives 1.5 C_b_s the crossing was outside it; its up branch
-started at the window's bottom, below the snap, where the down branch can
-already be in a deeper buckled minimum than the one the disc snaps into; and
-its steps were 13 % of C_b on the small meshes. Here the axis runs from the
+buckled branch outlives 1.5 C_b_s the crossing was outside it; and its
+steps were 13 % of C_b on the small meshes. Here the axis runs from the
 snap to wherever the buckled branch ends, found by following it.
 
 Chunks and points are cached in ``benchmarks/.cache/size_effect`` (git-ignored)
@@ -76,7 +89,7 @@ from adhesive_shell.observables import asphericity, classify, indentation
 from adhesive_shell.optim import Status
 from adhesive_shell.solve import relax
 from adhesive_shell.sweep import phase_diagrams
-from adhesive_shell.transition import branch_transition, critical_point
+from adhesive_shell.transition import DIFFER_H, branch_transition, critical_point
 
 NUS = (4, 6, 9, 12, 16)
 CS = (40.0, 80.0, 160.0, 320.0)
@@ -86,6 +99,8 @@ N_REF = 812
 FINE_REL = 0.05
 MIN_FINE = 4
 MAX_UP = 24
+FOLLOW_FLAT = 3
+PAST = 0.2
 TOL = 1e-6
 MAX_ITERATIONS = 30000
 FINE_VERSION = 1
@@ -110,19 +125,22 @@ def _buckled(rec):
     return rec["converged"] and rec["shape_class"] in ("c", "d")
 
 
-def relax_point(mesh, nu, cs, chain, cb, x0):
-    """One fine point (cached by mesh, row, chain and C_b): (positions, record)."""
-    path = os.path.join(CACHE, "fine", f"v{FINE_VERSION}-nu{nu}-cs{cs:g}-{chain}-cb{cb:.6g}.npz")
+def relax_cached(path, mesh, cs, cb, x0, tol=TOL, max_iterations=MAX_ITERATIONS):
+    """One relaxation at (C_s, C_b) from ``x0`` (None: the perturbed sphere),
+    cached in the file ``path``: (positions, record of its observables)."""
     if os.path.exists(path):
         with np.load(path) as f:
             return f["positions"], json.loads(str(f["record"]))
     t0 = time.perf_counter()
-    r = relax(Params.create(C_s=cs, C_b=cb), mesh, x0=x0, tol=TOL, max_iterations=MAX_ITERATIONS)
+    r = relax(Params.create(C_s=cs, C_b=cb), mesh, x0=x0, tol=tol, max_iterations=max_iterations)
     x = np.asarray(r.positions, dtype=np.float64)
     letter, ridges, det = classify(x, mesh, 1.0)
-    rec = dict(C_b=cb, shape_class=letter, ridges=int(ridges),
+    c = det["contact"]
+    rec = dict(C_s=cs, C_b=cb, shape_class=letter, ridges=int(ridges),
                H_over_R=float(indentation(x, float(np.asarray(mesh.radius)), mesh.rest_height)),
-               Delta=float(asphericity(x)), **{k: float(v) for k, v in r.energies.items()},
+               Delta=float(asphericity(x)), contact="ring" if c["is_ring"] else "disc",
+               n_contact=int(c["n_contact"]), contact_radius=float(c["radius"]),
+               **{k: float(v) for k, v in r.energies.items()},
                E_tot=float(r.E_tot), converged=bool(r.converged),
                status=Status(int(r.status)).name, max_grad=float(r.max_grad),
                iterations=int(r.iterations), seconds=time.perf_counter() - t0)
@@ -133,11 +151,41 @@ def relax_point(mesh, nu, cs, chain, cb, x0):
     return x, rec
 
 
-def _envelope(recs):
-    """The up branch at one C_b from its chains' records: a buckled one first,
-    then a converged one, then the lower E_tot (``sweep._buckled_envelope``)."""
+def defect_offset(x, mesh):
+    """Distance (in L0) from the contact's axis (the mean xy of the beads in
+    contact) to the nearest five-fold bead: 0 when a disclination of the
+    icosphere sits at the centre of the contact."""
+    x = np.asarray(x, dtype=np.float64)
+    degree = np.bincount(np.asarray(mesh.edges).ravel(), minlength=len(x))
+    contact = classify(x, mesh, 1.0)[2]["contact"]["mask"]
+    if not contact.any():
+        return None
+    rxy = np.linalg.norm(x[:, :2] - x[contact, :2].mean(axis=0), axis=1)
+    return float(rxy[degree == 5].min() / mesh.mean_spring_length)
+
+
+def relax_point(mesh, nu, cs, chain, cb, x0):
+    """One fine point, cached by mesh, row, chain and C_b: (positions, record)."""
+    return relax_cached(os.path.join(
+        CACHE, "fine", f"v{FINE_VERSION}-nu{nu}-cs{cs:g}-{chain}-cb{cb:.6g}.npz"), mesh, cs, cb, x0)
+
+
+def _differs(rec, disc):
+    """Whether an up-chain state is still another state than the disc branch's
+    at the same C_b: buckled (class c or d), or its H/R more than DIFFER_H
+    from the disc's (a buckled branch can flatten into a deep class-b state,
+    centre lift below the ring threshold, before it rejoins the disc)."""
+    return rec["shape_class"] in ("c", "d") or (
+        disc is not None and abs(rec["H_over_R"] - disc["H_over_R"]) > DIFFER_H)
+
+
+def _envelope(recs, disc):
+    """The up branch at one C_b from its chains' records: one that differs from
+    the disc first (buckled, or deeper), then a converged one, then the lower
+    E_tot (the rule of ``sweep._buckled_envelope``, with "differs" for
+    "buckled")."""
     def rank(r):
-        return (2 * _buckled(r) + r["converged"], -r["E_tot"])
+        return (2 * _differs(r, disc) + r["converged"], -r["E_tot"])
     name = max(recs, key=lambda k: rank(recs[k]))
     return dict(recs[name], start=name)
 
@@ -163,11 +211,12 @@ def fine_row(mesh, nu, cs, axis, row, positions):
         return float(f"{lo + k * delta:.6g}")
 
     down, x, k_snap = {}, positions[i_lo + 1], None
+    x_down = {}
     for k in range(n - 1, -n - 1, -1):
         if g(k) <= 0:
             break
         x, rec = relax_point(mesh, nu, cs, "down", g(k), x)
-        down[k] = rec
+        down[k], x_down[k] = rec, x
         if _buckled(rec):
             k_snap = k
             break
@@ -175,39 +224,74 @@ def fine_row(mesh, nu, cs, axis, row, positions):
         out["note"] = "the fine down branch did not buckle down to C_b = " + f"{g(min(down)):g}"
         return out
     out["snap"] = g(k_snap)
-    chains = {"ring": x}
-    x_fresh, rec_fresh = relax_point(mesh, nu, cs, "fresh", g(k_snap), None)
-    chains["fresh"] = x_fresh
-    up = {k_snap: _envelope({"ring": down[k_snap], "fresh": rec_fresh})}
-    alive = {"ring": True, "fresh": _buckled(rec_fresh)}
-    x_disc, k_top = positions[i_lo + 1], k_snap
-    for k in range(k_snap + 1, k_snap + 1 + MAX_UP):
+    # The jump of the down branch at the snap, against the disc's own change per
+    # step just above it: a discontinuity that does not need the coexistence
+    # range to be resolved.
+    h_above = [down[k]["H_over_R"] if k in down else float(row["H_over_R"][i_lo + 1])
+               for k in (k_snap + 1, k_snap + 2)]
+    out["snap_jump_H"] = down[k_snap]["H_over_R"] - h_above[0]
+    out["disc_step_H"] = h_above[0] - h_above[1] if k_snap + 2 <= n else None
+    # On below the snap, to the buckled states the up branch starts from.
+    k_bot = k_snap
+    while g(k_bot - 1) >= (1 - PAST) * g(k_snap) and g(k_bot - 1) > 0:
+        k_bot -= 1
+        x, down[k_bot] = relax_point(mesh, nu, cs, "down", g(k_bot), x)
+    x_fresh, rec_fresh = relax_point(mesh, nu, cs, "fresh", g(k_bot), None)
+    chains = {"deep": x, "fresh": x_fresh}
+    up = {k_bot: _envelope({"deep": down[k_bot], "fresh": rec_fresh}, None)}
+    alive = {"deep": True, "fresh": _buckled(rec_fresh)}
+    flat = {"deep": 0, "fresh": 0}  # steps each chain has been unbuckled but deeper
+    x_disc, k_top = positions[i_lo + 1], k_bot
+    for k in range(k_bot + 1, k_snap + 1 + MAX_UP):
         if not any(alive.values()):
             break
+        if k >= n:
+            x_disc, down[k] = relax_point(mesh, nu, cs, "disc", g(k), x_disc)
+            x_down[k] = x_disc
+        disc = down[k] if k > k_snap else None  # at and below the snap there is no disc
         recs = {}
         for name in [c for c in chains if alive[c]]:
             chains[name], recs[name] = relax_point(mesh, nu, cs, "up-" + name, g(k), chains[name])
-            alive[name] = _buckled(recs[name])
-        up[k] = _envelope(recs)
-        if k >= n:
-            x_disc, down[k] = relax_point(mesh, nu, cs, "disc", g(k), x_disc)
+            flat[name] = 0 if recs[name]["shape_class"] in ("c", "d") else flat[name] + 1
+            alive[name] = _differs(recs[name], disc) and flat[name] <= FOLLOW_FLAT
+        up[k] = _envelope(recs, disc)
         k_top = k
-    if any(alive.values()):
-        out["note"] = f"the up branch is still buckled at C_b = {g(k_top):g} ({MAX_UP} steps)"
-    ks = list(range(k_snap, k_top + 1))
+    if any(alive.values()) or max(flat.values()) > FOLLOW_FLAT:
+        out["note"] = (f"the up branch still differs from the disc at C_b = {g(k_top):g} "
+                       "(followed no further)")
+    ks = list(range(k_bot, k_top + 1))
     cb = np.array([g(k) for k in ks])
     branch = {}
     for name, recs in (("down", down), ("up", up)):
         branch[name] = {f: np.array([recs[k][f] for k in ks]) for f in FIELDS}
         branch[name]["converged"] = np.array([recs[k]["converged"] for k in ks])
         branch[name]["shape_class"] = np.array([recs[k]["shape_class"] for k in ks])
-    t = branch_transition(cb, branch["down"], branch["up"]) if len(ks) > 1 else out["transition"]
+    if len(ks) > 1:
+        t = branch_transition(cb, branch["down"], branch["up"])
+        # Followed: only where the down branch is the disc (above the snap);
+        # below it both are buckled, a shallow and a deep ring.
+        disc_only = dict(branch["down"], converged=branch["down"]["converged"]
+                         & (np.array(ks) > k_snap))
+        t_follow = branch_transition(cb, disc_only, branch["up"], by_class=False)
+    else:
+        t = t_follow = out["transition"]
     ends = [up[k]["C_b"] for k in ks if _buckled(up[k])]
+    ends_follow = [up[k]["C_b"] for k in ks if k > k_snap and _differs(up[k], down[k])]
+    k_end = max((k for k in ks if _buckled(up[k])), default=None)
+    out["dE_end"] = (None if k_end is None or k_end <= k_snap else
+                     down[k_end]["E_tot"] - up[k_end]["E_tot"])
     out.update(end=max(ends) if ends else None, transition=t, points=[
         dict(C_b=g(k), down={f: down[k][f] for f in ("shape_class", "ridges", "H_over_R", "E_tot",
                                                       "converged", "status")},
              up={f: up[k][f] for f in ("shape_class", "ridges", "H_over_R", "E_tot", "converged",
                                        "status", "start")}) for k in ks])
+    out["follow"] = dict(end=max(ends_follow) if ends_follow else None, **{
+        k: t_follow[k] for k in ("discontinuous", "coexistence", "cb_star", "reason")},
+        jump_H=None if t_follow["jumps"] is None else t_follow["jumps"]["H_over_R"])
+    out["transition_follow"] = t_follow
+    out["defect_offset"] = dict(C_b=g(k_top), disc=defect_offset(x_down[k_top], mesh),
+                                up=defect_offset(chains[up[k_top]["start"]], mesh)
+                                if up[k_top]["start"] in chains else None)
     out["buckled_class"] = down[k_snap]["shape_class"] + (
         f"{down[k_snap]['ridges']}" if down[k_snap]["ridges"] else "")
     return out
@@ -227,7 +311,7 @@ def run_one(nu):
         extra = phase_diagrams(top, cb_extra, ("down",), mesh=mesh,
                                max_iterations=MAX_ITERATIONS, tol=TOL, keep_positions=True,
                                out_dir=CACHE)["down"]
-    rows, transitions = [], []
+    rows, transitions, follows = [], [], []
     for i, cs in enumerate(CS):
         axis = np.asarray(cb_coarse)
         data = {k: coarse[k][i] for k in ("converged", "shape_class", "H_over_R")}
@@ -243,21 +327,25 @@ def run_one(nu):
                    coarse_converged=int(data["converged"].sum()),
                    coarse_points=int(data["converged"].size))
         t = dict(discontinuous=False, cb_star=None, jumps=None, coexistence=None)
+        t_follow = t
         if buckled.any():
             f = fine_row(mesh, nu, cs, axis, data, pos)
             t = f.pop("transition")
+            t_follow = f.pop("transition_follow", t)
             row.update(f)
         row.update(discontinuous=t["discontinuous"], coexistence=t["coexistence"],
                    cb_star=t["cb_star"], reason=t.get("reason"),
                    jump_H=None if t["jumps"] is None else t["jumps"]["H_over_R"])
         rows.append(row)
         transitions.append(t)
+        follows.append(t_follow)
         print(f"  C_s={cs:g}: snap {row.get('snap')} end {row.get('end')} "
-              f"C_b* {row['cb_star']} disc {row['discontinuous']} {row.get('note') or ''}",
-              flush=True)
+              f"C_b* {row['cb_star']} disc {row['discontinuous']} follow {row.get('follow')} "
+              f"{row.get('note') or ''}", flush=True)
     crit = critical_point(np.asarray(CS), transitions)
+    crit_follow = critical_point(np.asarray(CS), follows)
     return dict(nu=nu, N=n_beads, R=float(mesh.radius), L0=mesh.mean_spring_length,
-                cb_coarse=list(cb_coarse), rows=rows, critical=crit,
+                cb_coarse=list(cb_coarse), rows=rows, critical=crit, critical_follow=crit_follow,
                 seconds=time.perf_counter() - t0)
 
 
@@ -272,60 +360,84 @@ def _strip(points, side):
     return "".join(p[side]["shape_class"] if p[side]["converged"] else "?" for p in points)
 
 
+def _bracket(c, buckles):
+    if c["bracket"] is None:
+        return "none discontinuous" if buckles else "-"
+    return f"({_f(c['bracket'][0])}, {_f(c['bracket'][1])})"
+
+
 def report(results):
     lines = ["# Size effect: the buckling transition against N (issue 7)", "",
              "Command: `python benchmarks/size_effect.py` (protocol in its docstring). "
              "Mean spring length fixed at the paper's L0 = 0.1001 sigma, so R grows with N; "
              f"C_s rows {', '.join(f'{c:g}' for c in CS)}; coarse down branch on C_b = "
              f"({', '.join(f'{c:g}' for c in CB_COARSE)}) x N/{N_REF}; fine down, up and disc "
-             f"continuations in steps of at most {FINE_REL:.0%} of C_b from the snap to the end "
-             f"of the buckled branch; float64 L-BFGS, tol {TOL:g}, at most {MAX_ITERATIONS} "
-             "iterations per point.", "",
-             "| N | R/sigma | buckles (rows) | discontinuous rows (C_s) | C_s,c bracket | "
-             "C_s,c fit | C_b,c fit | coarse converged | wall s (this run; cached points load at once) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             f"continuations in steps of at most {FINE_REL:.0%} of C_b from the snap to where "
+             f"the up branch rejoins the disc; float64 L-BFGS, tol {TOL:g}, at most "
+             f"{MAX_ITERATIONS} iterations per point.", "",
+             "Two readings of the same branches: *by class* (`branch_transition`, the "
+             "package's definition: coexistence only where one branch is class a/b and the "
+             "other c/d) and *followed* (`by_class=False`: wherever the up branch, followed by "
+             "continuation from the snapped state, differs from the disc in H/R by more "
+             "than 1e-3, whatever its class).", "",
+             "| N | R/sigma | buckles (rows) | discontinuous rows, by class / followed | "
+             "C_s,c bracket by class | C_s,c bracket followed | C_s,c fit (followed) | "
+             "C_b,c fit (followed) | coarse converged | wall s (this run; cached points load at once) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
-        c = r["critical"]
+        c, cf = r["critical"], r["critical_follow"]
         buck = [f"{x['C_s']:g}" for x in r["rows"] if x["buckles"]]
         disc = [f"{x['C_s']:g}" for x in r["rows"] if x["discontinuous"]]
-        if c["bracket"] is None:
-            br = "none discontinuous" if buck else "-"
-        else:
-            br = f"({_f(c['bracket'][0])}, {_f(c['bracket'][1])})"
-        fit = "-" if not np.isfinite(c["C_s"]) else f"{c['C_s']:.0f} ± {_f(c['C_s_std'], 2)}"
-        cbf = "-" if not np.isfinite(c["C_b"]) else f"{c['C_b']:.2f} ± {_f(c['C_b_std'], 2)}"
+        discf = [f"{x['C_s']:g}" for x in r["rows"] if (x.get("follow") or {}).get("discontinuous")]
+        fit = "-" if not np.isfinite(cf["C_s"]) else f"{cf['C_s']:.0f} ± {_f(cf['C_s_std'], 2)}"
+        cbf = "-" if not np.isfinite(cf["C_b"]) else f"{cf['C_b']:.3g} ± {_f(cf['C_b_std'], 2)}"
         conv = (sum(x["coarse_converged"] for x in r["rows"]),
                 sum(x["coarse_points"] for x in r["rows"]))
         lines.append(f"| {r['N']} | {r['R']:.3f} | {', '.join(buck) or 'none'} | "
-                     f"{', '.join(disc) or 'none'} | {br} | {fit} | {cbf} | "
+                     f"{', '.join(disc) or 'none'} / {', '.join(discf) or 'none'} | "
+                     f"{_bracket(c, buck)} | {_bracket(cf, buck)} | {fit} | {cbf} | "
                      f"{conv[0]}/{conv[1]} | {r['seconds']:.0f} |")
     lines += ["", "\"buckles\": C_s rows with a converged buckled state (class c or d) on the "
               "coarse down branch. Bracket: (largest continuous row below the first "
-              "discontinuous one, first discontinuous row); a row is discontinuous when, at "
-              "some C_b, the disc branch (class a/b) and the up branch (class c/d) are both "
-              "converged with H/R differing by more than 1e-3. Fit: "
-              "`transition.critical_point` (mean-field jump(H/R)^2 linear in C_s over the "
-              "three smallest located rows).", "",
-              "Per row: coarse snap / refined snap C_b_snap (down branch, disc -> buckled) / "
-              "end of the buckled (up) branch C_b_end / C_b* (E_tot crossing) / jump of H/R "
-              "at C_b*; the class the disc snaps into (c ring, dk polygon with k ridges); "
-              "fine step; \"scaled\" = C_b_snap x 812/N:", "",
-              "| N | C_s | coarse snap | C_b_snap | C_b_end | coexistence | C_b* | jump H/R | "
-              "snaps into | step | C_b_snap x 812/N | fine points: down / up (one letter per "
-              "C_b from C_b_snap up; ? = not converged) | note |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "discontinuous one, first discontinuous row). Fit: `transition.critical_point` "
+              "(mean-field jump(H/R)^2 linear in C_s over the three smallest located rows; "
+              "with two rows no error).", "",
+              "Per row: coarse snap and refined snap C_b_snap of the down branch (disc -> "
+              "buckled), the class the disc snaps into (c ring, dk polygon with k ridges), "
+              "the fine step, the jump of H/R of the down branch at the snap against the "
+              "disc's own change over the step above it; end of the up branch (largest C_b where it is class c/d / where "
+              "it still differs from the disc), coexistence and C_b* (E_tot crossing) and "
+              "the H/R jump there, by class / followed; \"scaled\" = C_b_snap x 812/N; "
+              "5-fold offset: distance in L0 from the contact's axis to the nearest five-fold "
+              "bead (0: a disclination at the centre of the contact) for the disc and the up "
+              "branch at the last C_b followed; the "
+              "classes of the fine points, down / up, one letter per C_b from C_b_snap up "
+              "(? = not converged); E_disc - E_up at C_b_end: > 0 means the buckled (class "
+              "c/d) branch is still the lower one where it ends, so by class C_b* is not "
+              "located (the branch goes on as a deeper class-b state):", "",
+              "| N | C_s | coarse snap | C_b_snap | snaps into | step | H/R jump at the snap / "
+              "disc's change per step | C_b_end | "
+              "coexistence (followed) | C_b* | jump H/R | C_b_snap x 812/N | "
+              "5-fold offset, disc / up | classes down / up | E_disc - E_up at C_b_end | note |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         for x in r["rows"]:
             pts = x.get("points") or []
-            co = x.get("coexistence")
+            fo = x.get("follow") or {}
+            co = fo.get("coexistence")
             strip = f"{_strip(pts, 'down')} / {_strip(pts, 'up')}" if pts else "-"
             scaled = None if x.get("snap") is None else x["snap"] * N_REF / r["N"]
+            d = x.get("defect_offset")
+            off = "-" if not d else f"{_f(d['disc'], 2)} / {_f(d['up'], 2)} (C_b {d['C_b']:.4g})"
             lines.append(
                 f"| {r['N']} | {x['C_s']:g} | {_f(x.get('snap_coarse'))} | {_f(x.get('snap'), 4)} | "
-                f"{_f(x.get('end'), 4)} | "
+                f"{x.get('buckled_class') or '-'} | {_f(x.get('delta'))} | "
+                f"{_f(x.get('snap_jump_H'), 2)} / {_f(x.get('disc_step_H'), 2)} | "
+                f"{_f(x.get('end'), 4)} / {_f(fo.get('end'), 4)} | "
                 f"{'-' if co is None else f'[{co[0]:.4g}, {co[1]:.4g}]'} | "
-                f"{_f(x['cb_star'], 4)} | {_f(x['jump_H'])} | {x.get('buckled_class') or '-'} | "
-                f"{_f(x.get('delta'))} | {_f(scaled)} | {strip} | {x.get('note') or ''} |")
+                f"{_f(x['cb_star'], 4)} / {_f(fo.get('cb_star'), 4)} | "
+                f"{_f(x['jump_H'])} / {_f(fo.get('jump_H'))} | {_f(scaled)} | {off} | {strip} | "
+                f"{_f(x.get('dE_end'))} | {x.get('note') or ''} |")
     lines += ["", f"H/R of the coarse down branch at its smallest C_b (0.5 x N/{N_REF}):", "",
               "| N | smallest C_b | " + " | ".join(f"C_s={c:g}" for c in CS) + " |",
               "|---|---|" + "---|" * len(CS)]
@@ -348,10 +460,12 @@ def plot(results):
             continue
         line, = axes[0].plot(*zip(*snap), "o-", label=f"N={r['N']} (R={r['R']:.2f})")
         col = line.get_color()
-        end = [(x["C_s"], x["end"]) for x in r["rows"] if x.get("end") is not None]
+        end = [(x["C_s"], x["follow"]["end"]) for x in r["rows"]
+               if (x.get("follow") or {}).get("end") is not None]
         if end:
             axes[0].plot(*zip(*end), "v--", color=col, ms=5)
-        star = [(x["C_s"], x["cb_star"]) for x in r["rows"] if x["cb_star"] is not None]
+        star = [(x["C_s"], x["follow"]["cb_star"]) for x in r["rows"]
+                if (x.get("follow") or {}).get("cb_star") is not None]
         if star:
             axes[0].plot(*zip(*star), "*", ms=12, color=col, mec="k")
         axes[1].plot([c for c, _ in snap], [v * s for _, v in snap], "o-", color=col,
@@ -359,7 +473,7 @@ def plot(results):
         for cs, v in star:
             axes[1].plot(cs, v * s, "*", ms=12, color=col, mec="k")
     axes[0].set(xscale="log", yscale="log", xlabel="C_s / eps", ylabel="C_b / eps",
-                title="snap of the disc (o), end of buckled branch (v), C_b* (*)")
+                title="snap of the disc (o), end of up branch (v), C_b* (*), followed")
     axes[1].set(xscale="log", yscale="log", xlabel="C_s / eps",
                 ylabel=f"C_b x {N_REF}/N", title="the same scaled by N: snap (o), C_b* (*)")
     for ax in axes:
@@ -374,7 +488,7 @@ def main(nus):
     results = []
     if os.path.exists(JSON):
         with open(JSON) as f:
-            results = [r for r in json.load(f) if r["nu"] not in nus and "cb_coarse" in r]
+            results = [r for r in json.load(f) if r["nu"] not in nus and "critical_follow" in r]
     for nu in nus:
         print(f"nu={nu} ...", flush=True)
         results.append(run_one(nu))

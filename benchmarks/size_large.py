@@ -1,6 +1,7 @@
 """Does the shell buckle at all for R/sigma >> 1? (issue 7, item 5, large N)
 
-    python benchmarks/size_large.py [nu ...]   # writes benchmarks/size_large.{md,json}
+    python benchmarks/size_large.py [nu[:C_s,C_s...] ...]   # writes benchmarks/size_large.{md,json}
+    python benchmarks/size_large.py 24 32:40   # what the committed report ran
 
 The paper: "When this ratio [R/sigma] is much larger than unity, the buckling
 does not occur." ``size_effect.py`` runs N = 162 ... 2562 (R/sigma <= 1.33),
@@ -37,17 +38,10 @@ radius), E_s, E_b, W, E_tot, status, iterations and wall time.
 import json
 import os
 import sys
-import time
 
 import _report
-import numpy as np
 
-from adhesive_shell.energy import Params
-from adhesive_shell.observables import classify, indentation
-from adhesive_shell.optim import Status
-from adhesive_shell.solve import relax
-
-from size_effect import paper_spacing_mesh
+from size_effect import paper_spacing_mesh, relax_cached
 
 NUS = (24,)
 ROWS = (40.0, 320.0)
@@ -66,29 +60,7 @@ def _rung_path(nu, cs, cb):
 
 def run_rung(mesh, nu, cs, cb, x0):
     """One rung (cached): returns (positions, record)."""
-    path = _rung_path(nu, cs, cb)
-    if os.path.exists(path):
-        with np.load(path) as f:
-            return f["positions"], json.loads(str(f["record"]))
-    t0 = time.perf_counter()
-    r = relax(Params.create(C_s=cs, C_b=cb), mesh, x0=x0, tol=TOL,
-              max_iterations=MAX_ITERATIONS)
-    x = np.asarray(r.positions, dtype=np.float64)
-    wall = time.perf_counter() - t0
-    letter, ridges, det = classify(x, mesh, 1.0)
-    c = det["contact"]
-    rec = dict(C_s=cs, C_b=cb, shape_class=letter, ridges=int(ridges),
-               H_over_R=float(indentation(x, float(np.asarray(mesh.radius)), mesh.rest_height)),
-               contact="ring" if c["is_ring"] else "disc", n_contact=int(c["n_contact"]),
-               contact_radius=float(c["radius"]),
-               **{k: float(v) for k, v in r.energies.items()}, E_tot=float(r.E_tot),
-               status=Status(int(r.status)).name, converged=bool(r.converged),
-               iterations=int(r.iterations), max_grad=float(r.max_grad), seconds=wall)
-    os.makedirs(CACHE, exist_ok=True)
-    tmp = path + ".tmp.npz"
-    np.savez(tmp, positions=x, record=json.dumps(rec))
-    os.replace(tmp, path)
-    return x, rec
+    return relax_cached(_rung_path(nu, cs, cb), mesh, cs, cb, x0, TOL, MAX_ITERATIONS)
 
 
 def run_row(mesh, nu, cs, on_rung):
@@ -149,12 +121,12 @@ def _snap(rungs):
     return f"{max(b):g}" if b else "none on the ladder"
 
 
-def main(nus):
+def main(jobs):
     results = []
     if os.path.exists(JSON):
         with open(JSON) as f:
-            results = [r for r in json.load(f) if r["nu"] not in nus]
-    for nu in nus:
+            results = [r for r in json.load(f) if r["nu"] not in jobs]
+    for nu, rows in jobs.items():
         mesh = paper_spacing_mesh(nu)
         entry = dict(nu=nu, N=mesh.n_beads, R=float(mesh.radius), rows={})
         results.append(entry)
@@ -166,7 +138,7 @@ def main(nus):
                 json.dump(results, f, indent=1)
             report(results)
 
-        for cs in ROWS:
+        for cs in rows:
             print(f"nu={nu} N={mesh.n_beads} C_s={cs:g} ...", flush=True)
             run_row(mesh, nu, cs, lambda rungs, cs=cs: (save(rungs, cs), print(
                 "  ", {k: rungs[-1][k] for k in ("C_b", "shape_class", "H_over_R", "status",
@@ -174,4 +146,8 @@ def main(nus):
 
 
 if __name__ == "__main__":
-    main(tuple(int(v) for v in sys.argv[1:]) or NUS)
+    jobs = {}
+    for arg in sys.argv[1:] or [str(nu) for nu in NUS]:
+        nu, _, cs = arg.partition(":")
+        jobs[int(nu)] = tuple(float(c) for c in cs.split(",")) if cs else ROWS
+    main(jobs)

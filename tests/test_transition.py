@@ -44,6 +44,22 @@ def test_continuous_row_has_no_transition():
     assert not t["discontinuous"] and t["cb_star"] is None and t["reason"]
 
 
+def test_by_class_false_keeps_a_buckled_branch_that_flattens_into_a_deep_disc():
+    # The buckled branch turns class b (centre lift below the ring threshold)
+    # before its E_tot crosses the disc's: by class the crossing is cut off.
+    down, up, coexist, jump = _branches(500.0)
+    up["shape_class"] = np.where(CB >= 5.0, "b", up["shape_class"])
+    assert branch_transition(CB, down, up)["cb_star"] is None
+    t = branch_transition(CB, down, up, by_class=False)
+    assert t["discontinuous"]
+    assert t["coexistence"] == (CB[coexist].min(), CB[coexist].max())
+    np.testing.assert_allclose(t["cb_star"], 5.25, rtol=1e-12)
+    np.testing.assert_allclose(t["jumps"]["H_over_R"], jump, rtol=1e-12)
+    # Branches that are the same shape (H/R equal) never coexist, whatever the class.
+    same = dict(down, shape_class=np.full(CB.shape, "c"))
+    assert not branch_transition(CB, down, same, by_class=False)["discontinuous"]
+
+
 def test_unconverged_points_do_not_count_as_coexistence():
     down, up, coexist, _ = _branches(500.0)
     down["converged"] = down["converged"] & ~coexist
