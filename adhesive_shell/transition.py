@@ -19,6 +19,11 @@ Definitions:
   unbuckles with its contact on a five-fold defect instead of six-fold lattice
   (seen at C_s = 300 on the "up" branch), and that is not buckling. The
   coexistence range is [min, max] of the C_b where they coexist.
+  ``branch_transition(..., by_class=False)`` drops the class condition (both
+  converged, H/R differing by more than ``DIFFER_H``): for branches each
+  followed by continuation, where a ring can flatten into a deeper class-b
+  state before it rejoins the disc, or a shallow ring continuous with the
+  disc can coexist with a deeper one (``benchmarks/size_effect.py``).
 * The transition C_b* is where E_tot(down) - E_tot(up) changes sign inside the
   coexistence range, by linear interpolation between the neighbouring grid
   points (the crossing of the two free-energy branches). Where they cross more

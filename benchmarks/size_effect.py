@@ -14,7 +14,9 @@ those two numbers alone would fix the shape, so the bending constant at which
 it buckles would grow like N at a fixed C_s (the "scaled" columns divide C_b
 by N/812 to test that).
 
-Protocol (per N, C_s rows 40, 80, 160, 320, a factor 2 apart):
+Protocol (per N, C_s rows 40, 57, 80, 160, 320, 640: a factor 2 apart, and
+57 = 40 sqrt 2 inside the bracket the rows 40 ... 320 gave at every N up to
+1442, 640 above the last continuous row of N = 2562):
 
 1. coarse: the "down" continuation (``sweep.phase_diagrams``, from the
    perturbed sphere at the top) on C_b = CB_COARSE * N/812 (0.5 ... 20 on the
@@ -48,10 +50,12 @@ Protocol (per N, C_s rows 40, 80, 160, 320, a factor 2 apart):
      end of the buckled branch C_b_end. A chain that is no longer buckled but
      still differs from the disc (H/R more than 1e-3 deeper: a flat-bottomed
      class-b state) is followed FOLLOW_FLAT (3) steps further, to see whether
-     it rejoins the disc; on N = 362, C_s = 80 it does not: the ring flattens
-     into a deep disc (H/R 0.03 above the down branch's) that stays a separate
-     minimum up to C_b = 4 at least and crosses the down branch's E_tot at
-     3.30, a disc-disc crossing, not buckling.
+     it rejoins the disc; it often does not (N = 362, C_s = 80; N = 812,
+     C_s = 160, 320): the ring flattens into a deeper class-b state, which on
+     those rows has a five-fold bead of the icosphere at the centre of its
+     contact (the "5-fold offset" column; the disc's nearest one is 3-5 L0
+     away), a lattice-defect minimum rather than a shape of the continuum
+     shell.
    * disc: the disc branch above C_b_hi, continued upward from the coarse disc
      on the same steps, so both branches are known on one axis from C_b_snap
      to the end of the buckled branch.
@@ -61,14 +65,30 @@ Protocol (per N, C_s rows 40, 80, 160, 320, a factor 2 apart):
    discontinuous row) and, where at least two rows have a located C_b*, the
    mean-field fit.
 
-Why this fine stage (the first version, kept in git history, did both
-branches of ``phase_diagrams`` on 16 equal steps from C_b_s - 0.5 to 1.5 C_b_s
-+ 0.5 with C_b_s from an unscaled coarse axis): its C_b* was located in 3 of
-20 rows and its brackets were not monotonic in N ((80, 160), (40, 80),
-(160, 320), below 40). Its window was fixed relative to the snap, so where the
-buckled branch outlives 1.5 C_b_s the crossing was outside it; and its
-steps were 13 % of C_b on the small meshes. Here the axis runs from the
+Two readings of the branches: *by class* (the package's definition, disc
+class a/b against buckled class c/d) and *by H/R* (``by_class=False``: any
+two converged states more than 1e-3 apart in H/R). They differ where the
+down branch turns into a shallow ring or polygon continuously and a deeper
+ring, reached from below or from a fresh start, coexists with it (N = 1442,
+C_s = 320); the report gives both, with the bound on C_b* where the crossing
+is off the grid. The "H/R jump at the snap" column compares the down branch's
+change at the snap with the disc's own change over the step above it: about
+equal (ratio ~1) where the shape changes continuously.
+
+Why this fine stage (the first version, in git history, did both branches of
+``phase_diagrams`` on 16 equal steps from C_b_s - 0.5 to 1.5 C_b_s + 0.5 with
+C_b_s from an unscaled coarse axis, and its cache was lost): its C_b* was
+located in 3 of 20 rows and its brackets were not monotonic in N ((80, 160),
+(40, 80), (160, 320), below 40). Its window was fixed relative to the snap,
+so where the buckled branch outlives 1.5 C_b_s the crossing was outside it;
+its steps were 13 % of C_b on the small meshes and its coarse axis stopped
+at C_b = 20, below the snap of every row at N = 2562 (the extra axis then
+had steps of 5-10). Here the axis is scaled with N and runs from below the
 snap to wherever the buckled branch ends, found by following it.
+
+Wall times (2 shared cores, one thread): N = 162 ... 1442 about 12 minutes
+together (three runs, resumed from the cache), N = 2562 14 minutes (coarse 470 s); a
+rerun from the cache takes about 4 minutes (mostly compiling and classifying).
 
 Chunks and points are cached in ``benchmarks/.cache/size_effect`` (git-ignored)
 so an interrupted run resumes, and the report is rewritten after every N.
@@ -84,7 +104,7 @@ import _report
 import numpy as np
 
 import adhesive_shell as a
-from adhesive_shell.energy import Params
+from adhesive_shell.energy import WELL_HEIGHT, Params, adhesion_potential
 from adhesive_shell.observables import asphericity, classify, indentation
 from adhesive_shell.optim import Status
 from adhesive_shell.solve import relax
@@ -92,7 +112,9 @@ from adhesive_shell.sweep import phase_diagrams
 from adhesive_shell.transition import DIFFER_H, branch_transition, critical_point
 
 NUS = (4, 6, 9, 12, 16)
-CS = (40.0, 80.0, 160.0, 320.0)
+#: C_s rows, in groups: one coarse sweep each (its cache key holds the group).
+CS_GROUPS = ((40.0, 80.0, 160.0, 320.0), (57.0, 640.0))
+CS = tuple(sorted(c for g in CS_GROUPS for c in g))
 CB_COARSE = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 12.0, 15.0, 20.0)
 CB_EXTRA = (25.0, 30.0, 40.0, 50.0, 60.0)
 N_REF = 812
@@ -164,6 +186,14 @@ def defect_offset(x, mesh):
     return float(rxy[degree == 5].min() / mesh.mean_spring_length)
 
 
+def far_share(x):
+    """Share of the adhesion energy W carried by beads not in contact (z above
+    the well, 2^(2/9) sigma): how far from the wall the attraction acts."""
+    z = np.asarray(x, dtype=np.float64)[:, 2]
+    w = np.asarray(adhesion_potential(z))
+    return float(w[z >= WELL_HEIGHT].sum() / w.sum())
+
+
 def relax_point(mesh, nu, cs, chain, cb, x0):
     """One fine point, cached by mesh, row, chain and C_b: (positions, record)."""
     return relax_cached(os.path.join(
@@ -230,6 +260,7 @@ def fine_row(mesh, nu, cs, axis, row, positions):
     h_above = [down[k]["H_over_R"] if k in down else float(row["H_over_R"][i_lo + 1])
                for k in (k_snap + 1, k_snap + 2)]
     out["snap_jump_H"] = down[k_snap]["H_over_R"] - h_above[0]
+    out["W_far"] = far_share(x_down.get(k_snap + 1, positions[i_lo + 1]))
     out["disc_step_H"] = h_above[0] - h_above[1] if k_snap + 2 <= n else None
     # On below the snap, to the buckled states the up branch starts from.
     k_bot = k_snap
@@ -268,15 +299,15 @@ def fine_row(mesh, nu, cs, axis, row, positions):
         branch[name]["shape_class"] = np.array([recs[k]["shape_class"] for k in ks])
     if len(ks) > 1:
         t = branch_transition(cb, branch["down"], branch["up"])
-        # Followed: only where the down branch is the disc (above the snap);
-        # below it both are buckled, a shallow and a deep ring.
-        disc_only = dict(branch["down"], converged=branch["down"]["converged"]
-                         & (np.array(ks) > k_snap))
-        t_follow = branch_transition(cb, disc_only, branch["up"], by_class=False)
+        # By H/R: below the snap too, where the down branch can be a shallow
+        # ring or polygon continuous with the disc and the up branch a deeper
+        # ring (N = 1442, C_s = 320: H/R 0.097 against 0.145 at C_b = 9.77).
+        t_follow = branch_transition(cb, branch["down"], branch["up"], by_class=False)
     else:
         t = t_follow = out["transition"]
     ends = [up[k]["C_b"] for k in ks if _buckled(up[k])]
     ends_follow = [up[k]["C_b"] for k in ks if k > k_snap and _differs(up[k], down[k])]
+    out["cb_star_bound"] = _cb_star_bound(t, cb, branch, out["snap"])
     k_end = max((k for k in ks if _buckled(up[k])), default=None)
     out["dE_end"] = (None if k_end is None or k_end <= k_snap else
                      down[k_end]["E_tot"] - up[k_end]["E_tot"])
@@ -297,30 +328,52 @@ def fine_row(mesh, nu, cs, axis, row, positions):
     return out
 
 
+def _cb_star_bound(t, cb, branch, snap):
+    """Where C_b* (by class) must lie when the E_tot crossing is not on the
+    grid: (snap, first coexisting C_b) when the disc is already the lower
+    there, (last coexisting C_b, None) when the buckled branch is still the
+    lower where it ends; None otherwise."""
+    if t["cb_star"] is not None or t["coexistence"] is None:
+        return None
+    dE = branch["down"]["E_tot"] - branch["up"]["E_tot"]
+    lo, hi = t["coexistence"]
+    if dE[cb == lo][0] < 0:
+        return (snap, lo)
+    if dE[cb == hi][0] > 0:
+        return (hi, None)
+    return None
+
+
 def run_one(nu):
     mesh = paper_spacing_mesh(nu)
     n_beads = mesh.n_beads
     t0 = time.perf_counter()
     cb_coarse = scaled_axis(CB_COARSE, n_beads)
-    coarse = phase_diagrams(CS, cb_coarse, ("down",), mesh=mesh, max_iterations=MAX_ITERATIONS,
-                            tol=TOL, keep_positions=True, out_dir=CACHE)["down"]
-    top = [cs for i, cs in enumerate(CS) if coarse["shape_class"][i, -1] in ("c", "d")]
-    extra = None
     cb_extra = scaled_axis(CB_EXTRA, n_beads)
-    if top:
-        extra = phase_diagrams(top, cb_extra, ("down",), mesh=mesh,
-                               max_iterations=MAX_ITERATIONS, tol=TOL, keep_positions=True,
-                               out_dir=CACHE)["down"]
+    coarse_rows = {}
+    for group in CS_GROUPS:  # one sweep per group, so that adding a group keeps the cache
+        coarse = phase_diagrams(group, cb_coarse, ("down",), mesh=mesh,
+                                max_iterations=MAX_ITERATIONS, tol=TOL, keep_positions=True,
+                                out_dir=CACHE)["down"]
+        top = [cs for i, cs in enumerate(group) if coarse["shape_class"][i, -1] in ("c", "d")]
+        extra = None
+        if top:
+            extra = phase_diagrams(top, cb_extra, ("down",), mesh=mesh,
+                                   max_iterations=MAX_ITERATIONS, tol=TOL, keep_positions=True,
+                                   out_dir=CACHE)["down"]
+        for i, cs in enumerate(group):
+            axis = np.asarray(cb_coarse)
+            data = {k: coarse[k][i] for k in ("converged", "shape_class", "H_over_R")}
+            pos = coarse.positions[i]
+            if cs in top:
+                k = top.index(cs)
+                axis = np.concatenate([axis, cb_extra])
+                data = {f: np.concatenate([data[f], extra[f][k]]) for f in data}
+                pos = np.concatenate([pos, extra.positions[k]])
+            coarse_rows[cs] = axis, data, pos
     rows, transitions, follows = [], [], []
-    for i, cs in enumerate(CS):
-        axis = np.asarray(cb_coarse)
-        data = {k: coarse[k][i] for k in ("converged", "shape_class", "H_over_R")}
-        pos = coarse.positions[i]
-        if cs in top:
-            k = top.index(cs)
-            axis = np.concatenate([axis, cb_extra])
-            data = {f: np.concatenate([data[f], extra[f][k]]) for f in data}
-            pos = np.concatenate([pos, extra.positions[k]])
+    for cs in CS:
+        axis, data, pos = coarse_rows[cs]
         buckled = data["converged"] & np.isin(data["shape_class"], ["c", "d"])
         row = dict(C_s=cs, buckles=bool(buckled.any()), snap_coarse=None,
                    H_coarse_min_cb=float(data["H_over_R"][0]),
@@ -360,6 +413,14 @@ def _strip(points, side):
     return "".join(p[side]["shape_class"] if p[side]["converged"] else "?" for p in points)
 
 
+def _star(x):
+    """C_b* by class, or the interval it must lie in (``_cb_star_bound``)."""
+    b = x.get("cb_star_bound")
+    if x["cb_star"] is not None or not b:
+        return _f(x["cb_star"], 4)
+    return f"in ({b[0]:.4g}, {b[1]:.4g})" if b[1] is not None else f"> {b[0]:.4g}"
+
+
 def _bracket(c, buckles):
     if c["bracket"] is None:
         return "none discontinuous" if buckles else "-"
@@ -377,12 +438,13 @@ def report(results):
              f"{MAX_ITERATIONS} iterations per point.", "",
              "Two readings of the same branches: *by class* (`branch_transition`, the "
              "package's definition: coexistence only where one branch is class a/b and the "
-             "other c/d) and *followed* (`by_class=False`: wherever the up branch, followed by "
-             "continuation from the snapped state, differs from the disc in H/R by more "
-             "than 1e-3, whatever its class).", "",
-             "| N | R/sigma | buckles (rows) | discontinuous rows, by class / followed | "
-             "C_s,c bracket by class | C_s,c bracket followed | C_s,c fit (followed) | "
-             "C_b,c fit (followed) | coarse converged | wall s (this run; cached points load at once) |",
+             "other c/d) and *by H/R* (`by_class=False`: wherever the down branch and the up "
+             "branch, both converged, differ in H/R by more than 1e-3, whatever their "
+             "classes; this also counts a shallow ring against a deeper one below the snap, "
+             "and a disc against a disc with a five-fold bead at its centre).", "",
+             "| N | R/sigma | buckles (rows) | discontinuous rows, by class / by H/R | "
+             "C_s,c bracket by class | C_s,c bracket by H/R | C_s,c fit (by H/R) | "
+             "C_b,c fit (by H/R) | coarse converged | wall s (this run; cached points load at once) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         c, cf = r["critical"], r["critical_follow"]
@@ -407,19 +469,25 @@ def report(results):
               "the fine step, the jump of H/R of the down branch at the snap against the "
               "disc's own change over the step above it; end of the up branch (largest C_b where it is class c/d / where "
               "it still differs from the disc), coexistence and C_b* (E_tot crossing) and "
-              "the H/R jump there, by class / followed; \"scaled\" = C_b_snap x 812/N; "
+              "the H/R jump there, by class / by H/R; \"scaled\" = C_b_snap x 812/N; "
               "5-fold offset: distance in L0 from the contact's axis to the nearest five-fold "
               "bead (0: a disclination at the centre of the contact) for the disc and the up "
               "branch at the last C_b followed; the "
               "classes of the fine points, down / up, one letter per C_b from C_b_snap up "
               "(? = not converged); E_disc - E_up at C_b_end: > 0 means the buckled (class "
               "c/d) branch is still the lower one where it ends, so by class C_b* is not "
-              "located (the branch goes on as a deeper class-b state):", "",
+              "located (the branch goes on as a deeper class-b state); C_b* \"in (a, b)\": not "
+              "on the grid, but the disc is already the lower at the first coexisting C_b b, "
+              "so C_b* lies between the snap and b; \"> b\": the buckled branch is still the "
+              "lower where it ends (b); W share off contact: the share of the adhesion energy "
+              "W carried by beads above the well (not in contact), for the disc one step "
+              "above the snap:", "",
               "| N | C_s | coarse snap | C_b_snap | snaps into | step | H/R jump at the snap / "
               "disc's change per step | C_b_end | "
-              "coexistence (followed) | C_b* | jump H/R | C_b_snap x 812/N | "
-              "5-fold offset, disc / up | classes down / up | E_disc - E_up at C_b_end | note |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "coexistence (by H/R) | C_b* | jump H/R | C_b_snap x 812/N | "
+              "5-fold offset, disc / up | classes down / up | E_disc - E_up at C_b_end | "
+              "W share off contact | note |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         for x in r["rows"]:
             pts = x.get("points") or []
@@ -435,9 +503,9 @@ def report(results):
                 f"{_f(x.get('snap_jump_H'), 2)} / {_f(x.get('disc_step_H'), 2)} | "
                 f"{_f(x.get('end'), 4)} / {_f(fo.get('end'), 4)} | "
                 f"{'-' if co is None else f'[{co[0]:.4g}, {co[1]:.4g}]'} | "
-                f"{_f(x['cb_star'], 4)} / {_f(fo.get('cb_star'), 4)} | "
+                f"{_star(x)} / {_f(fo.get('cb_star'), 4)} | "
                 f"{_f(x['jump_H'])} / {_f(fo.get('jump_H'))} | {_f(scaled)} | {off} | {strip} | "
-                f"{_f(x.get('dE_end'))} | {x.get('note') or ''} |")
+                f"{_f(x.get('dE_end'))} | {_f(x.get('W_far'), 2)} | {x.get('note') or ''} |")
     lines += ["", f"H/R of the coarse down branch at its smallest C_b (0.5 x N/{N_REF}):", "",
               "| N | smallest C_b | " + " | ".join(f"C_s={c:g}" for c in CS) + " |",
               "|---|---|" + "---|" * len(CS)]
@@ -473,7 +541,7 @@ def plot(results):
         for cs, v in star:
             axes[1].plot(cs, v * s, "*", ms=12, color=col, mec="k")
     axes[0].set(xscale="log", yscale="log", xlabel="C_s / eps", ylabel="C_b / eps",
-                title="snap of the disc (o), end of up branch (v), C_b* (*), followed")
+                title="snap of the disc (o), end of up branch (v), C_b* by H/R (*)")
     axes[1].set(xscale="log", yscale="log", xlabel="C_s / eps",
                 ylabel=f"C_b x {N_REF}/N", title="the same scaled by N: snap (o), C_b* (*)")
     for ax in axes:

@@ -14,9 +14,9 @@ per area are the same as on the paper's mesh and only R/sigma grows.
 Protocol: for each C_s row (ROWS), a "down" continuation on the geometric
 ladder C_b = 320, 160, ..., 1 (LADDER), the top from the perturbed sphere
 (seed 0, as every sweep), each lower rung from the previous rung's minimum.
-A row stops two rungs after its first buckled rung (class c or d, converged or
-STALLED), since below that it only buckles deeper; a row with no buckled rung
-runs the whole ladder. Each rung is one ``relax`` call (float64 L-BFGS, tol
+A row stops two rungs after its first buckled rung (class c or d), since
+below that it only buckles deeper (at N = 10242 at the first buckled rung:
+AFTER_BUCKLED_AT); a row with no buckled rung runs the whole ladder. Each rung is one ``relax`` call (float64 L-BFGS, tol
 TOL on max |grad E|, at most MAX_ITERATIONS), written to
 ``benchmarks/.cache/size_large/`` as soon as it is done, so an interrupted run
 resumes at the rung in flight, and the report is rewritten after every rung.
@@ -32,7 +32,8 @@ tolerance of ``size_effect.py`` (1e-6 eps/sigma) asks the same of every mesh
 the area per bead shrinks).
 
 Per rung the report gives the shape class, H/R, the contact (disc or ring,
-radius), E_s, E_b, W, E_tot, status, iterations and wall time.
+radius), E_s, E_b, W, the share of W carried by beads not in contact
+(``size_effect.far_share``), E_tot, status, iterations and wall time.
 """
 
 import json
@@ -41,7 +42,7 @@ import sys
 
 import _report
 
-from size_effect import paper_spacing_mesh, relax_cached
+from size_effect import far_share, paper_spacing_mesh, relax_cached
 
 NUS = (24,)
 ROWS = (40.0, 320.0)
@@ -49,6 +50,9 @@ LADDER = (320.0, 160.0, 80.0, 40.0, 20.0, 10.0, 5.0, 2.5, 1.0)
 TOL = 1e-6
 MAX_ITERATIONS = 60000
 AFTER_BUCKLED = 2
+#: nu -> rungs after the first buckled one, where not AFTER_BUCKLED: at
+#: N = 10242 a rung takes 7-9 minutes here, so that row stops at its first.
+AFTER_BUCKLED_AT = {32: 0}
 ACCEPT_GRAD = 1e-4
 CACHE = os.path.join(_report.HERE, ".cache", "size_large")
 JSON = os.path.join(_report.HERE, "size_large.json")
@@ -60,7 +64,8 @@ def _rung_path(nu, cs, cb):
 
 def run_rung(mesh, nu, cs, cb, x0):
     """One rung (cached): returns (positions, record)."""
-    return relax_cached(_rung_path(nu, cs, cb), mesh, cs, cb, x0, TOL, MAX_ITERATIONS)
+    x, rec = relax_cached(_rung_path(nu, cs, cb), mesh, cs, cb, x0, TOL, MAX_ITERATIONS)
+    return x, dict(rec, W_far=far_share(x))
 
 
 def run_row(mesh, nu, cs, on_rung):
@@ -73,7 +78,7 @@ def run_row(mesh, nu, cs, on_rung):
         accepted = _accepted(rec)
         if buckled_at is None and rec["shape_class"] in ("c", "d") and accepted:
             buckled_at = k
-        if buckled_at is not None and k - buckled_at >= AFTER_BUCKLED:
+        if buckled_at is not None and k - buckled_at >= AFTER_BUCKLED_AT.get(nu, AFTER_BUCKLED):
             break
     return rungs
 
@@ -93,20 +98,21 @@ def report(results):
              "paper's mean spring length L0 = 0.1001 sigma; per C_s row a down "
              f"continuation on C_b = {', '.join(f'{c:g}' for c in LADDER)} from the "
              "perturbed sphere at the top, stopping "
-             f"{AFTER_BUCKLED} rungs after the first buckled one; float64 L-BFGS, "
+             f"{AFTER_BUCKLED} rungs after the first buckled one (N = 10242: at it); float64 L-BFGS, "
              f"tol {TOL:g}, at most {MAX_ITERATIONS} iterations per rung.", ""]
     for r in results:
         lines += [f"## N = {r['N']} (nu = {r['nu']}), R/sigma = {r['R']:.3f}", "",
                   "| C_s | C_b | class | H/R | contact | contact radius | E_s | E_b | W | "
-                  "E_tot | status | max abs grad | iterations | wall s |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "W share off contact | E_tot | status | max abs grad | iterations | wall s |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for cs, rungs in r["rows"].items():
             for x in rungs:
                 cls = x["shape_class"] + (f" (k={x['ridges']})" if x["ridges"] else "")
                 lines.append(
                     f"| {x['C_s']:g} | {x['C_b']:g} | {cls} | {x['H_over_R']:.4f} | "
                     f"{x['contact']} ({x['n_contact']} beads) | {x['contact_radius']:.3f} | "
-                    f"{_g(x['E_s'])} | {_g(x['E_b'])} | {_g(x['W'])} | {_g(x['E_tot'])} | "
+                    f"{_g(x['E_s'])} | {_g(x['E_b'])} | {_g(x['W'])} | {x['W_far']:.2f} | "
+                    f"{_g(x['E_tot'])} | "
                     f"{x['status']} | {x['max_grad']:.2g} | {x['iterations']} | "
                     f"{x['seconds']:.0f} |")
         lines.append("")
