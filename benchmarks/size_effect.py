@@ -86,9 +86,9 @@ at C_b = 20, below the snap of every row at N = 2562 (the extra axis then
 had steps of 5-10). Here the axis is scaled with N and runs from below the
 snap to wherever the buckled branch ends, found by following it.
 
-Wall times (2 shared cores, one thread): N = 162 ... 1442 about 12 minutes
-together (three runs, resumed from the cache), N = 2562 14 minutes (coarse 470 s); a
-rerun from the cache takes about 4 minutes (mostly compiling and classifying).
+Wall times (2 shared cores, one thread, runs resumed from the cache as rows
+were added): N = 162 ... 1442 about 21 minutes together, N = 2562 about 25
+(14 for the rows 40-320, 470 s of it the coarse stage; 11 for 57 and 640).
 
 Chunks and points are cached in ``benchmarks/.cache/size_effect`` (git-ignored)
 so an interrupted run resumes, and the report is rewritten after every N.
