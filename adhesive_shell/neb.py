@@ -1,0 +1,562 @@
+"""Minimum energy paths and barriers: the climbing-image nudged elastic band.
+
+Contract
+--------
+``nudged_elastic_band(value_and_grad, images)`` relaxes a chain of M images
+(an (M, ...) array of any trailing shape; the first and last are fixed: two
+minima of the energy) to a minimum energy path (MEP) of a generic energy
+``value_and_grad(x, args) -> (E, dE/dx)`` (pure JAX, x of the trailing
+shape). ``minimum_energy_path(params, mesh, x_a, x_b)`` does it for the shell:
+images (M, N, 3) between two equilibria of E_tot at ``params`` (e.g. the disc
+and the ring of a coexistence region), with the scene's hand-written gradient
+(``Scene.value_and_grad``, vmapped over the images), the three zero modes
+removed and every bead kept above the substrate. Both return a :class:`Band`:
+the images, their energies, the climbing image (the transition state's
+estimate: a first-order saddle point when converged), the barriers
+``E[climbing] - E[0]`` and ``E[climbing] - E[-1]`` (energy units: eps for the
+shell), how far from converged it is and why it stopped.
+
+Method (Henkelman, Uberuaga and Jonsson, J. Chem. Phys. 113, 9901 (2000);
+tangent of Henkelman and Jonsson, ibid. 9978). At an interior image i with
+neighbours i-1, i+1 the tangent tau_i is the unit vector towards the higher
+neighbour, ``x[i+1] - x[i]`` if E[i+1] > E[i] > E[i-1], ``x[i] - x[i-1]`` if
+E[i+1] < E[i] < E[i-1], and at an extremum of E along the band the mix
+``dV_max (x[i+1]-x[i]) + dV_min (x[i]-x[i-1])`` (the weights swapped when
+E[i-1] > E[i+1]), dV_max/min the larger/smaller of |E[i+-1] - E[i]|. The
+force on the image is
+
+    F_i = -(grad E_i - (grad E_i . tau_i) tau_i)
+          + k (|x[i+1] - x[i]| - |x[i] - x[i-1]|) tau_i
+
+(the true force perpendicular to the band, the springs' only along it), and
+on the climbing image ``-grad E + 2 (grad E . tau) tau`` (no spring: it climbs
+along the band and descends across it, to the saddle point). The band is an
+MEP where every perpendicular force vanishes. Climbing is switched on once the
+largest perpendicular force component is below ``climb_tol`` (the band has
+roughly relaxed), on the highest interior image at that moment, which then
+stays the climbing one. Converged: max |component| of the perpendicular
+forces and of the climbing force <= ``tol`` (with ``climb=False`` the
+perpendicular ones only). An interior local minimum of the converged band's
+energies is an intermediate minimum: it is reported in ``message`` and
+``local_minima``; the climbing image then finds the higher of the two
+saddles only.
+
+Optimiser: FIRE (Bitzek et al., PRL 97, 170201 (2006)) on all images at once:
+velocity Verlet-like steps ``v += dt F; x += dt v`` with the velocity mixed
+towards F while the power F.v is positive, dt grown by 1.1 (up to dt_max)
+after 5 such steps, and v zeroed, dt halved when F.v < 0. No coordinate moves
+more than ``max_move`` in a step. A step that makes an image's energy or
+gradient non-finite or violates ``feasible`` (for the shell: a bead at or
+below z = 0, the 12-3 wall) is not taken: v is zeroed and dt halved, so every
+accepted band is finite and feasible. dt_max defaults to 1/sqrt(lambda) with
+lambda the larger of the stiffest curvature (30 power iterations on the
+Hessian-vector product at every image) and 4k (the springs). Why FIRE and not
+L-BFGS: the NEB force is not the gradient of any function, so L-BFGS can only
+be used without a line search (a capped quasi-Newton step), which needs its
+own safeguards against the stiff-soft spread of curvatures here (springs 1e5
+times stiffer than the transition's soft mode); FIRE needs none and its
+iteration count is measured in benchmarks/mep.md.
+
+Zero modes (the shell): E_tot is invariant under x/y translation and rotation
+about z. The gradient has no component along them, but the tangent can, so
+each image's force is projected on the complement of its three modes
+(:func:`~adhesive_shell.implicit.zero_modes`) and the band does not drift;
+``minimum_energy_path`` first moves x_b rigidly (rotation about z, shift in
+x/y) to the best match of x_a (``align``), so that no rigid motion lengthens
+the path.
+
+Example (Mueller-Brown surface, tests/test_neb.py):
+  >>> band = nudged_elastic_band(mb, np.linspace(a, b, 15), spring=10.0)  # doctest: +SKIP
+  >>> band.images[band.climbing], band.barrier_forward  # doctest: +SKIP
+  >>> path = minimum_energy_path(params, mesh, disc, ring, n_images=14)  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import checks
+from .energy import PAPER_SCENE, Params, Scene
+from .implicit import _check_scalar_params, zero_modes
+from .mesh import Mesh
+from .solve import _check_positions
+
+__all__ = ["Band", "nudged_elastic_band", "minimum_energy_path"]
+
+# FIRE constants (Bitzek et al. 2006, their recommended values).
+_N_MIN, _F_INC, _F_DEC, _ALPHA0, _F_ALPHA = 5, 1.1, 0.5, 0.1, 0.99
+
+
+@dataclasses.dataclass(frozen=True)
+class Band:
+    """A relaxed elastic band (M images). Energies in the energy's units (eps
+    for the shell), positions in its length units (sigma).
+
+    Attributes:
+      images: (M, ...) from the first end to the last; energies: (M,) E per image.
+      climbing: index of the climbing image (-1 if climbing never started).
+      barrier_forward, barrier_backward: E[climbing] - E[0] and - E[-1]
+        (with no climbing image: of the highest interior image); NaN only
+        when the band is not converged and not finite.
+      converged: max force <= tol with the climbing image on (or climb=False).
+      iterations: FIRE steps taken; rejected: of them, steps refused (infeasible
+        or non-finite).
+      max_force: max |component| of the perpendicular forces and the climbing
+        force (energy per length); perpendicular: (M,) per image (0 at the ends).
+      path_length: (M,) cumulative Euclidean distance along the band from image 0.
+      local_minima: interior images lower than both neighbours (an intermediate
+        minimum on the path).
+      saddle_eigenvalues: the lowest Hessian eigenvalues at the climbing image
+        (eps/sigma^2), where computed (``minimum_energy_path(check_saddle=True)``),
+        else None.
+      end_max_grad: (2,) max |grad E| at the two ends (they should be equilibria).
+      message: why it stopped, in words.
+    """
+
+    images: np.ndarray
+    energies: np.ndarray
+    climbing: int
+    barrier_forward: float
+    barrier_backward: float
+    converged: bool
+    iterations: int
+    rejected: int
+    max_force: float
+    perpendicular: np.ndarray
+    path_length: np.ndarray
+    local_minima: tuple
+    end_max_grad: np.ndarray
+    message: str
+    saddle_eigenvalues: np.ndarray | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class _Config:
+    spring: float
+    tol: float
+    climb: bool
+    climb_tol: float
+    max_move: float
+    chunk: int
+
+
+def _dot(a, b):
+    """(M,) inner products of (M, ...) arrays over their trailing axes."""
+    return jnp.sum((a * b).reshape(a.shape[0], -1), axis=1)
+
+
+def _bcast(s, a):
+    return s.reshape((-1,) + (1,) * (a.ndim - 1))
+
+
+def _tangents(x, e):
+    """(M, ...) improved tangents (module docstring); zero at the two ends."""
+    tp = x[2:] - x[1:-1]
+    tm = x[1:-1] - x[:-2]
+    ep, e0, em = e[2:], e[1:-1], e[:-2]
+    up = (ep > e0) & (e0 > em)
+    down = (ep < e0) & (e0 < em)
+    dmax = jnp.maximum(jnp.abs(ep - e0), jnp.abs(em - e0))
+    dmin = jnp.minimum(jnp.abs(ep - e0), jnp.abs(em - e0))
+    wp = jnp.where(ep > em, dmax, dmin)
+    wm = jnp.where(ep > em, dmin, dmax)
+    wp = jnp.where(up, 1.0, jnp.where(down, 0.0, wp))
+    wm = jnp.where(up, 0.0, jnp.where(down, 1.0, wm))
+    t = _bcast(wp, tp) * tp + _bcast(wm, tm) * tm
+    # Equal energies on both sides (a flat band): the plain bisector.
+    t = jnp.where(_bcast(jnp.sqrt(_dot(t, t)) > 0, t), t, tp + tm)
+    t = t / _bcast(jnp.sqrt(jnp.maximum(_dot(t, t), 1e-300)), t)
+    zero = jnp.zeros_like(x[:1])
+    return jnp.concatenate([zero, t, zero])
+
+
+def _forces(x, e, g, climbing, ci, spring, project):
+    """(NEB force (M, ...), perpendicular-or-climbing force (M, ...)) at the band."""
+    t = _tangents(x, e)
+    gpar = _dot(g, t)
+    perp = -(g - _bcast(gpar, t) * t)
+    lengths = jnp.sqrt(_dot(x[1:] - x[:-1], x[1:] - x[:-1]))  # (M-1,)
+    stretch = jnp.concatenate([jnp.zeros(1, x.dtype), lengths[1:] - lengths[:-1],
+                               jnp.zeros(1, x.dtype)])
+    force = perp + spring * _bcast(stretch, t) * t
+    climb_force = -g + 2.0 * _bcast(gpar, t) * t
+    is_ci = climbing & (jnp.arange(x.shape[0]) == ci)
+    force = jnp.where(_bcast(is_ci, force), climb_force, force)
+    true = jnp.where(_bcast(is_ci, perp), climb_force, perp)
+    if project is not None:
+        force = jax.vmap(project)(x, force)
+        true = jax.vmap(project)(x, true)
+    ends = (jnp.arange(x.shape[0]) == 0) | (jnp.arange(x.shape[0]) == x.shape[0] - 1)
+    force = jnp.where(_bcast(ends, force), 0.0, force)
+    true = jnp.where(_bcast(ends, true), 0.0, true)
+    return force, true
+
+
+def _max_abs(a):
+    return jnp.max(jnp.abs(a).reshape(a.shape[0], -1), axis=1)
+
+
+@functools.lru_cache(maxsize=32)
+def _kernels(value_and_grad: Callable, project, feasible, config: _Config):
+    """Jitted (start, FIRE chunk, curvature estimate) for one energy and setting."""
+
+    def evaluate(x, args):
+        e, g = jax.vmap(lambda y: value_and_grad(y, args))(x)
+        ok = jnp.isfinite(e) & jnp.all(jnp.isfinite(g).reshape(x.shape[0], -1), axis=1)
+        if feasible is not None:
+            ok = ok & jax.vmap(lambda y: feasible(y, args))(x)
+        return e, g, jnp.all(ok)
+
+    @jax.jit
+    def stiffness(x, args):
+        """Largest Hessian eigenvalue over the images (power iteration)."""
+        def one(y):
+            grad = lambda z: value_and_grad(z, args)[1]  # noqa: E731
+            v = jnp.cos(jnp.arange(y.size, dtype=y.dtype) * 1.618).reshape(y.shape) + 0.5
+
+            def body(_, v):
+                w = jax.jvp(grad, (y,), (v / jnp.sqrt(jnp.sum(v * v)),))[1]
+                return jnp.where(jnp.all(jnp.isfinite(w)), w, v)
+
+            v = jax.lax.fori_loop(0, 30, body, v)
+            u = v / jnp.sqrt(jnp.sum(v * v))
+            return jnp.abs(jnp.sum(u * jax.jvp(grad, (y,), (u,))[1]))
+        return jnp.max(jax.vmap(one)(x))
+
+    @jax.jit
+    def start(x, args):
+        e, g, ok = evaluate(x, args)
+        return e, g, ok
+
+    @jax.jit
+    def run(state, args, dt_max, limit):
+        """FIRE steps until converged, ``limit`` steps, or ``config.chunk`` of them."""
+
+        def measures(x, e, g, climbing, ci):
+            force, true = _forces(x, e, g, climbing, ci, config.spring, project)
+            per = _max_abs(true)
+            return force, per, jnp.max(per)
+
+        def cond(s):
+            (x, v, e, g, dt, alpha, npos, climbing, ci, it, rej, k, worst) = s
+            done = (worst <= config.tol) & (climbing | (not config.climb))
+            return (~done) & (k < config.chunk) & (it < limit) & (dt > 1e-12 * dt_max)
+
+        def body(s):
+            (x, v, e, g, dt, alpha, npos, climbing, ci, it, rej, k, worst) = s
+            switch = config.climb & (~climbing) & (worst <= config.climb_tol)
+            ci = jnp.where(switch, jnp.argmax(e[1:-1]).astype(ci.dtype) + 1, ci)
+            climbing = climbing | switch
+            v = jnp.where(switch, 0.0, v)
+            force, _, _ = measures(x, e, g, climbing, ci)
+            power = jnp.sum(force * v)
+            fnorm = jnp.sqrt(jnp.sum(force * force))
+            vnorm = jnp.sqrt(jnp.sum(v * v))
+            up = power > 0
+            v = jnp.where(up, (1 - alpha) * v + alpha * vnorm * force / jnp.maximum(fnorm, 1e-300),
+                          0.0)
+            dt = jnp.where(up, jnp.where(npos >= _N_MIN, jnp.minimum(dt * _F_INC, dt_max), dt),
+                           dt * _F_DEC)
+            alpha = jnp.where(up & (npos >= _N_MIN), alpha * _F_ALPHA,
+                              jnp.where(up, alpha, _ALPHA0))
+            npos = jnp.where(up, npos + 1, 0).astype(npos.dtype)
+            v = v + dt * force
+            dx = dt * v
+            big = jnp.max(jnp.abs(dx))
+            dx = dx * jnp.minimum(1.0, config.max_move / jnp.maximum(big, 1e-300))
+            x_new = x + dx
+            e_new, g_new, ok = evaluate(x_new, args)
+            x = jnp.where(ok, x_new, x)
+            e = jnp.where(ok, e_new, e)
+            g = jnp.where(ok, g_new, g)
+            v = jnp.where(ok, v, 0.0)
+            dt = jnp.where(ok, dt, dt * _F_DEC)
+            alpha = jnp.where(ok, alpha, _ALPHA0)
+            npos = jnp.where(ok, npos, 0)
+            _, _, worst = measures(x, e, g, climbing, ci)
+            return (x, v, e, g, dt, alpha, npos, climbing, ci, it + 1,
+                    rej + (~ok).astype(rej.dtype), k + 1, worst)
+
+        x, v, e, g, dt, alpha, npos, climbing, ci, it, rej = state
+        _, _, worst = measures(x, e, g, climbing, ci)
+        s = jax.lax.while_loop(cond, body, state + (jnp.asarray(0, jnp.int32), worst))
+        x, v, e, g, dt, alpha, npos, climbing, ci, it, rej, _, _ = s
+        _, per, worst = measures(x, e, g, climbing, ci)
+        return (x, v, e, g, dt, alpha, npos, climbing, ci, it, rej), per, worst
+
+    return start, run, stiffness
+
+
+def _check_band(images, spring, tol, max_iterations, climb_tol, max_move, dt_max, chunk):
+    arr = checks.float_array(images, "images")
+    if arr.ndim < 2:
+        raise ValueError(f"images must have shape (M, ...) with M >= 3 images, got shape "
+                         f"{arr.shape}")
+    if arr.shape[0] < 3:
+        raise ValueError(f"images must hold n_images >= 3 images (two ends and one to move), "
+                         f"got {arr.shape[0]}")
+    spring = checks.real(spring, "spring", minimum=0)
+    tol = checks.real(tol, "tol", minimum=0)
+    max_iterations = checks.integer(max_iterations, "max_iterations", minimum=1)
+    climb_tol = 10.0 * tol if climb_tol is None else checks.real(climb_tol, "climb_tol",
+                                                                 minimum=0)
+    max_move = checks.real(max_move, "max_move", minimum=0)
+    if dt_max is not None:
+        dt_max = checks.real(dt_max, "dt_max", minimum=0)
+    chunk = checks.integer(chunk, "chunk", minimum=1)
+    return arr, spring, tol, max_iterations, climb_tol, max_move, dt_max, chunk
+
+
+def _band(value_and_grad, images, args, *, spring, tol, max_iterations, climb, climb_tol,
+          max_move, dt_max, chunk, project, feasible, progress):
+    """The validated core: FIRE on the band from ``images`` (float64 NumPy)."""
+    config = _Config(float(spring), float(tol), bool(climb), float(climb_tol), float(max_move),
+                     int(chunk))
+    start, run, stiffness = _kernels(value_and_grad, project, feasible, config)
+    x = jnp.asarray(images)
+    e, g, ok = start(x, args)
+    e_np = np.asarray(e)
+    if not bool(ok):
+        bad = [i for i in range(len(e_np)) if not np.isfinite(e_np[i])]
+        raise ValueError(f"the initial band is not finite or not feasible (images {bad or '?'}"
+                         "): energy or gradient non-finite, or a constraint violated")
+    if dt_max is None:
+        lam = max(float(stiffness(x, args)), 4.0 * config.spring, 1e-300)
+        dt_max = 1.0 / np.sqrt(lam)
+    f64 = x.dtype
+    state = (x, jnp.zeros_like(x), e, g, jnp.asarray(0.1 * dt_max, f64),
+             jnp.asarray(_ALPHA0, f64), jnp.asarray(0, jnp.int32), jnp.asarray(False),
+             jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32))
+    while True:
+        state, per, worst = run(state, args, jnp.asarray(dt_max, f64),
+                                jnp.asarray(max_iterations, jnp.int32))
+        it, climbing, dt = int(state[9]), bool(state[7]), float(state[4])
+        worst = float(worst)
+        if progress is not None:
+            progress(it, worst, climbing)
+        done = worst <= tol and (climbing or not climb)
+        if done or it >= max_iterations or dt <= 1e-12 * dt_max or not np.isfinite(worst):
+            break
+    x, e = np.asarray(state[0]), np.asarray(state[2])
+    per = np.asarray(per)
+    ci = int(state[8]) if climbing else -1
+    top = ci if ci >= 0 else int(np.argmax(e[1:-1]) + 1)
+    flat = x.reshape(len(x), -1)
+    length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(flat, axis=0), axis=1))])
+    minima = tuple(int(i) for i in range(1, len(e) - 1) if e[i] < e[i - 1] and e[i] < e[i + 1])
+    finite = bool(np.all(np.isfinite(e)) and np.isfinite(worst))
+    converged = finite and done
+    if not finite:
+        message = "not converged: the band's energies or forces are not finite"
+    elif converged:
+        message = (f"converged: max perpendicular/climbing force {worst:.3g} <= tol={tol:g} "
+                   f"after {it} FIRE steps")
+    elif dt <= 1e-12 * dt_max:
+        message = (f"not converged: FIRE's step collapsed (every step refused) at max force "
+                   f"{worst:.3g} after {it} steps")
+    else:
+        message = (f"not converged: max_iterations={max_iterations} reached at max force "
+                   f"{worst:.3g} > tol={tol:g}" + ("" if climbing or not climb else
+                                                   f" (climbing not yet on: climb_tol="
+                                                   f"{climb_tol:g})"))
+    if minima:
+        message += (f"; intermediate minimum at image(s) {list(minima)}: the path has more "
+                    "than one barrier, the climbing image finds the highest")
+    bf = float(e[top] - e[0]) if finite else float("nan")
+    bb = float(e[top] - e[-1]) if finite else float("nan")
+    return Band(images=x, energies=e, climbing=ci, barrier_forward=bf, barrier_backward=bb,
+                converged=converged, iterations=it, rejected=int(state[10]),
+                max_force=worst if finite else float("inf"), perpendicular=per,
+                path_length=length, local_minima=minima, end_max_grad=np.full(2, np.nan),
+                message=message)
+
+
+def nudged_elastic_band(value_and_grad, images, args=None, *, spring: float = 1.0,
+                        tol: float = 1e-3, max_iterations: int = 100000, climb: bool = True,
+                        climb_tol: float | None = None, max_move: float = 0.05,
+                        dt_max: float | None = None, feasible=None, project=None,
+                        chunk: int = 2000, progress=None) -> Band:
+    """Climbing-image NEB for a generic energy (module docstring).
+
+    Args:
+      value_and_grad: ``(x, args) -> (E (), dE/dx, shape of x)``, pure JAX,
+        hashable (a module-level function: it keys the compilation cache).
+      images: (M, ...) float array, M >= 3: the initial band; images[0] and
+        images[-1] stay fixed (they should be minima). Any trailing shape.
+      args: a pytree passed to ``value_and_grad`` (e.g. constants), traced.
+      spring: k of the springs along the band (energy / length^2 units of E).
+      tol: convergence on max |component| of the perpendicular and climbing
+        forces (energy / length).
+      max_iterations: FIRE steps at most; chunk: steps per jitted call (progress
+        is reported between calls).
+      climb: use a climbing image; climb_tol: switch it on when the largest
+        perpendicular force component is below this (default 10 tol).
+      max_move: largest change of any coordinate in one step (length units).
+      dt_max: FIRE's largest time step (default: 1/sqrt of the stiffest curvature
+        or 4 spring, measured at the initial band).
+      feasible: optional ``(x, args) -> bool`` hard constraint: steps that
+        violate it are refused (as are non-finite energies).
+      project: optional ``(x, f) -> f`` applied to each image's force (e.g.
+        removing zero modes).
+      progress: optional callable(iterations, max_force, climbing) after each chunk.
+
+    Returns:
+      :class:`Band` (``end_max_grad`` is NaN here: the shell wrapper fills it).
+
+    Raises ValueError (before any tracing) for a band of fewer than 3 images,
+    non-finite or non-float images, or a non-positive tol, spring, max_move.
+    """
+    if not callable(value_and_grad):
+        raise ValueError(f"value_and_grad must be callable, got {value_and_grad!r}")
+    for name, f in (("feasible", feasible), ("project", project), ("progress", progress)):
+        if f is not None and not callable(f):
+            raise ValueError(f"{name} must be callable or None, got {name}={f!r}")
+    arr, spring, tol, max_iterations, climb_tol, max_move, dt_max, chunk = _check_band(
+        images, spring, tol, max_iterations, climb_tol, max_move, dt_max, chunk)
+    return _band(value_and_grad, arr, args, spring=spring, tol=tol,
+                 max_iterations=max_iterations, climb=bool(climb), climb_tol=climb_tol,
+                 max_move=max_move, dt_max=dt_max, chunk=chunk, project=project,
+                 feasible=feasible, progress=progress)
+
+
+def _resample(points, n):
+    """n images at equal arclength along the polyline through ``points`` (P, ...)."""
+    flat = points.reshape(len(points), -1)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(flat, axis=0), axis=1))])
+    if s[-1] == 0:
+        raise ValueError("the two ends of the band are the same shape: no path to find")
+    s /= s[-1]
+    target = np.linspace(0.0, 1.0, n)
+    j = np.clip(np.searchsorted(s, target, side="right") - 1, 0, len(s) - 2)
+    w = ((target - s[j]) / np.maximum(s[j + 1] - s[j], 1e-300))[:, None]
+    out = (1 - w) * flat[j] + w * flat[j + 1]
+    out[0], out[-1] = flat[0], flat[-1]
+    return out.reshape((n,) + points.shape[1:])
+
+
+def align_about_z(x, reference):
+    """``x`` (N, 3) moved rigidly (rotation about z, shift in x and y) to the
+    least-squares best match of ``reference`` (N, 3): the motions E_tot is
+    invariant under. NumPy; lengths in sigma."""
+    cx, cr = x[:, :2].mean(axis=0), reference[:, :2].mean(axis=0)
+    p, q = x[:, :2] - cx, reference[:, :2] - cr
+    angle = np.arctan2(np.sum(p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]), np.sum(p * q))
+    c, s = np.cos(angle), np.sin(angle)
+    out = np.array(x, dtype=np.float64, copy=True)
+    out[:, :2] = p @ np.array([[c, s], [-s, c]]) + cr
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _shell_functions(mesh: Mesh, scene: Scene):
+    """Hashable (value_and_grad, feasible, project) for one mesh and scene."""
+
+    def value_and_grad(x, p):
+        return scene.value_and_grad(x, p, mesh)
+
+    def feasible(x, p):
+        return scene.feasible(x, p, mesh)
+
+    def project(x, f):
+        m = zero_modes(x)
+        return f - jnp.einsum("k,kij->ij", jnp.einsum("kij,ij->k", m, f), m)
+
+    @jax.jit
+    def end_gradients(x, p):
+        return jax.vmap(lambda y: value_and_grad(y, p)[1])(x)
+
+    return value_and_grad, feasible, project, end_gradients
+
+
+def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_images: int = 12,
+                        scene: Scene = PAPER_SCENE, spring: float = 1.0, tol: float = 1e-3,
+                        climb: bool = True, climb_tol: float | None = None,
+                        max_iterations: int = 100000, max_move: float = 0.05,
+                        align: bool = True, end_tol: float | None = None,
+                        check_saddle: bool = False, chunk: int = 2000,
+                        progress=None) -> Band:
+    """The MEP of the shell from ``x_a`` to ``x_b`` and its barrier (module docstring).
+
+    Args:
+      params: scalar :class:`Params` (eps units; sigma).
+      mesh: the shell; x_a, x_b: (N, 3) equilibria of E_tot at ``params`` (sigma),
+        e.g. a disc and a ring relaxed at the same constants.
+      via: optional (N, 3) shape the initial band passes through (e.g. the
+        saddle of :func:`~adhesive_shell.arclength.follow`); default: the
+        straight line from x_a to x_b. Images at equal spacing along it.
+      n_images: images including the two ends (>= 3).
+      scene: the energy terms (default the paper's).
+      spring: spring constant along the band (eps/sigma^2).
+      tol: convergence on the perpendicular/climbing force (eps/sigma).
+      climb, climb_tol, max_iterations, max_move (sigma), chunk, progress: as
+        :func:`nudged_elastic_band`.
+      align: first move x_b rigidly (rotation about z, x/y shift) onto x_a.
+      end_tol: the ends must be equilibria, max |grad E| <= end_tol (eps/sigma;
+        default ``tol``), else ValueError (after one compiled gradient).
+      check_saddle: also compute the two lowest Hessian eigenvalues at the
+        climbing image (:func:`~adhesive_shell.stability.lowest_modes`; a
+        first-order saddle has exactly one negative) into ``saddle_eigenvalues``.
+
+    Returns:
+      :class:`Band` with images (n_images, N, 3), energies E_tot (n_images,),
+      barriers in eps and ``end_max_grad`` (2,).
+
+    Example:
+      >>> disc = relax(Params.create(300., 4.5), mesh, x0=...).positions    # doctest: +SKIP
+      >>> band = minimum_energy_path(Params.create(300., 4.5), mesh, disc, ring)  # doctest: +SKIP
+      >>> band.barrier_forward, band.converged                         # doctest: +SKIP
+    """
+    _check_scalar_params(params, "minimum_energy_path")
+    checks.instance(mesh, Mesh, "mesh")
+    checks.instance(scene, Scene, "scene")
+    n_images = checks.integer(n_images, "n_images", minimum=3)
+    ends = []
+    for name, value in (("x_a", x_a), ("x_b", x_b)) + ((("via", via),) if via is not None else ()):
+        arr = _check_positions(value, mesh, scene, name)
+        if arr.shape != (mesh.n_beads, 3):
+            raise ValueError(f"{name} must have shape ({mesh.n_beads}, 3), got {arr.shape}")
+        ends.append(arr)
+    end_tol = None if end_tol is None else checks.real(end_tol, "end_tol", minimum=0)
+    for name, f in (("progress", progress),):
+        if f is not None and not callable(f):
+            raise ValueError(f"{name} must be callable or None, got {name}={f!r}")
+    x_a, x_b = ends[0], ends[1]
+    if align:
+        x_b = align_about_z(x_b, x_a)
+    knots = [x_a] + ([align_about_z(ends[2], x_a)] if via is not None and align else ends[2:])
+    knots.append(x_b)
+    images = _resample(np.stack(knots), n_images)
+    _, spring, tol, max_iterations, climb_tol, max_move, _, chunk = _check_band(
+        images, spring, tol, max_iterations, climb_tol, max_move, None, chunk)
+    end_tol = tol if end_tol is None else end_tol
+    p64 = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), params)
+    m64 = mesh.astype(jnp.float64)
+    vg, feasible, project, end_gradients = _shell_functions(m64, scene)
+    grads = np.asarray(end_gradients(jnp.asarray(np.stack([x_a, x_b])), p64))
+    end_grad = np.max(np.abs(grads), axis=(1, 2))
+    for name, v in zip(("x_a", "x_b"), end_grad):
+        if not v <= end_tol:
+            raise ValueError(f"{name} is not an equilibrium at these constants: max|grad E|="
+                             f"{v:.3g} > end_tol={end_tol:g} eps/sigma; relax it first")
+    band = _band(vg, images, p64, spring=spring, tol=tol, max_iterations=max_iterations,
+                 climb=bool(climb), climb_tol=climb_tol, max_move=max_move, dt_max=None,
+                 chunk=chunk, project=project, feasible=feasible, progress=progress)
+    message = band.message + (f"; ends are equilibria (max|grad E| {end_grad[0]:.2g}, "
+                              f"{end_grad[1]:.2g} eps/sigma)")
+    eig = None
+    if check_saddle and band.climbing >= 0:
+        from .stability import lowest_modes
+        modes = lowest_modes(params, mesh, band.images[band.climbing], k=2, scene=scene)
+        eig = np.asarray(modes.eigenvalues)
+        index = int(np.sum(eig < 0))
+        message += (f"; climbing image: {index} negative Hessian eigenvalue(s) of the lowest "
+                    f"two ({eig[0]:.3g}, {eig[1]:.3g} eps/sigma^2)"
+                    + (": a first-order saddle" if index == 1 else ": NOT a first-order saddle"))
+    return dataclasses.replace(band, end_max_grad=end_grad, message=message,
+                               saddle_eigenvalues=eig)
