@@ -136,16 +136,6 @@ class Band:
     saddle_eigenvalues: np.ndarray | None = None
 
 
-@dataclasses.dataclass(frozen=True)
-class _Config:
-    spring: float
-    tol: float
-    climb: bool
-    climb_tol: float
-    max_move: float
-    chunk: int
-
-
 def _dot(a, b):
     """(M,) inner products of (M, ...) arrays over their trailing axes."""
     return jnp.sum((a * b).reshape(a.shape[0], -1), axis=1)
@@ -179,6 +169,12 @@ def _tangents(x, e):
 def _forces(x, e, g, climbing, ci, spring, project):
     """(NEB force (M, ...), perpendicular-or-climbing force (M, ...)) at the band."""
     t = _tangents(x, e)
+    if project is not None:
+        # The tangent on the complement of the zero modes: images that differ
+        # by a rigid motion as well would otherwise leave a perpendicular force
+        # that the projected spring force balances.
+        t = jax.vmap(project)(x, t)
+        t = t / _bcast(jnp.sqrt(jnp.maximum(_dot(t, t), 1e-300)), t)
     gpar = _dot(g, t)
     perp = -(g - _bcast(gpar, t) * t)
     lengths = jnp.sqrt(_dot(x[1:] - x[:-1], x[1:] - x[:-1]))  # (M-1,)
@@ -186,7 +182,7 @@ def _forces(x, e, g, climbing, ci, spring, project):
                                jnp.zeros(1, x.dtype)])
     force = perp + spring * _bcast(stretch, t) * t
     climb_force = -g + 2.0 * _bcast(gpar, t) * t
-    is_ci = climbing & (jnp.arange(x.shape[0]) == ci)
+    is_ci = climbing & (jnp.arange(x.shape[0], dtype=ci.dtype) == ci)
     force = jnp.where(_bcast(is_ci, force), climb_force, force)
     true = jnp.where(_bcast(is_ci, perp), climb_force, perp)
     if project is not None:
@@ -203,8 +199,9 @@ def _max_abs(a):
 
 
 @functools.lru_cache(maxsize=32)
-def _kernels(value_and_grad: Callable, project, feasible, config: _Config):
-    """Jitted (start, FIRE chunk, curvature estimate) for one energy and setting."""
+def _kernels(value_and_grad: Callable, project, feasible, climb: bool, chunk: int):
+    """Jitted (start, FIRE chunk, curvature estimate) for one energy; the
+    numerical settings are traced arguments (one compilation serves them all)."""
 
     def evaluate(x, args):
         e, g = jax.vmap(lambda y: value_and_grad(y, args))(x)
@@ -213,7 +210,6 @@ def _kernels(value_and_grad: Callable, project, feasible, config: _Config):
             ok = ok & jax.vmap(lambda y: feasible(y, args))(x)
         return e, g, jnp.all(ok)
 
-    @jax.jit
     def stiffness(x, args):
         """Largest Hessian eigenvalue over the images (power iteration)."""
         def one(y):
@@ -231,26 +227,28 @@ def _kernels(value_and_grad: Callable, project, feasible, config: _Config):
 
     @jax.jit
     def start(x, args):
+        """Energies, gradients, finite-and-feasible, stiffest curvature of a band."""
         e, g, ok = evaluate(x, args)
-        return e, g, ok
+        return e, g, ok, stiffness(x, args)
 
     @jax.jit
-    def run(state, args, dt_max, limit):
-        """FIRE steps until converged, ``limit`` steps, or ``config.chunk`` of them."""
+    def run(state, args, c):
+        """FIRE steps until converged, ``c["limit"]`` steps, or ``chunk`` of them."""
+        dt_max, limit = c["dt_max"], c["limit"]
 
         def measures(x, e, g, climbing, ci):
-            force, true = _forces(x, e, g, climbing, ci, config.spring, project)
+            force, true = _forces(x, e, g, climbing, ci, c["spring"], project)
             per = _max_abs(true)
             return force, per, jnp.max(per)
 
         def cond(s):
             (x, v, e, g, dt, alpha, npos, climbing, ci, it, rej, k, worst) = s
-            done = (worst <= config.tol) & (climbing | (not config.climb))
-            return (~done) & (k < config.chunk) & (it < limit) & (dt > 1e-12 * dt_max)
+            done = (worst <= c["tol"]) & (climbing | (not climb))
+            return (~done) & (k < chunk) & (it < limit) & (dt > 1e-12 * dt_max)
 
         def body(s):
             (x, v, e, g, dt, alpha, npos, climbing, ci, it, rej, k, worst) = s
-            switch = config.climb & (~climbing) & (worst <= config.climb_tol)
+            switch = climb & (~climbing) & (worst <= c["climb_tol"])
             ci = jnp.where(switch, jnp.argmax(e[1:-1]).astype(ci.dtype) + 1, ci)
             climbing = climbing | switch
             v = jnp.where(switch, 0.0, v)
@@ -269,7 +267,7 @@ def _kernels(value_and_grad: Callable, project, feasible, config: _Config):
             v = v + dt * force
             dx = dt * v
             big = jnp.max(jnp.abs(dx))
-            dx = dx * jnp.minimum(1.0, config.max_move / jnp.maximum(big, 1e-300))
+            dx = dx * jnp.minimum(1.0, c["max_move"] / jnp.maximum(big, 1e-300))
             x_new = x + dx
             e_new, g_new, ok = evaluate(x_new, args)
             x = jnp.where(ok, x_new, x)
@@ -290,7 +288,7 @@ def _kernels(value_and_grad: Callable, project, feasible, config: _Config):
         _, per, worst = measures(x, e, g, climbing, ci)
         return (x, v, e, g, dt, alpha, npos, climbing, ci, it, rej), per, worst
 
-    return start, run, stiffness
+    return start, run
 
 
 def _check_band(images, spring, tol, max_iterations, climb_tol, max_move, dt_max, chunk):
@@ -314,28 +312,32 @@ def _check_band(images, spring, tol, max_iterations, climb_tol, max_move, dt_max
 
 
 def _band(value_and_grad, images, args, *, spring, tol, max_iterations, climb, climb_tol,
-          max_move, dt_max, chunk, project, feasible, progress):
-    """The validated core: FIRE on the band from ``images`` (float64 NumPy)."""
-    config = _Config(float(spring), float(tol), bool(climb), float(climb_tol), float(max_move),
-                     int(chunk))
-    start, run, stiffness = _kernels(value_and_grad, project, feasible, config)
+          max_move, dt_max, chunk, project, feasible, progress, check_ends=None):
+    """The validated core: FIRE on the band from ``images`` (float64 NumPy).
+    ``check_ends(g_first, g_last)``, if given, sees the ends' gradients first."""
+    start, run = _kernels(value_and_grad, project, feasible, bool(climb), int(chunk))
     x = jnp.asarray(images)
-    e, g, ok = start(x, args)
+    e, g, ok, lam = start(x, args)
     e_np = np.asarray(e)
+    end_grad = np.max(np.abs(np.asarray(g)[[0, -1]]).reshape(2, -1), axis=1)
+    if check_ends is not None:
+        check_ends(end_grad)
     if not bool(ok):
         bad = [i for i in range(len(e_np)) if not np.isfinite(e_np[i])]
         raise ValueError(f"the initial band is not finite or not feasible (images {bad or '?'}"
                          "): energy or gradient non-finite, or a constraint violated")
     if dt_max is None:
-        lam = max(float(stiffness(x, args)), 4.0 * config.spring, 1e-300)
+        lam = max(float(lam), 4.0 * spring, 1e-300)
         dt_max = 1.0 / np.sqrt(lam)
     f64 = x.dtype
     state = (x, jnp.zeros_like(x), e, g, jnp.asarray(0.1 * dt_max, f64),
              jnp.asarray(_ALPHA0, f64), jnp.asarray(0, jnp.int32), jnp.asarray(False),
              jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32))
+    settings = {"dt_max": jnp.asarray(dt_max, f64), "limit": jnp.asarray(max_iterations, jnp.int32),
+                "spring": jnp.asarray(spring, f64), "tol": jnp.asarray(tol, f64),
+                "climb_tol": jnp.asarray(climb_tol, f64), "max_move": jnp.asarray(max_move, f64)}
     while True:
-        state, per, worst = run(state, args, jnp.asarray(dt_max, f64),
-                                jnp.asarray(max_iterations, jnp.int32))
+        state, per, worst = run(state, args, settings)
         it, climbing, dt = int(state[9]), bool(state[7]), float(state[4])
         worst = float(worst)
         if progress is not None:
@@ -373,7 +375,7 @@ def _band(value_and_grad, images, args, *, spring, tol, max_iterations, climb, c
     return Band(images=x, energies=e, climbing=ci, barrier_forward=bf, barrier_backward=bb,
                 converged=converged, iterations=it, rejected=int(state[10]),
                 max_force=worst if finite else float("inf"), perpendicular=per,
-                path_length=length, local_minima=minima, end_max_grad=np.full(2, np.nan),
+                path_length=length, local_minima=minima, end_max_grad=end_grad,
                 message=message)
 
 
@@ -467,11 +469,7 @@ def _shell_functions(mesh: Mesh, scene: Scene):
         m = zero_modes(x)
         return f - jnp.einsum("k,kij->ij", jnp.einsum("kij,ij->k", m, f), m)
 
-    @jax.jit
-    def end_gradients(x, p):
-        return jax.vmap(lambda y: value_and_grad(y, p)[1])(x)
-
-    return value_and_grad, feasible, project, end_gradients
+    return value_and_grad, feasible, project
 
 
 def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_images: int = 12,
@@ -537,16 +535,19 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
     end_tol = tol if end_tol is None else end_tol
     p64 = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), params)
     m64 = mesh.astype(jnp.float64)
-    vg, feasible, project, end_gradients = _shell_functions(m64, scene)
-    grads = np.asarray(end_gradients(jnp.asarray(np.stack([x_a, x_b])), p64))
-    end_grad = np.max(np.abs(grads), axis=(1, 2))
-    for name, v in zip(("x_a", "x_b"), end_grad):
-        if not v <= end_tol:
-            raise ValueError(f"{name} is not an equilibrium at these constants: max|grad E|="
-                             f"{v:.3g} > end_tol={end_tol:g} eps/sigma; relax it first")
+    vg, feasible, project = _shell_functions(m64, scene)
+
+    def check_ends(end_grad):
+        for name, v in zip(("x_a", "x_b"), end_grad):
+            if not v <= end_tol:
+                raise ValueError(f"{name} is not an equilibrium at these constants: max|grad E|"
+                                 f"={v:.3g} > end_tol={end_tol:g} eps/sigma; relax it first")
+
     band = _band(vg, images, p64, spring=spring, tol=tol, max_iterations=max_iterations,
                  climb=bool(climb), climb_tol=climb_tol, max_move=max_move, dt_max=None,
-                 chunk=chunk, project=project, feasible=feasible, progress=progress)
+                 chunk=chunk, project=project, feasible=feasible, progress=progress,
+                 check_ends=check_ends)
+    end_grad = band.end_max_grad
     message = band.message + (f"; ends are equilibria (max|grad E| {end_grad[0]:.2g}, "
                               f"{end_grad[1]:.2g} eps/sigma)")
     eig = None
