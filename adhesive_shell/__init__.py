@@ -59,6 +59,10 @@ Derivatives, fits and stability
   * ``adhesive_shell.arclength.follow(params, mesh, x0)``: the branch of
     equilibria through folds (pseudo-arclength in C_b), its stability index,
     the folds (spinodals) and, with ``arclength.barriers``, the barrier.
+  * ``minimum_energy_path(params, mesh, x_a, x_b)``: the climbing-image nudged
+    elastic band between two minima (images (M, N, 3), energies, barriers in
+    eps, the transition state), a ``Band``; ``nudged_elastic_band`` is the
+    same for any energy of an array (``adhesive_shell.neb``).
 
 ``fit`` and ``reproduce`` here are the functions; their modules are reached as
 ``from adhesive_shell.fit import ...`` and ``from adhesive_shell.reproduce import ...``.
@@ -81,6 +85,7 @@ from .reproduce import reproduce
 from .implicit import equilibrium, sensitivity
 from .fit import FitResult, fit, loss_landscape, sample_cloud
 from .stability import lowest_modes
+from .neb import Band, minimum_energy_path, nudged_elastic_band
 from .plot import gallery, phase_map, shell_views, view3d
 
 __version__ = "0.1.0"
@@ -93,6 +98,7 @@ __all__ = [
     "Relaxation", "default_tol", "initial_positions", "relax", "PhaseDiagram",
     "phase_diagram", "phase_diagrams", "branch_study", "reproduce", "equilibrium",
     "sensitivity", "fit", "FitResult", "loss_landscape", "sample_cloud", "lowest_modes",
+    "Band", "minimum_energy_path", "nudged_elastic_band",
     "shell_views", "view3d", "gallery", "phase_map",
     "Floor", "Plate", "PointForce", "Pressure", "SelfAvoidance",
 ]

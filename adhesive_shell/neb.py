@@ -58,12 +58,21 @@ times stiffer than the transition's soft mode); FIRE needs none and its
 iteration count is measured in benchmarks/mep.md.
 
 Zero modes (the shell): E_tot is invariant under x/y translation and rotation
-about z. The gradient has no component along them, but the tangent can, so
-each image's force is projected on the complement of its three modes
-(:func:`~adhesive_shell.implicit.zero_modes`) and the band does not drift;
+about z. The gradient has no component along them, but the difference of two
+images can, so each image's tangent and force are projected on the
+complement of its three modes (:func:`~adhesive_shell.implicit.zero_modes`):
+the band does not drift, and a rigid offset between neighbours leaves no
+spurious perpendicular force (without the tangent's projection, the
+projected spring force balanced a perpendicular force of 2e-7 in the tests);
 ``minimum_energy_path`` first moves x_b rigidly (rotation about z, shift in
 x/y) to the best match of x_a (``align``), so that no rigid motion lengthens
 the path.
+
+Resolution: the climbing image's tangent comes from its neighbours, so the
+band must resolve the barrier. Measured at C_s = 300, C_b = 4.1978 (near the
+disc's fold, the saddle ~0.04 sigma from the disc): 12 images (spacing 0.074
+sigma) leave the climbing image wandering, 24 converge in ~700 steps
+(benchmarks/mep.md). A band that does not converge says so in ``message``.
 
 Example (Mueller-Brown surface, tests/test_neb.py):
   >>> band = nudged_elastic_band(mb, np.linspace(a, b, 15), spring=10.0)  # doctest: +SKIP
@@ -404,8 +413,8 @@ def nudged_elastic_band(value_and_grad, images, args=None, *, spring: float = 1.
         or 4 spring, measured at the initial band).
       feasible: optional ``(x, args) -> bool`` hard constraint: steps that
         violate it are refused (as are non-finite energies).
-      project: optional ``(x, f) -> f`` applied to each image's force (e.g.
-        removing zero modes).
+      project: optional ``(x, f) -> f``, a linear projector applied to each
+        image's tangent and force (e.g. removing zero modes: the shell's).
       progress: optional callable(iterations, max_force, climbing) after each chunk.
 
     Returns:

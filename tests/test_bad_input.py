@@ -23,7 +23,7 @@ import pytest
 
 import adhesive_shell as a
 from adhesive_shell import archive, cli, implicit, observables, plot, solve
-from adhesive_shell import stability, sweep, transition
+from adhesive_shell import neb, stability, sweep, transition
 from adhesive_shell.figures import (branch_study, branches, draw_figure3, draw_figure4,
                                     draw_figure5, figure2, figure4)
 from adhesive_shell.mesh import MAX_NU
@@ -352,6 +352,57 @@ def test_lowest_modes(kwargs, match):
 @pytest.mark.parametrize("x, match", _bad_x())
 def test_lowest_modes_bad_positions(x, match):
     raises_before_compiling(lambda: stability.lowest_modes(P, M, x, k=2, iterations=10), match)
+
+
+def _other_x():
+    """A second valid shape of M (a different one: X shifted up)."""
+    return X + np.array([0.0, 0.0, 0.1])
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(n_images=2), "n_images=2"), (dict(n_images=2.5), "n_images=2.5"),
+    (dict(n_images=True), "n_images=True"), (dict(tol=0.0), "tol=0.0"),
+    (dict(tol=-1e-3), "tol=-0.001"), (dict(tol=np.nan), "tol"),
+    (dict(spring=0.0), "spring=0.0"), (dict(spring=np.inf), "spring"),
+    (dict(max_iterations=0), "max_iterations=0"), (dict(climb_tol=-1.0), "climb_tol=-1.0"),
+    (dict(max_move=0.0), "max_move=0.0"), (dict(end_tol=0.0), "end_tol=0.0"),
+    (dict(chunk=0), "chunk=0"), (dict(progress=3), "progress"),
+    (dict(params=a.Params.create([1.0, 2.0], [1.0, 2.0])), "must be scalars"),
+    (dict(params="P"), "params must be"), (dict(mesh=None), "mesh must be"),
+    (dict(scene=None), "scene must be"),
+    (dict(x_a=np.stack([X, X])), r"x_a must have shape \(42, 3\)"),
+    (dict(x_b=X[:-1]), r"x_b must have shape \(\.\.\., 42, 3\)"),
+    (dict(x_b=_set(X, 4, 2, 0.0)), r"bead \(4,\) of x_b .*z=0\.0"),
+    (dict(x_a=_set(X, 2, 2, -1.0)), r"bead \(2,\) of x_a .*z=-1\.0"),
+    (dict(x_a=np.where(np.arange(42)[:, None] == 3, np.nan, X)), "x_a has a non-finite"),
+    (dict(x_b=X.astype(np.int64)), "x_b must be an array of floating-point"),
+    (dict(via=X[:, :2]), "via must have shape"), (dict(x_b=X), "same shape"),
+])
+def test_minimum_energy_path(kwargs, match):
+    args = dict(params=P, mesh=M, x_a=X, x_b=_other_x())
+    args.update(kwargs)
+    raises_before_compiling(lambda: neb.minimum_energy_path(
+        args.pop("params"), args.pop("mesh"), args.pop("x_a"), args.pop("x_b"), **args), match)
+
+
+def _quadratic(x, args):
+    return 0.5 * (x * x).sum(), x
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(images=np.zeros((2, 3))), "n_images >= 3"), (dict(images=np.zeros(5)), "shape"),
+    (dict(images=np.zeros((5, 2), dtype=np.int64)), "floating-point"),
+    (dict(images=np.full((5, 2), np.nan)), "non-finite"),
+    (dict(value_and_grad="f"), "value_and_grad must be callable"),
+    (dict(feasible=1.0), "feasible must be callable"), (dict(project="p"), "project"),
+    (dict(tol=0.0), "tol=0.0"), (dict(spring=-1.0), "spring=-1.0"),
+    (dict(dt_max=0.0), "dt_max=0.0"), (dict(max_iterations=1.5), "max_iterations=1.5"),
+])
+def test_nudged_elastic_band(kwargs, match):
+    args = dict(value_and_grad=_quadratic, images=np.linspace([0.0, 0.0], [1.0, 1.0], 5))
+    args.update(kwargs)
+    raises_before_compiling(lambda: neb.nudged_elastic_band(
+        args.pop("value_and_grad"), args.pop("images"), **args), match)
 
 
 @pytest.mark.parametrize("target, match", [

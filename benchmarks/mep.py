@@ -1,0 +1,325 @@
+"""Minimum energy paths between the disc and the rings at C_s = 300 by the
+climbing-image nudged elastic band (issue 8, item 4).
+
+    python benchmarks/mep.py          # writes mep.md and mep.png
+
+On the paper's shell (N = 812, float64):
+
+1. Check against the arclength S-curve (benchmarks/s_curve.py, cached in
+   benchmarks/s_curve_data/branch_cs300.npz, read from this checkout or from
+   /work/main): at three index-1 points of its middle piece, the disc and the
+   shallow ring are relaxed at the same C_b (from the nearest points of the
+   outer pieces) and the NEB between them must find that saddle: barrier and
+   shape (RMS distance per bead after aligning about z).
+2. The disc and the deep ring of the phase-diagram sweeps (``phase_diagrams``
+   down and up), at C_b across the coexistence region: barrier forward and
+   backward, the transition state's H/R and energy, the lowest Hessian
+   eigenvalues at both ends and at the climbing image. Where the band shows an
+   intermediate minimum, that image is relaxed and the two halves are run as
+   bands of their own: two barriers.
+
+Every finished band is cached in benchmarks/.cache/mep/ (not in git) and
+mep.md is rewritten after each one, so a killed run loses nothing finished.
+"""
+
+import argparse
+import os
+import time
+
+import _report
+import numpy as np
+
+import adhesive_shell as a
+from adhesive_shell.arclength import barriers
+from adhesive_shell.neb import align_about_z, minimum_energy_path
+from adhesive_shell.stability import lowest_modes
+from adhesive_shell.sweep import phase_diagrams
+
+CACHE = os.path.join(_report.HERE, ".cache", "mep")
+BRANCH = [os.path.join(_report.HERE, "s_curve_data", "branch_cs300.npz"),
+          "/work/main/benchmarks/s_curve_data/branch_cs300.npz"]
+CS = 300.0
+ARCLENGTH_CB = (4.1992, 4.3468, 4.4944)   # nearest middle-piece points are used
+DEEP_CB = (4.3, 4.5, 4.7, 4.9, 4.97, 5.1)
+SWEEP_CB = np.unique(np.round(np.concatenate([np.arange(3.0, 5.201, 0.1), DEEP_CB]), 6))
+RELAX = dict(tol=1e-9, max_iterations=50000)
+
+
+def _branch():
+    for path in BRANCH:
+        if os.path.exists(path):
+            return dict(np.load(path)), path
+    raise SystemExit("no cached S-curve: run python benchmarks/s_curve.py --cs 300 first")
+
+
+def _pieces(d):
+    """(disc piece, middle piece, ring piece) index arrays of the cached branch,
+    cut at its first two folds (sign changes of dlam_ds)."""
+    s = np.sign(d["dlam_ds"])
+    turns = [i + 1 for i in range(len(s) - 1) if s[i] != s[i + 1]]
+    i1, i2 = turns[0], turns[1]
+    return np.arange(0, i1), np.arange(i1, i2), np.arange(i2, turns[2] if len(turns) > 2
+                                                           else len(s))
+
+
+def _rms(x, y):
+    return float(np.sqrt(np.mean(np.sum((align_about_z(x, y) - y) ** 2, axis=1))))
+
+
+def _hr(x, mesh):
+    return float(a.indentation(x, mesh.radius, mesh.rest_height))
+
+
+def _relaxed(cb, mesh, x0):
+    r = a.relax(a.Params.create(CS, cb), mesh, x0=x0, **RELAX)
+    if not bool(r.converged):
+        raise SystemExit(f"relaxation at C_b={cb} did not converge: {r.message}")
+    return np.asarray(r.positions), float(r.E_tot)
+
+
+def _eig(cb, mesh, x):
+    return np.asarray(lowest_modes(a.Params.create(CS, cb), mesh, x, k=2).eigenvalues)
+
+
+def run_band(name, cb, mesh, x_a, x_b, settings, log):
+    """One NEB, from the cache when done before with the same settings."""
+    path = os.path.join(CACHE, f"{name}.npz")
+    key = repr(sorted(settings.items()))
+    if os.path.exists(path):
+        d = dict(np.load(path, allow_pickle=False))
+        if str(d["key"]) == key:
+            return {k: (v.item() if v.ndim == 0 else v) for k, v in d.items()}, True
+    t0 = time.perf_counter()
+    band = minimum_energy_path(a.Params.create(CS, cb), mesh, x_a, x_b, check_saddle=True,
+                               progress=lambda it, f, c: log(
+                                   f"  {name}: {it} steps, max force {f:.2e}, climbing {c}, "
+                                   f"{time.perf_counter() - t0:.0f} s"), **settings)
+    wall = time.perf_counter() - t0
+    ci = band.climbing if band.climbing >= 0 else int(np.argmax(band.energies))
+    out = dict(key=key, cb=cb, images=band.images, energies=band.energies, climbing=ci,
+               barrier_forward=band.barrier_forward, barrier_backward=band.barrier_backward,
+               converged=band.converged, iterations=band.iterations, rejected=band.rejected,
+               max_force=band.max_force, path_length=band.path_length,
+               local_minima=np.array(band.local_minima, dtype=int),
+               saddle_eigenvalues=(band.saddle_eigenvalues if band.saddle_eigenvalues
+                                   is not None else np.full(2, np.nan)),
+               end_max_grad=band.end_max_grad, message=band.message, wall=wall,
+               hr_ts=_hr(band.images[ci], mesh))
+    os.makedirs(CACHE, exist_ok=True)
+    np.savez(path, **out)
+    return out, False
+
+
+def _fmt_band(b):
+    w = b["saddle_eigenvalues"]
+    return (f"{b['barrier_forward']:.4f} | {b['barrier_backward']:.4f} | {b['hr_ts']:.4f} | "
+            f"{w[0]:.3g}, {w[1]:.3g} | {'yes' if b['converged'] else 'NO'} "
+            f"({b['iterations']} steps, max force {b['max_force']:.1e}) | {b['wall']:.0f} s")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--images", type=int, default=24, help="images of a disc-deep ring band")
+    ap.add_argument("--images-short", type=int, default=24,
+                    help="images of a disc-shallow ring band (and of each half)")
+    ap.add_argument("--tol", type=float, default=1e-3)
+    args = ap.parse_args()
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t_start = time.perf_counter()
+    log = lambda s: print(s, flush=True)  # noqa: E731
+    mesh = a.icosphere(9, 0.75)
+    d, branch_path = _branch()
+    disc_i, mid_i, ring_i = _pieces(d)
+    short = dict(n_images=args.images_short, tol=args.tol, spring=1.0)
+    long_ = dict(n_images=args.images, tol=args.tol, spring=1.0)
+    head = ["# Minimum energy paths between the disc and the rings (issue 8, item 4)", "",
+            "Command: `python benchmarks/mep.py` (defaults: --images 24 --images-short 24 "
+            f"--tol {args.tol:g}). C_s = 300, the paper's shell (N = 812, `icosphere(9, 0.75)`), "
+            "float64. `neb.minimum_energy_path`: climbing-image NEB, improved tangent, FIRE, "
+            f"spring 1 eps/sigma^2, converged when every perpendicular force component and the "
+            f"climbing image's force are <= tol = {args.tol:g} eps/sigma (climbing switched on "
+            "below 10 tol); ends relaxed to max|grad E| <= 1e-9 first. Eigenvalues: the two "
+            "lowest of the Hessian without zero modes (`lowest_modes`, 1000 Lanczos steps), "
+            "eps/sigma^2. Wall times on a shared 2-core CPU, one thread "
+            "(`XLA_FLAGS=\"--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1\"`), "
+            "including compilation where it happened. Bands cached in benchmarks/.cache/mep/.", ""]
+    sec_a, sec_b, profiles = [], [], []
+    walls = {}
+
+    def write():
+        lines = head + sec_a + sec_b + [
+            f"Total wall time of this run: {time.perf_counter() - t_start:.0f} s "
+            "(cached bands count 0; their own wall times are in the tables)."]
+        _report.write_markdown("mep.md", lines)
+
+    # ---- 1. against the arclength saddles (disc <-> shallow ring)
+    sec_a += ["## 1. Disc <-> shallow ring, against the arclength saddles", "",
+              f"S-curve: `{os.path.relpath(branch_path, _report.HERE) if branch_path.startswith(_report.HERE) else branch_path}` "
+              "(benchmarks/s_curve.py). At the middle-piece point nearest each C_b, the disc "
+              "and the shallow ring relaxed at that C_b from the nearest points of the outer "
+              f"pieces; NEB with {args.images_short} images from the straight line. "
+              "E_saddle(arc) is the continuation's Newton-converged point; 'RMS' the distance "
+              "per bead between it and the climbing image (sigma), after aligning about z.", "",
+              "| C_b | forward NEB | forward arc | backward NEB | backward arc | "
+              "E_ts NEB - arc | RMS | climbing-image eigenvalues | converged | wall |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for c in ARCLENGTH_CB:
+        k = mid_i[np.argmin(np.abs(d["values"][mid_i] - c))]
+        cb = float(d["values"][k])
+        xd, ed = _relaxed(cb, mesh, d["positions"][disc_i[np.argmin(np.abs(d["values"][disc_i] - cb))]])
+        xr, er = _relaxed(cb, mesh, d["positions"][ring_i[np.argmin(np.abs(d["values"][ring_i] - cb))]])
+        log(f"C_b={cb:.4f}: disc H/R {_hr(xd, mesh):.4f}, shallow ring H/R {_hr(xr, mesh):.4f}")
+        b, cached = run_band(f"shallow_{cb:.4f}", cb, mesh, xd, xr, short, log)
+        e_ts = b["energies"][b["climbing"]]
+        e_arc = float(d["E_tot"][k])
+        w = b["saddle_eigenvalues"]
+        sec_a.append(f"| {cb:.4f} | {b['barrier_forward']:.5f} | {e_arc - ed:.5f} | "
+                     f"{b['barrier_backward']:.5f} | {e_arc - er:.5f} | {e_ts - e_arc:.1e} | "
+                     f"{_rms(d['positions'][k], b['images'][b['climbing']]):.1e} | "
+                     f"{w[0]:.3g}, {w[1]:.3g} | {'yes' if b['converged'] else 'NO'} "
+                     f"({b['iterations']} steps) | {b['wall']:.0f} s |")
+        profiles.append((f"shallow ring, $C_b$={cb:.3f}", b, "--"))
+        walls[f"shallow_{cb:.4f}"] = b["wall"]
+        if c == ARCLENGTH_CB[0]:
+            # The same band with half the images: the saddle then lies within
+            # about half a spacing of the disc (see the note below the table).
+            coarse, _ = run_band(f"shallow_{cb:.4f}_12images", cb, mesh, xd, xr,
+                                 dict(short, n_images=12, max_iterations=10000), log)
+        write()
+    sec_a += ["", f"With 12 images instead at C_b = {float(coarse['cb']):.4f}: "
+              f"{'converged' if coarse['converged'] else 'NOT converged'} after "
+              f"{coarse['iterations']} steps (max force {coarse['max_force']:.2g} eps/sigma, "
+              f"{coarse['wall']:.0f} s), climbing image {coarse['climbing']} at "
+              f"E - E_disc = {coarse['energies'][coarse['climbing']] - coarse['energies'][0]:.5f}. "
+              "Near the disc's fold the saddle lies closer to the disc than the image spacing "
+              f"({coarse['path_length'][1]:.3f} sigma here); the climbing image's tangent, "
+              "taken from its neighbours, then points far from the unstable mode, and the "
+              "climbing image wanders instead of converging. The band must resolve the "
+              "barrier: 24 images (spacing ~0.036 sigma) converge.", ""]
+
+    # ---- 2. disc <-> deep ring, from the sweeps
+    t0 = time.perf_counter()
+    sweeps = phase_diagrams([CS], SWEEP_CB, ("down", "up"), mesh=mesh, keep_positions=True,
+                            out_dir=os.path.join(CACHE, "sweep"), progress=False)
+    t_sweep = time.perf_counter() - t0
+    down, up = sweeps["down"], sweeps["up"]
+    sec_b += ["## 2. Disc <-> deep ring", "",
+              "Ends: the `phase_diagrams([300], C_b, ('down', 'up'), keep_positions=True)` "
+              f"states on C_b = {', '.join(f'{v:g}' for v in SWEEP_CB)} (down: the disc; up: "
+              f"the deep ring), each relaxed further to max|grad E| <= 1e-9 ({t_sweep:.0f} s for "
+              f"the sweep, cached). NEB with {args.images} images from the straight line. "
+              "Barriers in eps; 'ts' the climbing image.", "",
+              "| C_b | H/R disc, ring | E_ring - E_disc | lowest eigenvalue disc, ring | "
+              "forward | backward | H/R ts | ts eigenvalues | converged | wall |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    halves = []
+    results = []
+    for cb in DEEP_CB:
+        j = int(np.argmin(np.abs(SWEEP_CB - cb)))
+        xd, ed = _relaxed(cb, mesh, np.asarray(down.positions[0, j]))
+        xr, er = _relaxed(cb, mesh, np.asarray(up.positions[0, j]))
+        wd, wr = _eig(cb, mesh, xd)[0], _eig(cb, mesh, xr)[0]
+        log(f"C_b={cb}: disc H/R {_hr(xd, mesh):.4f} (lowest eig {wd:.3g}), deep ring H/R "
+            f"{_hr(xr, mesh):.4f} (lowest eig {wr:.3g})")
+        b, cached = run_band(f"deep_{cb:g}", cb, mesh, xd, xr, long_, log)
+        results.append((cb, b))
+        sec_b.append(f"| {cb:g} | {_hr(xd, mesh):.4f}, {_hr(xr, mesh):.4f} | {er - ed:.4f} | "
+                     f"{wd:.3g}, {wr:.3g} | " + _fmt_band(b) + " |")
+        profiles.append((f"deep ring, $C_b$={cb:g}", b, "-"))
+        walls[f"deep_{cb:g}"] = b["wall"]
+        if len(b["local_minima"]):
+            m = int(b["local_minima"][0])
+            xm, em = _relaxed(cb, mesh, b["images"][m])
+            wm = _eig(cb, mesh, xm)[0]
+            distinct = min(_rms(xm, xd), _rms(xm, xr)) > 1e-3
+            halves.append([cb, m, xm, em, wm, distinct])
+            if distinct:
+                h1, _ = run_band(f"deep_{cb:g}_first", cb, mesh, xd, xm, short, log)
+                h2, _ = run_band(f"deep_{cb:g}_second", cb, mesh, xm, xr, short, log)
+                halves[-1] += [h1, h2]
+        write()
+    sec_b.append("")
+    if halves:
+        sec_b += ["Intermediate minima (an interior image of the band lower than both "
+                  "neighbours), relaxed, and the two halves as bands of their own "
+                  f"({args.images_short} images):", "",
+                  "| C_b | image | H/R | E - E_disc | lowest eigenvalue | disc -> it: forward, "
+                  "backward | it -> deep ring: forward, backward | converged |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for h in halves:
+            cb, m, xm, em, wm, distinct = h[:6]
+            ed = results[[r[0] for r in results].index(cb)][1]["energies"][0]
+            row = f"| {cb:g} | {m} | {_hr(xm, mesh):.4f} | {em - ed:.4f} | {wm:.3g} | "
+            if distinct:
+                h1, h2 = h[6], h[7]
+                row += (f"{h1['barrier_forward']:.4f}, {h1['barrier_backward']:.4f} | "
+                        f"{h2['barrier_forward']:.4f}, {h2['barrier_backward']:.4f} | "
+                        f"{'yes' if h1['converged'] and h2['converged'] else 'NO'} |")
+            else:
+                row += "relaxes onto an end | | |"
+            sec_b.append(row)
+        sec_b.append("")
+    write()
+
+    # ---- figure: profiles, barriers against C_b, transition states
+    fig = plt.figure(figsize=(13, 9))
+    ax1 = fig.add_subplot(2, 2, 1)
+    for label, b, ls in profiles:
+        s = b["path_length"] / b["path_length"][-1]
+        ax1.plot(s, b["energies"] - b["energies"][0], ls, marker=".", label=label)
+        ax1.plot(s[b["climbing"]], b["energies"][b["climbing"]] - b["energies"][0], "k*")
+    ax1.set_xlabel("path length (normalised)")
+    ax1.set_ylabel("$E - E_{disc}$ / eps")
+    ax1.set_title("Energy along the band (* climbing image)", fontsize=9)
+    ax1.legend(fontsize=6)
+    ax2 = fig.add_subplot(2, 2, 2)
+    cbs = np.array([r[0] for r in results])
+    ax2.plot(cbs, [r[1]["barrier_forward"] for r in results], "o-", label="disc -> deep ring")
+    ax2.plot(cbs, [r[1]["barrier_backward"] for r in results], "s-", label="deep ring -> disc")
+    sh = [p for p in profiles if p[0].startswith("shallow")]
+    ax2.plot([p[1]["cb"] for p in sh], [p[1]["barrier_forward"] for p in sh], "^",
+             label="disc -> shallow ring (NEB)")
+    ax2.plot([p[1]["cb"] for p in sh], [p[1]["barrier_backward"] for p in sh], "v",
+             label="shallow ring -> disc (NEB)")
+    lo, hi = sorted(f for f in _folds(d)[:2])
+    fine = np.linspace(lo, hi, 41)[1:-1]
+    fb = barriers(dict_branch(d), fine)
+    ax2.plot(fine, fb["forward"], "k:", lw=1, label="arclength (s_curve.py)")
+    ax2.plot(fine, fb["backward"], "k:", lw=1)
+    ax2.set_xlabel("$C_b$ / eps")
+    ax2.set_ylabel("barrier / eps")
+    ax2.set_yscale("log")
+    ax2.set_title("Barriers at $C_s$ = 300", fontsize=9)
+    ax2.legend(fontsize=6)
+    shown = [(f"ts, shallow, $C_b$={sh[1][1]['cb']:.3f}", sh[1][1]) if len(sh) > 1 else None,
+             (f"ts, deep, $C_b$={results[0][0]:g}", results[0][1]),
+             (f"ts, deep, $C_b$={results[-1][0]:g}", results[-1][1])]
+    shown = [s for s in shown if s is not None]
+    for n, (title, b) in enumerate(shown):
+        f = a.shell_views(b["images"][b["climbing"]], mesh, color="E_b",
+                          params=a.Params.create(CS, float(b["cb"])), title=title)
+        f.canvas.draw()
+        img = np.asarray(f.canvas.buffer_rgba())
+        plt.close(f)
+        ax = fig.add_subplot(2, len(shown), len(shown) + n + 1)
+        ax.imshow(img)
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(os.path.join(_report.HERE, "mep.png"), dpi=110)
+    write()
+
+
+def dict_branch(d):
+    from s_curve import as_branch
+    return as_branch(d)
+
+
+def _folds(d):
+    return [f["value"] for f in dict_branch(d).folds]
+
+
+if __name__ == "__main__":
+    main()
