@@ -28,7 +28,10 @@ force on the image is
     F_i = -(grad E_i - (grad E_i . tau_i) tau_i)
           + k (|x[i+1] - x[i]| - |x[i] - x[i-1]|) tau_i
 
-(the true force perpendicular to the band, the springs' only along it), and
+(the true force perpendicular to the band, the springs' only along it; with
+``spring=(k_min, k_max)`` the spring term is ``(k_{i,i+1} |x[i+1] - x[i]| -
+k_{i-1,i} |x[i] - x[i-1]|) tau_i`` with energy-weighted constants that
+gather images near the barrier, ibid.), and
 on the climbing image ``-grad E + 2 (grad E . tau) tau`` (no spring: it climbs
 along the band and descends across it, to the saddle point). The band is an
 MEP where every perpendicular force vanishes. Climbing is switched on once the
@@ -175,6 +178,18 @@ def _tangents(x, e):
     return jnp.concatenate([zero, t, zero])
 
 
+def _spring_constants(e, k_min, k_max):
+    """(M-1,) spring constants between neighbours: energy-weighted (Henkelman,
+    Uberuaga and Jonsson 2000), k_max at the band's highest energy falling
+    linearly to k_min at the higher end's energy and below it; constant when
+    k_min = k_max."""
+    top = jnp.maximum(e[1:], e[:-1])
+    ref = jnp.maximum(e[0], e[-1])
+    emax = jnp.max(e)
+    w = jnp.clip((top - ref) / jnp.maximum(emax - ref, 1e-300), 0.0, 1.0)
+    return k_min + (k_max - k_min) * w
+
+
 def _forces(x, e, g, climbing, ci, spring, project):
     """(NEB force (M, ...), perpendicular-or-climbing force (M, ...)) at the band."""
     t = _tangents(x, e)
@@ -187,9 +202,9 @@ def _forces(x, e, g, climbing, ci, spring, project):
     gpar = _dot(g, t)
     perp = -(g - _bcast(gpar, t) * t)
     lengths = jnp.sqrt(_dot(x[1:] - x[:-1], x[1:] - x[:-1]))  # (M-1,)
-    stretch = jnp.concatenate([jnp.zeros(1, x.dtype), lengths[1:] - lengths[:-1],
-                               jnp.zeros(1, x.dtype)])
-    force = perp + spring * _bcast(stretch, t) * t
+    k = _spring_constants(e, spring[0], spring[1]) * lengths
+    stretch = jnp.concatenate([jnp.zeros(1, x.dtype), k[1:] - k[:-1], jnp.zeros(1, x.dtype)])
+    force = perp + _bcast(stretch, t) * t
     climb_force = -g + 2.0 * _bcast(gpar, t) * t
     is_ci = climbing & (jnp.arange(x.shape[0], dtype=ci.dtype) == ci)
     force = jnp.where(_bcast(is_ci, force), climb_force, force)
@@ -308,7 +323,15 @@ def _check_band(images, spring, tol, max_iterations, climb_tol, max_move, dt_max
     if arr.shape[0] < 3:
         raise ValueError(f"images must hold n_images >= 3 images (two ends and one to move), "
                          f"got {arr.shape[0]}")
-    spring = checks.real(spring, "spring", minimum=0)
+    if np.ndim(spring) == 1 and np.shape(spring) == (2,):
+        k_min = checks.real(spring[0], "spring[0]", minimum=0)
+        k_max = checks.real(spring[1], "spring[1]", minimum=0)
+        if k_max < k_min:
+            raise ValueError(f"spring=(k_min, k_max) needs k_min <= k_max, got spring={spring!r}")
+        spring = (k_min, k_max)
+    else:
+        k = checks.real(spring, "spring", minimum=0)
+        spring = (k, k)
     tol = checks.real(tol, "tol", minimum=0)
     max_iterations = checks.integer(max_iterations, "max_iterations", minimum=1)
     climb_tol = 10.0 * tol if climb_tol is None else checks.real(climb_tol, "climb_tol",
@@ -336,7 +359,7 @@ def _band(value_and_grad, images, args, *, spring, tol, max_iterations, climb, c
         raise ValueError(f"the initial band is not finite or not feasible (images {bad or '?'}"
                          "): energy or gradient non-finite, or a constraint violated")
     if dt_max is None:
-        lam = max(float(lam), 4.0 * spring, 1e-300)
+        lam = max(float(lam), 4.0 * spring[1], 1e-300)
         dt_max = 1.0 / np.sqrt(lam)
     f64 = x.dtype
     state = (x, jnp.zeros_like(x), e, g, jnp.asarray(0.1 * dt_max, f64),
@@ -401,7 +424,10 @@ def nudged_elastic_band(value_and_grad, images, args=None, *, spring: float = 1.
       images: (M, ...) float array, M >= 3: the initial band; images[0] and
         images[-1] stay fixed (they should be minima). Any trailing shape.
       args: a pytree passed to ``value_and_grad`` (e.g. constants), traced.
-      spring: k of the springs along the band (energy / length^2 units of E).
+      spring: k of the springs along the band (energy / length^2 units of E),
+        or (k_min, k_max): energy-weighted springs, k_max at the highest image
+        and k_min at and below the higher end, so that images gather near the
+        barrier (spacing ~ 1/k).
       tol: convergence on max |component| of the perpendicular and climbing
         forces (energy / length).
       max_iterations: FIRE steps at most; chunk: steps per jitted call (progress
@@ -410,7 +436,7 @@ def nudged_elastic_band(value_and_grad, images, args=None, *, spring: float = 1.
         perpendicular force component is below this (default 10 tol).
       max_move: largest change of any coordinate in one step (length units).
       dt_max: FIRE's largest time step (default: 1/sqrt of the stiffest curvature
-        or 4 spring, measured at the initial band).
+        or 4 k_max, measured at the initial band).
       feasible: optional ``(x, args) -> bool`` hard constraint: steps that
         violate it are refused (as are non-finite energies).
       project: optional ``(x, f) -> f``, a linear projector applied to each
@@ -499,7 +525,8 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
         straight line from x_a to x_b. Images at equal spacing along it.
       n_images: images including the two ends (>= 3).
       scene: the energy terms (default the paper's).
-      spring: spring constant along the band (eps/sigma^2).
+      spring: spring constant along the band (eps/sigma^2), or (k_min, k_max)
+        for energy-weighted springs (as :func:`nudged_elastic_band`).
       tol: convergence on the perpendicular/climbing force (eps/sigma).
       climb, climb_tol, max_iterations, max_move (sigma), chunk, progress: as
         :func:`nudged_elastic_band`.

@@ -40,8 +40,12 @@ BRANCH = [os.path.join(_report.HERE, "s_curve_data", "branch_cs300.npz"),
           "/work/main/benchmarks/s_curve_data/branch_cs300.npz"]
 CS = 300.0
 ARCLENGTH_CB = (4.1992, 4.3468, 4.4944)   # nearest middle-piece points are used
-DEEP_CB = (4.3, 4.5, 4.7, 4.9, 4.97, 5.1)
+DEEP_CB = (4.97, 4.7, 5.1, 4.5, 4.3, 4.9)  # C_b* first: each is written as it finishes
 SWEEP_CB = np.unique(np.round(np.concatenate([np.arange(3.0, 5.201, 0.1), DEEP_CB]), 6))
+#: Disc <-> deep ring bands: energy-weighted springs (images gather at the
+#: barrier, which is narrow next to the long descent into the deep ring),
+#: a looser tol and an iteration cap to fit the time budget.
+DEEP = dict(spring=(1.0, 10.0), tol=3e-3, max_iterations=15000)
 RELAX = dict(tol=1e-9, max_iterations=50000)
 
 
@@ -78,7 +82,15 @@ def _relaxed(cb, mesh, x0):
 
 
 def _eig(cb, mesh, x):
-    return np.asarray(lowest_modes(a.Params.create(CS, cb), mesh, x, k=2).eigenvalues)
+    """The two lowest Hessian eigenvalues at x, cached by C_b and a digest of x."""
+    import hashlib
+    path = os.path.join(CACHE, "eig", f"{cb:g}-{hashlib.sha1(x.tobytes()).hexdigest()[:16]}.npy")
+    if os.path.exists(path):
+        return np.load(path)
+    w = np.asarray(lowest_modes(a.Params.create(CS, cb), mesh, x, k=2).eigenvalues)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    np.save(path, w)
+    return w
 
 
 def run_band(name, cb, mesh, x_a, x_b, settings, log):
@@ -122,7 +134,7 @@ def main():
     ap.add_argument("--images", type=int, default=24, help="images of a disc-deep ring band")
     ap.add_argument("--images-short", type=int, default=24,
                     help="images of a disc-shallow ring band (and of each half)")
-    ap.add_argument("--tol", type=float, default=1e-3)
+    ap.add_argument("--tol", type=float, default=1e-3, help="tol of the disc-shallow ring bands")
     args = ap.parse_args()
     import matplotlib
     matplotlib.use("Agg")
@@ -134,7 +146,7 @@ def main():
     d, branch_path = _branch()
     disc_i, mid_i, ring_i = _pieces(d)
     short = dict(n_images=args.images_short, tol=args.tol, spring=1.0)
-    long_ = dict(n_images=args.images, tol=args.tol, spring=1.0)
+    long_ = dict(DEEP, n_images=args.images)
     head = ["# Minimum energy paths between the disc and the rings (issue 8, item 4)", "",
             "Command: `python benchmarks/mep.py` (defaults: --images 24 --images-short 24 "
             f"--tol {args.tol:g}). C_s = 300, the paper's shell (N = 812, `icosphere(9, 0.75)`), "
@@ -150,7 +162,7 @@ def main():
     walls = {}
 
     def write():
-        lines = head + sec_a + sec_b + [
+        lines = head + sec_a + sec_b + ["",
             f"Total wall time of this run: {time.perf_counter() - t_start:.0f} s "
             "(cached bands count 0; their own wall times are in the tables)."]
         _report.write_markdown("mep.md", lines)
@@ -210,24 +222,26 @@ def main():
               "Ends: the `phase_diagrams([300], C_b, ('down', 'up'), keep_positions=True)` "
               f"states on C_b = {', '.join(f'{v:g}' for v in SWEEP_CB)} (down: the disc; up: "
               f"the deep ring), each relaxed further to max|grad E| <= 1e-9 ({t_sweep:.0f} s for "
-              f"the sweep, cached). NEB with {args.images} images from the straight line. "
-              "Barriers in eps; 'ts' the climbing image.", "",
-              "| C_b | H/R disc, ring | E_ring - E_disc | lowest eigenvalue disc, ring | "
+              f"the sweep, cached). NEB with {args.images} images from the straight line, "
+              f"springs {DEEP['spring']} eps/sigma^2 (energy-weighted), tol {DEEP['tol']:g} eps/sigma, "
+              f"at most {DEEP['max_iterations']} steps. Barriers in eps; 'ts' the climbing image. "
+              "The ends' stability is not recomputed here (time): benchmarks/spinodal.md has the "
+              "lowest eigenvalues of both sweep branches (the disc 0.069-0.071 down to 4.2, the "
+              "deep ring positive below C_b = 5.16).", "",
+              "| C_b | H/R disc, ring | E_ring - E_disc | "
               "forward | backward | H/R ts | ts eigenvalues | converged | wall |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|"]
     halves = []
     results = []
     for cb in DEEP_CB:
         j = int(np.argmin(np.abs(SWEEP_CB - cb)))
         xd, ed = _relaxed(cb, mesh, np.asarray(down.positions[0, j]))
         xr, er = _relaxed(cb, mesh, np.asarray(up.positions[0, j]))
-        wd, wr = _eig(cb, mesh, xd)[0], _eig(cb, mesh, xr)[0]
-        log(f"C_b={cb}: disc H/R {_hr(xd, mesh):.4f} (lowest eig {wd:.3g}), deep ring H/R "
-            f"{_hr(xr, mesh):.4f} (lowest eig {wr:.3g})")
+        log(f"C_b={cb}: disc H/R {_hr(xd, mesh):.4f}, deep ring H/R {_hr(xr, mesh):.4f}")
         b, cached = run_band(f"deep_{cb:g}", cb, mesh, xd, xr, long_, log)
         results.append((cb, b))
         sec_b.append(f"| {cb:g} | {_hr(xd, mesh):.4f}, {_hr(xr, mesh):.4f} | {er - ed:.4f} | "
-                     f"{wd:.3g}, {wr:.3g} | " + _fmt_band(b) + " |")
+                     + _fmt_band(b) + " |")
         profiles.append((f"deep ring, $C_b$={cb:g}", b, "-"))
         walls[f"deep_{cb:g}"] = b["wall"]
         if len(b["local_minima"]):
@@ -237,15 +251,16 @@ def main():
             distinct = min(_rms(xm, xd), _rms(xm, xr)) > 1e-3
             halves.append([cb, m, xm, em, wm, distinct])
             if distinct:
-                h1, _ = run_band(f"deep_{cb:g}_first", cb, mesh, xd, xm, short, log)
-                h2, _ = run_band(f"deep_{cb:g}_second", cb, mesh, xm, xr, short, log)
+                half = dict(DEEP, n_images=args.images_short)
+                h1, _ = run_band(f"deep_{cb:g}_first", cb, mesh, xd, xm, half, log)
+                h2, _ = run_band(f"deep_{cb:g}_second", cb, mesh, xm, xr, half, log)
                 halves[-1] += [h1, h2]
         write()
     sec_b.append("")
     if halves:
         sec_b += ["Intermediate minima (an interior image of the band lower than both "
                   "neighbours), relaxed, and the two halves as bands of their own "
-                  f"({args.images_short} images):", "",
+                  f"({args.images_short} images, the same springs and tol):", "",
                   "| C_b | image | H/R | E - E_disc | lowest eigenvalue | disc -> it: forward, "
                   "backward | it -> deep ring: forward, backward | converged |",
                   "|---|---|---|---|---|---|---|---|"]
@@ -276,6 +291,7 @@ def main():
     ax1.set_title("Energy along the band (* climbing image)", fontsize=9)
     ax1.legend(fontsize=6)
     ax2 = fig.add_subplot(2, 2, 2)
+    results.sort(key=lambda r: r[0])
     cbs = np.array([r[0] for r in results])
     ax2.plot(cbs, [r[1]["barrier_forward"] for r in results], "o-", label="disc -> deep ring")
     ax2.plot(cbs, [r[1]["barrier_backward"] for r in results], "s-", label="deep ring -> disc")
