@@ -74,8 +74,13 @@ the path.
 Resolution: the climbing image's tangent comes from its neighbours, so the
 band must resolve the barrier. Measured at C_s = 300, C_b = 4.1978 (near the
 disc's fold, the saddle ~0.04 sigma from the disc): 12 images (spacing 0.074
-sigma) leave the climbing image wandering, 24 converge in ~700 steps
-(benchmarks/mep.md). A band that does not converge says so in ``message``.
+sigma) leave the climbing image wandering, 24 converge in ~700 steps. Between
+the disc and the deep ring (a narrow barrier next to a long descent) equal
+springs leave the barrier with 2 sigma between images; energy-weighted springs
+(1 to 10) and a climbing image switched on only at climb_tol = 0.01 (not the
+default 10 tol = 0.03, which let the climbing image destabilise the band at
+C_b = 4.7) converge there (benchmarks/mep.md). A band that does not converge
+says so in ``message``: check ``converged``.
 
 Example (Mueller-Brown surface, tests/test_neb.py):
   >>> band = nudged_elastic_band(mb, np.linspace(a, b, 15), spring=10.0)  # doctest: +SKIP

@@ -40,12 +40,12 @@ BRANCH = [os.path.join(_report.HERE, "s_curve_data", "branch_cs300.npz"),
           "/work/main/benchmarks/s_curve_data/branch_cs300.npz"]
 CS = 300.0
 ARCLENGTH_CB = (4.1992, 4.3468, 4.4944)   # nearest middle-piece points are used
-DEEP_CB = (4.97, 4.7, 5.1, 4.5, 4.3, 4.9)  # C_b* first: each is written as it finishes
+DEEP_CB = (4.7, 5.1, 4.5, 4.3, 4.97, 4.9)  # each is written as it finishes
 SWEEP_CB = np.unique(np.round(np.concatenate([np.arange(3.0, 5.201, 0.1), DEEP_CB]), 6))
 #: Disc <-> deep ring bands: energy-weighted springs (images gather at the
 #: barrier, which is narrow next to the long descent into the deep ring),
 #: a looser tol and an iteration cap to fit the time budget.
-DEEP = dict(spring=(1.0, 10.0), tol=3e-3, max_iterations=15000)
+DEEP = dict(spring=(1.0, 10.0), tol=3e-3, climb_tol=1e-2, max_iterations=15000)
 RELAX = dict(tol=1e-9, max_iterations=50000)
 
 
@@ -135,6 +135,8 @@ def main():
     ap.add_argument("--images-short", type=int, default=24,
                     help="images of a disc-shallow ring band (and of each half)")
     ap.add_argument("--tol", type=float, default=1e-3, help="tol of the disc-shallow ring bands")
+    ap.add_argument("--only-cached", action="store_true",
+                    help="report (and draw) the cached bands only; compute no new band")
     args = ap.parse_args()
     import matplotlib
     matplotlib.use("Agg")
@@ -224,6 +226,7 @@ def main():
               f"the deep ring), each relaxed further to max|grad E| <= 1e-9 ({t_sweep:.0f} s for "
               f"the sweep, cached). NEB with {args.images} images from the straight line, "
               f"springs {DEEP['spring']} eps/sigma^2 (energy-weighted), tol {DEEP['tol']:g} eps/sigma, "
+              f"climbing image on below {DEEP['climb_tol']:g}, "
               f"at most {DEEP['max_iterations']} steps. Barriers in eps; 'ts' the climbing image. "
               "The ends' stability is not recomputed here (time): benchmarks/spinodal.md has the "
               "lowest eigenvalues of both sweep branches (the disc 0.069-0.071 down to 4.2, the "
@@ -234,6 +237,8 @@ def main():
     halves = []
     results = []
     for cb in DEEP_CB:
+        if args.only_cached and not os.path.exists(os.path.join(CACHE, f"deep_{cb:g}.npz")):
+            continue
         j = int(np.argmin(np.abs(SWEEP_CB - cb)))
         xd, ed = _relaxed(cb, mesh, np.asarray(down.positions[0, j]))
         xr, er = _relaxed(cb, mesh, np.asarray(up.positions[0, j]))
@@ -250,7 +255,9 @@ def main():
             wm = _eig(cb, mesh, xm)[0]
             distinct = min(_rms(xm, xd), _rms(xm, xr)) > 1e-3
             halves.append([cb, m, xm, em, wm, distinct])
-            if distinct:
+            done = all(os.path.exists(os.path.join(CACHE, f"deep_{cb:g}_{h}.npz"))
+                       for h in ("first", "second"))
+            if distinct and (done or not args.only_cached):
                 half = dict(DEEP, n_images=args.images_short)
                 h1, _ = run_band(f"deep_{cb:g}_first", cb, mesh, xd, xm, half, log)
                 h2, _ = run_band(f"deep_{cb:g}_second", cb, mesh, xm, xr, half, log)
@@ -268,15 +275,23 @@ def main():
             cb, m, xm, em, wm, distinct = h[:6]
             ed = results[[r[0] for r in results].index(cb)][1]["energies"][0]
             row = f"| {cb:g} | {m} | {_hr(xm, mesh):.4f} | {em - ed:.4f} | {wm:.3g} | "
-            if distinct:
+            if len(h) > 6:
                 h1, h2 = h[6], h[7]
                 row += (f"{h1['barrier_forward']:.4f}, {h1['barrier_backward']:.4f} | "
                         f"{h2['barrier_forward']:.4f}, {h2['barrier_backward']:.4f} | "
                         f"{'yes' if h1['converged'] and h2['converged'] else 'NO'} |")
             else:
-                row += "relaxes onto an end | | |"
+                row += ("relaxes onto an end | | |" if not distinct else "not run (time) | | |")
             sec_b.append(row)
         sec_b.append("")
+    sec_b += ["Earlier runs of this script with climbing switched on at the default "
+              "10 tol = 0.03 eps/sigma (the same springs and tol): at C_b = 4.97 the band did "
+              "not relax in 15000 steps (max force 0.10, climbing never on; energies along it "
+              "up to 1.30 eps above the disc with two interior minima, the first of which "
+              "relaxes back onto an end), and at C_b = 4.7 the climbing image, switched on at "
+              "a perpendicular force of 0.026, drove the band unstable (max force 1e4 after "
+              "10000 steps). With climb_tol = 0.01 the band is closer to the MEP before it "
+              "climbs.", ""]
     write()
 
     # ---- figure: profiles, barriers against C_b, transition states
