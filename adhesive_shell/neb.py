@@ -119,8 +119,8 @@ class Band:
       images: (M, ...) from the first end to the last; energies: (M,) E per image.
       climbing: index of the climbing image (-1 if climbing never started).
       barrier_forward, barrier_backward: E[climbing] - E[0] and - E[-1]
-        (with no climbing image: of the highest interior image); NaN only
-        when the band is not converged and not finite.
+        (with no climbing image, or one below the highest image: of the
+        highest interior image); NaN only when the band is not finite.
       converged: max force <= tol with the climbing image on (or climb=False).
       iterations: FIRE steps taken; rejected: of them, steps refused (infeasible
         or non-finite).
@@ -390,7 +390,13 @@ def _band(value_and_grad, images, args, *, spring, tol, max_iterations, climb, c
     length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(flat, axis=0), axis=1))])
     minima = tuple(int(i) for i in range(1, len(e) - 1) if e[i] < e[i - 1] and e[i] < e[i + 1])
     finite = bool(np.all(np.isfinite(e)) and np.isfinite(worst))
-    converged = finite and done
+    highest = int(np.argmax(e[1:-1]) + 1)
+    # The climbing force vanishes at any stationary point, a minimum too: a
+    # climbing image that is not the band's highest image found no barrier top.
+    misplaced = finite and ci >= 0 and e[ci] < e[highest]
+    if misplaced:
+        top = highest
+    converged = finite and done and not misplaced
     if not finite:
         message = "not converged: the band's energies or forces are not finite"
     elif converged:
@@ -404,6 +410,10 @@ def _band(value_and_grad, images, args, *, spring, tol, max_iterations, climb, c
                    f"{worst:.3g} > tol={tol:g}" + ("" if climbing or not climb else
                                                    f" (climbing not yet on: climb_tol="
                                                    f"{climb_tol:g})"))
+    if misplaced:
+        message = (f"not converged: the climbing image {ci} came to rest at a stationary point "
+                   f"below the band's highest image {highest} (not a barrier top; barriers "
+                   f"taken from image {highest}); " + message)
     if minima:
         message += (f"; intermediate minimum at image(s) {list(minima)}: the path has more "
                     "than one barrier, the climbing image finds the highest")

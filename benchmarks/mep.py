@@ -123,10 +123,18 @@ def run_band(name, cb, mesh, x_a, x_b, settings, log):
 
 
 def _fmt_band(b):
+    """Table cells; barriers from the highest interior image, flagged when the
+    climbing image is not it (bands cached before neb.py checked this)."""
+    e = b["energies"]
+    top = int(np.argmax(e[1:-1]) + 1)
     w = b["saddle_eigenvalues"]
-    return (f"{b['barrier_forward']:.4f} | {b['barrier_backward']:.4f} | {b['hr_ts']:.4f} | "
-            f"{w[0]:.3g}, {w[1]:.3g} | {'yes' if b['converged'] else 'NO'} "
-            f"({b['iterations']} steps, max force {b['max_force']:.1e}) | {b['wall']:.0f} s")
+    ok = b["converged"] and top == b["climbing"]
+    note = "" if top == b["climbing"] else (f"; climbing image {b['climbing']} is not the top "
+                                            f"(image {top}): it sits at E - E_disc = "
+                                            f"{e[b['climbing']] - e[0]:.4f}")
+    return (f"{e[top] - e[0]:.4f} | {e[top] - e[-1]:.4f} | {b['hr_ts']:.4f} | "
+            f"{w[0]:.3g}, {w[1]:.3g} | {'yes' if ok else 'NO'} "
+            f"({b['iterations']} steps, max force {b['max_force']:.1e}{note}) | {b['wall']:.0f} s")
 
 
 def main():
@@ -308,8 +316,14 @@ def main():
     ax2 = fig.add_subplot(2, 2, 2)
     results.sort(key=lambda r: r[0])
     cbs = np.array([r[0] for r in results])
-    ax2.plot(cbs, [r[1]["barrier_forward"] for r in results], "o-", label="disc -> deep ring")
-    ax2.plot(cbs, [r[1]["barrier_backward"] for r in results], "s-", label="deep ring -> disc")
+    tops = [np.max(r[1]["energies"][1:-1]) for r in results]
+    ax2.plot(cbs, [t - r[1]["energies"][0] for t, r in zip(tops, results)], "o-",
+             label="disc -> deep ring (highest image; open: not converged)")
+    ax2.plot(cbs, [t - r[1]["energies"][-1] for t, r in zip(tops, results)], "s-",
+             label="deep ring -> disc")
+    bad = [k for k, r in enumerate(results) if not (r[1]["converged"] and r[1]["climbing"]
+                                                   == int(np.argmax(r[1]["energies"][1:-1]) + 1))]
+    ax2.plot(cbs[bad], [tops[k] - results[k][1]["energies"][0] for k in bad], "wo", ms=4)
     sh = [p for p in profiles if p[0].startswith("shallow")]
     ax2.plot([p[1]["cb"] for p in sh], [p[1]["barrier_forward"] for p in sh], "^",
              label="disc -> shallow ring (NEB)")
