@@ -73,8 +73,9 @@ the path.
 
 Resolution: the climbing image's tangent comes from its neighbours, so the
 band must resolve the barrier. Measured at C_s = 300, C_b = 4.1978 (near the
-disc's fold, the saddle ~0.04 sigma from the disc): 12 images (spacing 0.074
-sigma) leave the climbing image wandering, 24 converge in ~700 steps. Between
+disc's fold, the saddle ~0.07 sigma from the disc along the path): with 12
+images (spacing ~0.07 sigma) the climbing image, next to the fixed disc, did
+not settle in 10000 steps; 24 converge in ~700 steps. Between
 the disc and the deep ring (a narrow barrier next to a long descent) equal
 springs leave the barrier with 2 sigma between images; energy-weighted springs
 (1 to 10) and a climbing image switched on only at climb_tol = 0.01 (not the

@@ -216,11 +216,13 @@ def main():
               f"{coarse['iterations']} steps (max force {coarse['max_force']:.2g} eps/sigma, "
               f"{coarse['wall']:.0f} s), climbing image {coarse['climbing']} at "
               f"E - E_disc = {coarse['energies'][coarse['climbing']] - coarse['energies'][0]:.5f}. "
-              "Near the disc's fold the saddle lies closer to the disc than the image spacing "
-              f"({coarse['path_length'][1]:.3f} sigma here); the climbing image's tangent, "
-              "taken from its neighbours, then points far from the unstable mode, and the "
-              "climbing image wanders instead of converging. The band must resolve the "
-              "barrier: 24 images (spacing ~0.036 sigma) converge.", ""]
+              "Near the disc's fold the saddle lies ~0.07 sigma from the disc along the path "
+              "(two spacings of the 24-image band), about one spacing of the 12-image band "
+              f"(first spacing {coarse['path_length'][1]:.3f} sigma at the end), so the "
+              "climbing image is image 1, next to the fixed disc, and its tangent comes from "
+              "the disc and image 2 across a sharply curved stretch of the path; it did not "
+              "settle (why exactly is not verified). The band must resolve the barrier: 24 "
+              "images (spacing ~0.036 sigma) converge.", ""]
 
     # ---- 2. disc <-> deep ring, from the sweeps
     t0 = time.perf_counter()
