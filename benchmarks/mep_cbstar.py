@@ -1,0 +1,55 @@
+"""The disc <-> deep ring band at the transition itself, C_b* = 4.97 (C_s = 300).
+
+    python benchmarks/mep_cbstar.py [--cb 4.97]   # writes benchmarks/mep_cbstar.md
+
+The same ends, settings and cache as section 2 of benchmarks/mep.py (the
+sweeps' disc and deep ring relaxed to max|grad E| <= 1e-9; 24 images,
+energy-weighted springs 1-10, tol 3e-3, climbing image on below 1e-2, at most
+15000 FIRE steps), for one C_b only, so that the band at C_b* can be rerun
+without the rest of mep.py (whose earlier 4.97 band was run with climbing
+switched on at 0.03 and did not converge).
+"""
+
+import argparse
+import os
+import time
+
+import _report
+import numpy as np
+from mep import CACHE, CS, DEEP, SWEEP_CB, _fmt_band, _hr, _relaxed, run_band
+
+import adhesive_shell as a
+from adhesive_shell.sweep import phase_diagrams
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cb", type=float, default=4.97)
+    ap.add_argument("--images", type=int, default=24)
+    ap.add_argument("--max-iterations", type=int, default=DEEP["max_iterations"])
+    args = ap.parse_args()
+    mesh = a.icosphere(9, 0.75)
+    t0 = time.perf_counter()
+    sweeps = phase_diagrams([CS], SWEEP_CB, ("down", "up"), mesh=mesh, keep_positions=True,
+                            out_dir=os.path.join(CACHE, "sweep"), progress=False)
+    t_sweep = time.perf_counter() - t0
+    j = int(np.argmin(np.abs(SWEEP_CB - args.cb)))
+    xd, ed = _relaxed(args.cb, mesh, np.asarray(sweeps["down"].positions[0, j]))
+    xr, er = _relaxed(args.cb, mesh, np.asarray(sweeps["up"].positions[0, j]))
+    b, cached = run_band(f"deep_{args.cb:g}", args.cb, mesh, xd, xr,
+                         dict(DEEP, n_images=args.images, max_iterations=args.max_iterations),
+                         lambda s: print(s, flush=True))
+    lines = ["# The disc <-> deep ring band at C_b* (issue 8)", "",
+             f"Command: `python benchmarks/mep_cbstar.py --cb {args.cb:g} --images {args.images} "
+             f"--max-iterations {args.max_iterations}` "
+             f"(settings in its docstring; sweep {t_sweep:.0f} s{', band cached' if cached else ''}). "
+             "C_s = 300, N = 812, float64.", "",
+             "| C_b | H/R disc, ring | E_ring - E_disc | forward | backward | H/R ts | "
+             "ts eigenvalues | converged | wall |", "|---|---|---|---|---|---|---|---|---|",
+             f"| {args.cb:g} | {_hr(xd, mesh):.4f}, {_hr(xr, mesh):.4f} | {er - ed:.4f} | "
+             + _fmt_band(b) + " |", "", f"Band: {b['message']}", ""]
+    _report.write_markdown("mep_cbstar.md", lines)
+
+
+if __name__ == "__main__":
+    main()
