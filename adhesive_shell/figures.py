@@ -102,15 +102,34 @@ def branches(cs_values, cb_values, mesh, out_dir=None, **options):
     per chunk of C_s rows), with the transition analysis of every C_s row.
     Returns ``(down, up, transitions)``."""
     from .sweep import phase_diagrams
-    from .transition import branch_transition
 
     cb = np.sort(np.asarray(cb_values, dtype=float))
     runs = phase_diagrams(cs_values, cb, ("down", "up"), mesh=mesh, out_dir=out_dir, **options)
     down, up = runs["down"], runs["up"]
-    transitions = [branch_transition(cb, {k: v[i] for k, v in down.data.items()},
-                                     {k: v[i] for k, v in up.data.items()})
-                   for i in range(len(down.C_s))]
-    return down, up, transitions
+    return down, up, row_transitions(down, up)
+
+
+def row_transitions(down, up) -> list:
+    """``transition.branch_transition`` of every C_s row of a down and an up
+    :class:`~adhesive_shell.sweep.PhaseDiagram` on the same grid."""
+    from .transition import branch_transition
+
+    return [branch_transition(down.C_b, {k: v[i] for k, v in down.data.items()},
+                              {k: v[i] for k, v in up.data.items()})
+            for i in range(len(down.C_s))]
+
+
+def study_from_branches(down, up, mesh=None, transitions=None) -> dict:
+    """The study dict of :func:`branch_study` from its two branches, e.g. the
+    ``down.npz`` and ``up.npz`` that ``reproduce`` writes (read back as
+    :class:`~adhesive_shell.sweep.PhaseDiagram`); ``transitions`` if already
+    computed (:func:`row_transitions`)."""
+    from .transition import critical_point
+
+    cs = np.asarray(down.C_s, dtype=float)
+    transitions = row_transitions(down, up) if transitions is None else transitions
+    return dict(C_s=cs, C_b=down.C_b, down=down, up=up, transitions=transitions,
+                critical=critical_point(cs, transitions), mesh=mesh)
 
 
 def branch_study(cs_values, cb_values=DEFAULT_CB, mesh=None, out_dir=None, **options):
@@ -125,13 +144,9 @@ def branch_study(cs_values, cb_values=DEFAULT_CB, mesh=None, out_dir=None, **opt
     (:class:`~adhesive_shell.sweep.PhaseDiagram`), ``transitions`` (S dicts),
     ``critical`` (dict), ``mesh``.
     """
-    from .transition import critical_point
-
     mesh = icosphere(9, 0.75) if mesh is None else mesh
-    cs = np.asarray(cs_values, dtype=float)
-    down, up, transitions = branches(cs, cb_values, mesh, out_dir=out_dir, **options)
-    return dict(C_s=cs, C_b=down.C_b, down=down, up=up, transitions=transitions,
-                critical=critical_point(cs, transitions), mesh=mesh)
+    down, up, transitions = branches(cs_values, cb_values, mesh, out_dir=out_dir, **options)
+    return study_from_branches(down, up, mesh, transitions)
 
 
 def figure4(cs: float = 300.0, cb_values=None, mesh=None, out_dir=None, **options):

@@ -197,8 +197,8 @@ STUDY = os.path.join(_report.HERE, "..", "docs")
 def load_study(directory=STUDY):
     """The committed branch study (``adhesive-shell reproduce --out docs``: its
     down.npz and up.npz) as :func:`figures.branch_study` returns it, or None."""
+    from adhesive_shell.figures import study_from_branches
     from adhesive_shell.sweep import PhaseDiagram
-    from adhesive_shell.transition import branch_transition, critical_point
 
     paths = [os.path.join(directory, f"{p}.npz") for p in ("down", "up")]
     if not all(os.path.exists(p) for p in paths):
@@ -210,12 +210,7 @@ def load_study(directory=STUDY):
         d = np.load(path)
         diagrams.append(PhaseDiagram(C_s=d["C_s"], C_b=d["C_b"], protocol=str(d["protocol"]),
                                      data={k: d[k] for k in names}))
-    down, up = diagrams
-    transitions = [branch_transition(down.C_b, {k: v[i] for k, v in down.data.items()},
-                                     {k: v[i] for k, v in up.data.items()})
-                   for i in range(len(down.C_s))]
-    return dict(C_s=down.C_s, C_b=down.C_b, down=down, up=up, transitions=transitions,
-                critical=critical_point(down.C_s, transitions))
+    return study_from_branches(*diagrams)
 
 
 def report(results, rows):
