@@ -229,9 +229,12 @@ def _max_abs(a):
 
 
 @functools.lru_cache(maxsize=32)
-def _kernels(value_and_grad: Callable, project, feasible, climb: bool, chunk: int):
+def _kernels(value_and_grad: Callable, project, feasible, climb: bool, chunk: int,
+             precondition=None):
     """Jitted (start, FIRE chunk, curvature estimate) for one energy; the
-    numerical settings are traced arguments (one compilation serves them all)."""
+    numerical settings are traced arguments (one compilation serves them all).
+    ``precondition`` (optional, linear SPD on one image): FIRE moves along
+    P F instead of F (the fixed points are the same: P F = 0 iff F = 0)."""
 
     def evaluate(x, args):
         e, g = jax.vmap(lambda y: value_and_grad(y, args))(x)
@@ -246,13 +249,18 @@ def _kernels(value_and_grad: Callable, project, feasible, climb: bool, chunk: in
             grad = lambda z: value_and_grad(z, args)[1]  # noqa: E731
             v = jnp.cos(jnp.arange(y.size, dtype=y.dtype) * 1.618).reshape(y.shape) + 0.5
 
+            def hvp(u):
+                w = jax.jvp(grad, (y,), (u,))[1]
+                return w if precondition is None else precondition(w)
+
             def body(_, v):
-                w = jax.jvp(grad, (y,), (v / jnp.sqrt(jnp.sum(v * v)),))[1]
+                w = hvp(v / jnp.sqrt(jnp.sum(v * v)))
                 return jnp.where(jnp.all(jnp.isfinite(w)), w, v)
 
             v = jax.lax.fori_loop(0, 30, body, v)
             u = v / jnp.sqrt(jnp.sum(v * v))
-            return jnp.abs(jnp.sum(u * jax.jvp(grad, (y,), (u,))[1]))
+            # |P H u| / |u|: P H is not symmetric (its eigenvalues are P^1/2 H P^1/2's).
+            return jnp.sqrt(jnp.sum(hvp(u) ** 2))
         return jnp.max(jax.vmap(one)(x))
 
     @jax.jit
@@ -283,6 +291,10 @@ def _kernels(value_and_grad: Callable, project, feasible, climb: bool, chunk: in
             climbing = climbing | switch
             v = jnp.where(switch, 0.0, v)
             force, _, _ = measures(x, e, g, climbing, ci)
+            if precondition is not None:
+                force = jax.vmap(precondition)(force)
+                if project is not None:
+                    force = jax.vmap(project)(x, force)
             power = jnp.sum(force * v)
             fnorm = jnp.sqrt(jnp.sum(force * force))
             vnorm = jnp.sqrt(jnp.sum(v * v))
@@ -350,10 +362,13 @@ def _check_band(images, spring, tol, max_iterations, climb_tol, max_move, dt_max
 
 
 def _band(value_and_grad, images, args, *, spring, tol, max_iterations, climb, climb_tol,
-          max_move, dt_max, chunk, project, feasible, progress, check_ends=None):
+          max_move, dt_max, chunk, project, feasible, progress, check_ends=None,
+          precondition=None, precondition_scale=1.0):
     """The validated core: FIRE on the band from ``images`` (float64 NumPy).
-    ``check_ends(g_first, g_last)``, if given, sees the ends' gradients first."""
-    start, run = _kernels(value_and_grad, project, feasible, bool(climb), int(chunk))
+    ``check_ends(g_first, g_last)``, if given, sees the ends' gradients first.
+    ``precondition_scale``: the largest eigenvalue of P (for the springs' dt)."""
+    start, run = _kernels(value_and_grad, project, feasible, bool(climb), int(chunk),
+                          precondition)
     x = jnp.asarray(images)
     e, g, ok, lam = start(x, args)
     e_np = np.asarray(e)
@@ -365,7 +380,7 @@ def _band(value_and_grad, images, args, *, spring, tol, max_iterations, climb, c
         raise ValueError(f"the initial band is not finite or not feasible (images {bad or '?'}"
                          "): energy or gradient non-finite, or a constraint violated")
     if dt_max is None:
-        lam = max(float(lam), 4.0 * spring[1], 1e-300)
+        lam = max(float(lam), 4.0 * spring[1] * precondition_scale, 1e-300)
         dt_max = 1.0 / np.sqrt(lam)
     f64 = x.dtype
     state = (x, jnp.zeros_like(x), e, g, jnp.asarray(0.1 * dt_max, f64),
@@ -506,6 +521,23 @@ def align_about_z(x, reference):
     return out
 
 
+#: Relative shift of the NEB's preconditioner (degree 6): the setting measured
+#: in benchmarks/mep_continuation.md. A smaller shift amplifies the smoothest
+#: modes more, which shortens FIRE's step through the springs' dt bound.
+_NEB_SHIFT = 0.1
+
+
+@functools.lru_cache(maxsize=16)
+def _shell_preconditioner(mesh: Mesh):
+    """(P normalised, its largest eigenvalue) for the shell's NEB; cached per
+    mesh, so the FIRE kernels compile once."""
+    from .precondition import laplacian_modes, laplacian_preconditioner
+    _, lam = laplacian_modes(mesh)
+    c = _NEB_SHIFT * lam[1]
+    return (laplacian_preconditioner(mesh, shift=_NEB_SHIFT, normalise=True),
+            float((lam[-1] + c) / c))
+
+
 @functools.lru_cache(maxsize=16)
 def _shell_functions(mesh: Mesh, scene: Scene):
     """Hashable (value_and_grad, feasible, project) for one mesh and scene."""
@@ -529,7 +561,7 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
                         max_iterations: int = 100000, max_move: float = 0.05,
                         align: bool = True, end_tol: float | None = None,
                         check_saddle: bool = False, chunk: int = 2000,
-                        progress=None) -> Band:
+                        progress=None, precondition: str = "none") -> Band:
     """The MEP of the shell from ``x_a`` to ``x_b`` and its barrier (module docstring).
 
     Args:
@@ -537,8 +569,11 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
       mesh: the shell; x_a, x_b: (N, 3) equilibria of E_tot at ``params`` (sigma),
         e.g. a disc and a ring relaxed at the same constants.
       via: optional (N, 3) shape the initial band passes through (e.g. the
-        saddle of :func:`~adhesive_shell.arclength.follow`); default: the
-        straight line from x_a to x_b. Images at equal spacing along it.
+        saddle of :func:`~adhesive_shell.arclength.follow`), or (K, N, 3)
+        shapes it passes through in order (e.g. the interior images of a
+        band converged at nearby constants: continuing a path in C_b starts
+        each band next to its MEP); default: the straight line from x_a to
+        x_b. Images at equal spacing along the polyline x_a, via..., x_b.
       n_images: images including the two ends (>= 3).
       scene: the energy terms (default the paper's).
       spring: spring constant along the band (eps/sigma^2), or (k_min, k_max)
@@ -549,6 +584,12 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
       align: first move x_b rigidly (rotation about z, x/y shift) onto x_a.
       end_tol: the ends must be equilibria, max |grad E| <= end_tol (eps/sigma;
         default ``tol``), else ValueError (after one compiled gradient).
+      precondition: "none" or "laplacian": FIRE moves each image along P F,
+        P the spring-network preconditioner normalised to leave the fine
+        modes alone (:func:`~adhesive_shell.precondition.laplacian_preconditioner`,
+        ``normalise=True``): the smooth modes along which the band creeps get
+        larger steps. Same converged band (P F = 0 iff F = 0); measured in
+        benchmarks/mep_continuation.md.
       check_saddle: also compute the two lowest Hessian eigenvalues at the
         climbing image (:func:`~adhesive_shell.stability.lowest_modes`; a
         first-order saddle has exactly one negative) into ``saddle_eigenvalues``.
@@ -566,11 +607,15 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
     checks.instance(mesh, Mesh, "mesh")
     checks.instance(scene, Scene, "scene")
     n_images = checks.integer(n_images, "n_images", minimum=3)
+    checks.choice(precondition, ("none", "laplacian"), "precondition")
     ends = []
     for name, value in (("x_a", x_a), ("x_b", x_b)) + ((("via", via),) if via is not None else ()):
         arr = _check_positions(value, mesh, scene, name)
-        if arr.shape != (mesh.n_beads, 3):
-            raise ValueError(f"{name} must have shape ({mesh.n_beads}, 3), got {arr.shape}")
+        if arr.shape != (mesh.n_beads, 3) and not (name == "via" and arr.ndim == 3
+                                                   and len(arr) >= 1):
+            raise ValueError(f"{name} must have shape ({mesh.n_beads}, 3)"
+                             + (f" or (K, {mesh.n_beads}, 3)" if name == "via" else "")
+                             + f", got {arr.shape}")
         ends.append(arr)
     end_tol = None if end_tol is None else checks.real(end_tol, "end_tol", minimum=0)
     for name, f in (("progress", progress),):
@@ -579,8 +624,8 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
     x_a, x_b = ends[0], ends[1]
     if align:
         x_b = align_about_z(x_b, x_a)
-    knots = [x_a] + ([align_about_z(ends[2], x_a)] if via is not None and align else ends[2:])
-    knots.append(x_b)
+    knots = [] if via is None else list(ends[2].reshape(-1, mesh.n_beads, 3))
+    knots = [x_a] + [align_about_z(k, x_a) if align else k for k in knots] + [x_b]
     images = _resample(np.stack(knots), n_images)
     _, spring, tol, max_iterations, climb_tol, max_move, _, chunk = _check_band(
         images, spring, tol, max_iterations, climb_tol, max_move, None, chunk)
@@ -595,10 +640,11 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
                 raise ValueError(f"{name} is not an equilibrium at these constants: max|grad E|"
                                  f"={v:.3g} > end_tol={end_tol:g} eps/sigma; relax it first")
 
+    pre, pre_scale = _shell_preconditioner(m64) if precondition == "laplacian" else (None, 1.0)
     band = _band(vg, images, p64, spring=spring, tol=tol, max_iterations=max_iterations,
                  climb=bool(climb), climb_tol=climb_tol, max_move=max_move, dt_max=None,
                  chunk=chunk, project=project, feasible=feasible, progress=progress,
-                 check_ends=check_ends)
+                 check_ends=check_ends, precondition=pre, precondition_scale=pre_scale)
     end_grad = band.end_max_grad
     message = band.message + (f"; ends are equilibria (max|grad E| {end_grad[0]:.2g}, "
                               f"{end_grad[1]:.2g} eps/sigma)")

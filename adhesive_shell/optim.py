@@ -51,9 +51,10 @@ from jax import lax
 from . import checks
 
 __all__ = ["Status", "STATUS_MESSAGES", "SolverConfig", "OptimiseResult", "minimise",
-           "SOLVERS"]
+           "SOLVERS", "PRECONDITIONERS"]
 
 SOLVERS = ("lbfgs", "cg")
+PRECONDITIONERS = ("none", "laplacian")
 
 
 class Status(enum.IntEnum):
@@ -105,6 +106,12 @@ class SolverConfig:
         unchanged: the round-off floor of the dtype then lies above tol.
         Default: 1000 in float32, 5000 in float64 (where a stiff shell can
         creep along a soft mode for a thousand iterations before converging).
+      precondition: "none" or "laplacian": L-BFGS's initial inverse Hessian
+        is the identity or the shell's fixed spring-network preconditioner
+        (:mod:`~adhesive_shell.precondition`; the relaxation entry points
+        build it from the mesh and pass it to :func:`minimise`). L-BFGS only.
+      precondition_degree, precondition_shift: its spherical-harmonic degree
+        and relative shift (:func:`~adhesive_shell.precondition.laplacian_preconditioner`).
     """
 
     solver: str = "lbfgs"
@@ -116,9 +123,18 @@ class SolverConfig:
     c1: float = 1e-4
     c2: float | None = None
     stall_iterations: int | None = None
+    precondition: str = "none"
+    precondition_degree: int = 6
+    precondition_shift: float = 0.01
 
     def __post_init__(self):
         checks.choice(self.solver, SOLVERS, "solver")
+        checks.choice(self.precondition, PRECONDITIONERS, "precondition")
+        if self.precondition != "none" and self.solver != "lbfgs":
+            raise ValueError(f"precondition={self.precondition!r} needs solver='lbfgs', got "
+                             f"solver={self.solver!r}")
+        checks.integer(self.precondition_degree, "precondition_degree", minimum=1, maximum=30)
+        checks.real(self.precondition_shift, "precondition_shift", minimum=0)
         checks.real(self.tol, "tol", minimum=0)
         checks.real(self.max_step, "max_step", minimum=0)
         checks.integer(self.max_iterations, "max_iterations", minimum=1)
@@ -242,10 +258,11 @@ class _State(NamedTuple):
     status: Any
 
 
-def _lbfgs_direction(g, S, Y, rho, stored, history):
+def _lbfgs_direction(g, S, Y, rho, stored, history, precondition=None):
     """Two-loop recursion over a rolling memory: row m-1 is the newest pair and
     the last ``min(stored, m)`` rows are in use. The loops are unrolled (m is
-    static), which lets XLA fuse them."""
+    static), which lets XLA fuse them. Initial inverse Hessian: gamma I, or
+    gamma P with ``precondition`` P (gamma = s.y / y.P y, newest pair)."""
     alphas = [None] * history
     q = g
     for j in range(history - 1, -1, -1):
@@ -253,7 +270,11 @@ def _lbfgs_direction(g, S, Y, rho, stored, history):
         alphas[j] = jnp.where(use, rho[j] * jnp.vdot(S[j], q), 0)
         q = q - alphas[j] * Y[j]
     sy = jnp.vdot(S[-1], Y[-1])
-    yy = jnp.vdot(Y[-1], Y[-1])
+    if precondition is None:
+        yy = jnp.vdot(Y[-1], Y[-1])
+    else:
+        yy = jnp.vdot(Y[-1], precondition(Y[-1]))
+        q = precondition(q)
     r = jnp.where(stored > 0, sy / jnp.where(yy > 0, yy, 1), 1) * q
     for j in range(history):
         use = (history - j) <= stored
@@ -262,7 +283,8 @@ def _lbfgs_direction(g, S, Y, rho, stored, history):
     return -r
 
 
-def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()):
+def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig(),
+             precondition: Callable | None = None):
     """Minimize ``f`` from ``x0`` (n,) with L-BFGS or nonlinear CG.
 
     Args:
@@ -270,6 +292,10 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
         as infeasible (it is then never accepted).
       x0: (n,) float array, the start.
       config: a :class:`SolverConfig` (static).
+      precondition: optional linear operator ``(n,) -> (n,)``, symmetric
+        positive definite: L-BFGS's initial inverse Hessian, up to the scale
+        the solver sets. Required when ``config.precondition != "none"``
+        (what it is: the caller's business, e.g. the shell's Laplacian).
 
     Returns:
       :class:`OptimiseResult`; ``status == 0`` means ``max |g| <= config.tol``.
@@ -277,6 +303,12 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
     if not callable(value_and_grad):
         raise ValueError(f"value_and_grad must be callable, got {value_and_grad!r}")
     checks.instance(config, SolverConfig, "config")
+    if (precondition is None) != (config.precondition == "none"):
+        raise ValueError(f"config.precondition={config.precondition!r} needs a precondition "
+                         "operator, and an operator needs config.precondition != 'none'; got "
+                         f"precondition={precondition!r}")
+    if precondition is not None and not callable(precondition):
+        raise ValueError(f"precondition must be callable, got {precondition!r}")
     shape = np.shape(x0)
     dtype = x0.dtype if hasattr(x0, "dtype") else np.asarray(x0).dtype
     if len(shape) != 1 or shape[0] < 1 or not np.issubdtype(dtype, np.floating):
@@ -307,7 +339,7 @@ def minimise(value_and_grad: Callable, x0, config: SolverConfig = SolverConfig()
 
     def body(s: _State):
         if cfg.solver == "lbfgs":
-            p = _lbfgs_direction(s.g, s.S, s.Y, s.rho, s.stored, m)
+            p = _lbfgs_direction(s.g, s.S, s.Y, s.rho, s.stored, m, precondition)
             a0 = jnp.where(s.stored > 0, 1.0, 1.0 / jnp.max(jnp.abs(p)) * cfg.max_step)
         else:
             p = s.direction

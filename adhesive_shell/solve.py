@@ -40,6 +40,7 @@ import numpy as np
 
 from . import checks
 from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
+from .precondition import laplacian_preconditioner
 from .mesh import Mesh, icosphere
 from .optim import STATUS_MESSAGES, SolverConfig, Status, minimise
 
@@ -202,7 +203,12 @@ def _relax_one(p: Params, x_start, mesh: Mesh, scene: Scene, config: SolverConfi
     """One shell (scalar params, (N, 3) start), traceable: the body of every
     relaxation in the package (batched by vmap, differentiated in implicit.py)."""
     n = mesh.n_beads
-    out = minimise(_flat_value_and_grad(p, mesh, scene), x_start.reshape(-1), config)
+    precondition = None
+    if config.precondition == "laplacian":
+        precondition = laplacian_preconditioner(mesh, config.precondition_degree,
+                                                config.precondition_shift, x_start.dtype)
+    out = minimise(_flat_value_and_grad(p, mesh, scene), x_start.reshape(-1), config,
+                   precondition)
     x = out.x.reshape(n, 3)
     energies = scene.components(x, p, mesh)
     # Only a start the solver refused (status NONFINITE) can carry non-finite

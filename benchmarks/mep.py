@@ -344,7 +344,16 @@ def main():
     shown = [(f"ts, shallow, $C_b$={sh[1][1]['cb']:.3f}", sh[1][1]) if len(sh) > 1 else None,
              (f"ts, deep, $C_b$={results[0][0]:g}", results[0][1]),
              (f"ts, deep, $C_b$={results[-1][0]:g}", results[-1][1])]
-    shown = [s for s in shown if s is not None]
+    draw_transition_states(fig, mesh, [s for s in shown if s is not None])
+    fig.tight_layout()
+    fig.savefig(os.path.join(_report.HERE, "mep.png"), dpi=110)
+    write()
+
+
+def draw_transition_states(fig, mesh, shown):
+    """The climbing images of ``shown`` [(title, band dict)] as side/bottom
+    views coloured by bending energy, along the lower row of ``fig``."""
+    import matplotlib.pyplot as plt
     for n, (title, b) in enumerate(shown):
         f = a.shell_views(b["images"][b["climbing"]], mesh, color="E_b",
                           params=a.Params.create(CS, float(b["cb"])), title=title)
@@ -354,9 +363,6 @@ def main():
         ax = fig.add_subplot(2, len(shown), len(shown) + n + 1)
         ax.imshow(img)
         ax.axis("off")
-    fig.tight_layout()
-    fig.savefig(os.path.join(_report.HERE, "mep.png"), dpi=110)
-    write()
 
 
 def dict_branch(d):

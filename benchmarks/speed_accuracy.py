@@ -15,8 +15,9 @@ Sections:
 1. **Knobs at N = 812** (``accuracy``): at one point of each shape class, the
    paper's Figure 2 points (a) (1000, 1000), (b) (150, 9), (c) (150, 2),
    (d) (100, 1.1), every combination of dtype (float64, float32), solver
-   (L-BFGS m = 5, nonlinear CG) and tolerance on max |grad E| (1e-3 ... 1e-8
-   for float64 L-BFGS, 1e-3 ... 1e-6 for float64 CG; 1e-3 and 1e-6 in
+   (L-BFGS m = 5, the same with ``precondition="laplacian"`` (solver column
+   "lbfgs+laplacian", adhesive_shell/precondition.py), nonlinear CG) and
+   tolerance on max |grad E| (1e-3 ... 1e-8 for float64 L-BFGS, 1e-3 ... 1e-6 for float64 CG; 1e-3 and 1e-6 in
    float32, which stalls at its round-off floor at every tol <= 1e-3),
    same start (``initial_positions(mesh, 0)``), max_iterations 20000 (the
    default). Error in H/R, Delta (absolute) and E_tot (relative) against a
@@ -52,7 +53,7 @@ Sections:
    grid (4 x 4 over the ranges of batch.py's 8 x 8 grid, C_s in [100, 900],
    C_b in [2, 12]; the 64-point grid's vmapped call alone took 1598 s of a
    4035 s run): package batched (one vmapped call, after compiling it), package
-   loop, LAMMPS loop, SciPy L-BFGS-B loop, all on the same 16 points. Same minimum: E_tot to 1e-8 relative
+   loop (plain, and with precondition="laplacian"), LAMMPS loop, SciPy L-BFGS-B loop, all on the same 16 points. Same minimum: E_tot to 1e-8 relative
    against the package.
 4. **Where the time goes** (``profile``): energy+gradient alone against the
    cost per evaluation inside relax, evaluations per iteration, the idle share
@@ -126,6 +127,8 @@ CG_TOLS = (1e-3, 1e-4, 1e-5, 1e-6)
 #: 1598 s batched, 40% of the whole run; 16 points keep the ratios).
 GRID_SIDE = 4
 BASE_TOL = 1e-6
+#: The solver column's name for L-BFGS with precondition="laplacian".
+PRE = "lbfgs+laplacian"
 
 
 # --------------------------------------------------------------------------- helpers
@@ -218,12 +221,14 @@ def accuracy(quick, raw):
                   "| dtype | solver | tol | status | iterations | evals | max abs grad | wall s | compile s | err H/R | err Delta | rel err E_tot |",
                   "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for dtype in ("float64", "float32"):
-            for solver in ("lbfgs", "cg"):
+            for solver in ("lbfgs", PRE, "cg"):
                 keep = (FLOAT32_TOLS if dtype == "float32" else
                         CG_TOLS if solver == "cg" else tols)
+                options = (dict(solver="lbfgs", precondition="laplacian") if solver == PRE
+                           else dict(solver=solver))
                 for tol in [t for t in tols if t in keep]:
-                    first, wall, r = timed(lambda: relax_blocked(p, mesh, solver=solver, tol=tol,
-                                                                 dtype=dtype))
+                    first, wall, r = timed(lambda: relax_blocked(p, mesh, tol=tol, dtype=dtype,
+                                                                 **options))
                     h, d = shape_numbers(r.positions, mesh)
                     row = dict(point=label, C_s=cs, C_b=cb, dtype=dtype, solver=solver, tol=tol,
                                status=a.Status(int(r.status)).name, iterations=int(r.iterations),
@@ -485,6 +490,10 @@ def baselines(quick, raw):
     e_ours = float(r.E_tot)
     single.append(dict(name="adhesive_shell relax (L-BFGS m=5, float64)", wall=wall, E=e_ours,
                        grad=float(r.max_grad), iterations=int(r.iterations), evals=int(r.n_evals)))
+    _, wall, r = timed(lambda: relax_blocked(p, mesh, tol=BASE_TOL, precondition="laplacian"))
+    single.append(dict(name="adhesive_shell relax, precondition='laplacian'", wall=wall,
+                       E=float(r.E_tot), grad=float(r.max_grad), iterations=int(r.iterations),
+                       evals=int(r.n_evals)))
     for method in ("L-BFGS-B", "CG"):
         t = time.perf_counter()
         s = minimize(shell, x0, method, tol=BASE_TOL)
@@ -535,7 +544,15 @@ def baselines(quick, raw):
                     E=np.asarray(rb.E_tot).tolist(), converged=int(np.sum(np.asarray(rb.converged)))),
                dict(name="package, loop of relax", wall=loop_wall, E=e_ref.tolist(),
                     converged=sum(bool(r.converged) for r in loop))]
-    print(results[-2]["wall"], results[-1]["wall"], flush=True)
+    relax_blocked(a.Params.create(*pts[0]), mesh, tol=BASE_TOL, precondition="laplacian")
+    t = time.perf_counter()
+    loop_pre = [relax_blocked(a.Params.create(c, b), mesh, tol=BASE_TOL, precondition="laplacian")
+                for c, b in pts]
+    pre_wall = time.perf_counter() - t
+    results.append(dict(name="package, loop of relax, precondition='laplacian'", wall=pre_wall,
+                        E=[float(r.E_tot) for r in loop_pre],
+                        converged=sum(bool(r.converged) for r in loop_pre)))
+    print(results[-3]["wall"], results[-2]["wall"], results[-1]["wall"], flush=True)
     if lmp:
         t = time.perf_counter()
         out = []
@@ -581,14 +598,18 @@ def baselines(quick, raw):
         lines.append(f"| {res['name']} | {res['wall']:.1f} | {n / res['wall']:.2f} | "
                      f"{res['converged']}/{n} | {same}/{n} | {res['wall'] / batched:.2f} |")
     loop_best = min(results[1:], key=lambda r: r["wall"])
+    lmp_wall = results[3]["wall"] if lmp else float("nan")
     lines += ["", f"Targets of the issue: package batched >= 20x LAMMPS loop and >= 50x SciPy "
-              f"loop throughput. Package batched / LAMMPS loop = "
-              f"{(results[2]['wall'] / batched) if lmp else float('nan'):.2f}x; "
-              f"/ SciPy loop = {scipy_wall / batched:.2f}x; package loop / SciPy loop = "
-              f"{scipy_wall / loop_wall:.2f}x. Fastest loop: {loop_best['name']}.", ""]
+              f"loop throughput. Package batched / LAMMPS loop = {lmp_wall / batched:.2f}x; "
+              f"/ SciPy loop = {scipy_wall / batched:.2f}x. Package loop / SciPy loop = "
+              f"{scipy_wall / loop_wall:.2f}x, / LAMMPS loop = {lmp_wall / loop_wall:.2f}x; "
+              f"preconditioned loop / SciPy loop = {scipy_wall / pre_wall:.2f}x, / LAMMPS loop "
+              f"= {lmp_wall / pre_wall:.2f}x. Fastest: {loop_best['name']}. (On a CPU "
+              "`phase_diagram(s)` runs a fresh grid as the loop: `batched=None`.)", ""]
     raw["baselines_grid"] = dict(points=n, compile_batched=compile_batched, results=results,
                                  batched_iterations=np.asarray(rb.iterations).tolist(),
                                  loop_iterations=[int(r.iterations) for r in loop],
+                                 preconditioned_iterations=[int(r.iterations) for r in loop_pre],
                                  loop_evals=[int(r.n_evals) for r in loop])
     save_raw(raw)
     _report.write_section(RESULTS, "Baselines", lines)
@@ -693,7 +714,8 @@ def pareto(raw):
     floor = 1e-16
     rows = raw.get("accuracy", [])
     styles = {("float64", "lbfgs"): ("C0", "o"), ("float64", "cg"): ("C1", "s"),
-              ("float32", "lbfgs"): ("C2", "^"), ("float32", "cg"): ("C3", "v")}
+              ("float32", "lbfgs"): ("C2", "^"), ("float32", "cg"): ("C3", "v"),
+              ("float64", PRE): ("C4", "P"), ("float32", PRE): ("C5", "X")}
     for ax, key, label in zip(axes, ("err_H", "err_Delta", "err_E"),
                               ("|H/R - reference|", "|Delta - reference|", "|E_tot / reference - 1|")):
         for (dt, sv), (color, marker) in styles.items():

@@ -167,6 +167,30 @@ def test_toy_barrier_is_the_analytic_one(rng):
     assert np.all(band.end_max_grad <= 1e-8) and "ends are equilibria" in band.message
 
 
+def test_band_continued_through_previous_images(rng):
+    """``via`` as (K, N, 3): a band started through the interior images of a
+    converged band at nearby constants lands on the same barrier, sooner."""
+    mesh = a.icosphere(2, 0.75)
+    n = mesh.n_beads
+    rest = np.asarray(mesh.rest_positions)
+    at = lambda z: rest + np.array([0.0, 0.0, z - rest[:, 2].mean()])  # noqa: E731
+    f = lambda z, cb: n * (z ** 4 / 4 - z ** 2 / 2 + (cb - 1) * z)  # noqa: E731
+    bands = {}
+    for cb in (1.2, 1.25):
+        lo, mid, hi = _roots(cb)
+        p = a.Params.create(C_s=10.0, C_b=cb)
+        via = (at(0.5 * (lo + hi)) + 0.02 * rng.standard_normal(rest.shape) if cb == 1.2
+               else bands[1.2].images[1:-1])
+        bands[cb] = minimum_energy_path(p, mesh, at(hi), at(lo), via=via, n_images=9,
+                                        scene=TOY, tol=1e-8, end_tol=1e-8)
+        assert bands[cb].converged, bands[cb].message
+        assert bands[cb].barrier_forward == pytest.approx(f(mid, cb) - f(hi, cb), rel=1e-9)
+    assert bands[1.25].iterations < bands[1.2].iterations
+    with pytest.raises(ValueError, match=r"via must have shape"):
+        minimum_energy_path(p, mesh, at(hi), at(lo), via=np.stack([rest[:-1]] * 2),
+                            scene=TOY)
+
+
 def test_ends_must_be_equilibria():
     mesh = a.icosphere(2, 0.75)
     rest = np.asarray(mesh.rest_positions)
@@ -209,3 +233,12 @@ def test_paper_scene_transition_state_is_a_first_order_saddle(small_mesh):
     # The barrier exceeds both ends' energies, and the ends are the minima given.
     assert band.barrier_forward > 0 and band.barrier_backward > 0
     assert band.energies[0] == pytest.approx(float(ra.E_tot), abs=1e-9)
+    # FIRE along the preconditioned force: the same saddle.
+    pre = minimum_energy_path(p, small_mesh, xa, xb, n_images=9, tol=1e-6,
+                              precondition="laplacian")
+    assert pre.converged, pre.message
+    assert pre.barrier_forward == pytest.approx(band.barrier_forward, abs=1e-8)
+    xp = align_about_z(pre.images[pre.climbing], x)
+    assert np.max(np.abs(xp - x)) < 1e-4
+    with pytest.raises(ValueError, match="precondition"):
+        minimum_energy_path(p, small_mesh, xa, xb, precondition="exact")
