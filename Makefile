@@ -1,10 +1,10 @@
 # make demo: create .venv, install the package, compute the paper's Figure 2 into ./figures
 # make test: the test suite (what CI runs)
 # make bench: speed against accuracy, SciPy and LAMMPS baselines -> benchmarks/RESULTS.md, pareto.png
-#   (~26 min on 2 shared cores, estimated from the sections of the last full run (67 min) less what was cut:
-#   the baselines' grid is 16 points, not 64; float32 at 2 tolerances; CG to 1e-6; the batched 2x2 grid up
-#   to N = 812. `make bench-quick` is a ~10 min smoke run (565 s at load ~10); `make bench-extra` reruns the older,
-#   longer studies speed.py, solvers.py, batch.py; benchmarks/overhead.py, ~10 min, the solver's overhead)
+#   (808 s in its last full run on 2 shared cores at load 2-4, 2026-12-13; the preconditioned rows added
+#   since cost ~1 min more. `make bench-quick` is a ~10 min smoke run (565 s at load ~10); `make bench-extra`
+#   reruns the older, longer studies speed.py, solvers.py, batch.py; benchmarks/overhead.py, ~10 min, the
+#   solver's overhead; benchmarks/precondition.py, ~12 min, the preconditioner's knobs)
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin

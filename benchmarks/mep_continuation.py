@@ -46,12 +46,16 @@ DEFAULT_CB = (5.0, 4.97, 4.9, 4.8, 4.7, 4.6, 4.5, 4.4, 4.3, 4.2, 5.15)
 FRESH_4_7 = (0.6595, 1.7788)   # mep.md, the straight-line band at 4.7
 
 
+def cache_path(cb, settings, source):
+    """Where the band at ``cb`` with these settings, started from ``source``, is cached."""
+    key = repr((sorted(settings.items()), source))
+    return os.path.join(CACHE, f"cont_{cb:g}_{hashlib.sha1(key.encode()).hexdigest()[:10]}.npz")
+
+
 def run(cb, mesh, xd, xr, via, source, settings, log):
     """One band, from the cache when computed before with the same settings
     and the same source band."""
-    key = repr((sorted(settings.items()), source))
-    tag = hashlib.sha1(key.encode()).hexdigest()[:10]
-    path = os.path.join(CACHE, f"cont_{cb:g}_{tag}.npz")
+    path = cache_path(cb, settings, source)
     if os.path.exists(path):
         d = dict(np.load(path, allow_pickle=False))
         return {k: (v.item() if v.ndim == 0 else v) for k, v in d.items()}, True
@@ -140,7 +144,7 @@ def main():
         e = b["energies"]
         top = b["climbing"] if b["climbing"] >= 0 else int(np.argmax(e[1:-1]) + 1)
         w = b["saddle_eigenvalues"]
-        minima = list(b["local_minima"])
+        minima = [int(m) for m in b["local_minima"]]
         rows.append(f"| {cb:g} | {source} | {_hr(xd, mesh):.4f}, {_hr(xr, mesh):.4f} | "
                     f"{er - ed:.4f} | {e[top] - e[0]:.4f} | {e[top] - e[-1]:.4f} | "
                     f"{b['hr_ts']:.4f} | {w[0]:.3g}, {w[1]:.3g} | "

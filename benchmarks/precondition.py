@@ -17,7 +17,8 @@
    (b) and (c) with the continuum constants of N = 812 (as
    speed_accuracy.py's mesh section: C_s ~ L0^2, eps ~ 812 / N, tol 1e-7 *
    812 / N); N = 10242 at (b) only. Plain against the default preconditioner
-   (degree 6, shift 0.01) and shift 0.1.
+   (degree 6, shift 0.01) and shift 0.1 (not at N = 10242). Wall: the second
+   of two identical calls (the first compiles).
 
 One XLA thread (set before jax loads), the shared 2-core CPU.
 """
@@ -147,12 +148,15 @@ def mesh_lines():
             p = a.Params.create(cs * (mesh.mean_spring_length / l0) ** 2, cb, eps=812.0 / n)
             tol = 1e-7 * 812 / n
             out = {}
-            for name, kw in (("plain", {}),
-                             ("laplacian, degree 6, shift 0.01 (default)",
-                              dict(precondition="laplacian")),
-                             ("laplacian, degree 6, shift 0.1",
-                              dict(precondition="laplacian", precondition_shift=0.1))):
-                blocked(p, mesh, x0=x0, tol=tol, max_iterations=1, **kw)   # compile
+            settings = [("plain", {}), ("laplacian, degree 6, shift 0.01 (default)",
+                                        dict(precondition="laplacian"))]
+            if nu < 32:
+                settings.append(("laplacian, degree 6, shift 0.1",
+                                 dict(precondition="laplacian", precondition_shift=0.1)))
+            for name, kw in settings:
+                # The same call first: it compiles (every SolverConfig field is
+                # static, so a shorter warm-up would compile another program).
+                blocked(p, mesh, x0=x0, tol=tol, max_iterations=100000, **kw)
                 t = time.perf_counter()
                 r = blocked(p, mesh, x0=x0, tol=tol, max_iterations=100000, **kw)
                 out[name] = (r, time.perf_counter() - t)

@@ -54,7 +54,9 @@ Sections:
    C_b in [2, 12]; the 64-point grid's vmapped call alone took 1598 s of a
    4035 s run): package batched (one vmapped call, after compiling it), package
    loop (plain, and with precondition="laplacian"), LAMMPS loop, SciPy L-BFGS-B loop, all on the same 16 points. Same minimum: E_tot to 1e-8 relative
-   against the package.
+   against the package. ``--only baselines --grid-side 8 --no-vmapped-grid``:
+   the issue's 64-point grid, loops only, into a section of its own
+   ("Baselines on the 64-point grid"; ~10 min).
 4. **Where the time goes** (``profile``): energy+gradient alone against the
    cost per evaluation inside relax, evaluations per iteration, the idle share
    of a vmapped grid (members waiting for the slowest), the SciPy run split
@@ -127,6 +129,10 @@ CG_TOLS = (1e-3, 1e-4, 1e-5, 1e-6)
 #: 1598 s batched, 40% of the whole run; 16 points keep the ratios).
 GRID_SIDE = 4
 BASE_TOL = 1e-6
+#: Set from the command line: the baselines' grid side (None: GRID_SIDE) and
+#: whether the vmapped call runs (``--grid-side 8 --no-vmapped-grid`` is the
+#: issue's 64-point grid, loops only, in a section of its own).
+GRID = {"side": None, "vmapped": True}
 #: The solver column's name for L-BFGS with precondition="laplacian".
 PRE = "lbfgs+laplacian"
 
@@ -456,7 +462,13 @@ def baselines(quick, raw):
 
     mesh = a.icosphere(PAPER_NU, RADIUS)
     x0 = a.initial_positions(mesh, 0)
-    lines = ["## Baselines: SciPy and LAMMPS against the package (issue 5)", "", header(quick), ""]
+    big = GRID["side"] is not None
+    title = ("Baselines on the 64-point grid" if big else "Baselines: SciPy and LAMMPS")
+    tag = "_grid64" if big else ""
+    lines = [("## Baselines on the 64-point grid: loops only (issue 5, "
+              "`--only baselines --grid-side 8 --no-vmapped-grid`)" if big else
+              "## Baselines: SciPy and LAMMPS against the package (issue 5)"), "",
+             header(quick), ""]
     ok, why = lammps_model.available()
     if not ok:
         lines += [f"LAMMPS skipped: {why}.", ""]
@@ -521,29 +533,36 @@ def baselines(quick, raw):
                      f"{s['grad']:.1e} | {s['E']:.9f} | {abs(s['E'] / e_ours - 1):.1e} |")
     notes = [f"{s['name']}: {s['note'].rstrip('.')}" for s in single if s.get("note")]
     lines += ["", "SciPy's own stop messages: " + "; ".join(notes) + ".", ""]
-    raw["baselines_single"] = single
+    raw["baselines_single" + tag] = single
     save_raw(raw)
-    _report.write_section(RESULTS, "Baselines", lines)
+    _report.write_section(RESULTS, title, lines)
 
     # The grid.
-    side = 2 if quick else GRID_SIDE
+    side = 2 if quick else (GRID["side"] or GRID_SIDE)
     cs, cb = np.linspace(100.0, 900.0, side), np.linspace(2.0, 12.0, side)
     pts = [(c, b) for c in cs for b in cb]
     grid = a.Params.create(C_s=[q[0] for q in pts], C_b=[q[1] for q in pts])
-    t = time.perf_counter()
-    relax_blocked(grid, mesh, tol=BASE_TOL, max_iterations=1)  # compile the batched program
-    compile_batched = time.perf_counter() - t
-    t = time.perf_counter()
-    rb = relax_blocked(grid, mesh, tol=BASE_TOL)
-    batched = time.perf_counter() - t
+    results = []
+    compile_batched, batched, rb = float("nan"), None, None
+    if GRID["vmapped"]:
+        t = time.perf_counter()
+        relax_blocked(grid, mesh, tol=BASE_TOL, max_iterations=1)  # compile the batched program
+        compile_batched = time.perf_counter() - t
+        t = time.perf_counter()
+        rb = relax_blocked(grid, mesh, tol=BASE_TOL)
+        batched = time.perf_counter() - t
+        results.append(dict(name="package, batched (one vmapped call)", wall=batched,
+                            E=np.asarray(rb.E_tot).tolist(),
+                            converged=int(np.sum(np.asarray(rb.converged)))))
     t = time.perf_counter()
     loop = [relax_blocked(a.Params.create(c, b), mesh, tol=BASE_TOL) for c, b in pts]
     loop_wall = time.perf_counter() - t
     e_ref = np.array([float(r.E_tot) for r in loop])
-    results = [dict(name="package, batched (one vmapped call)", wall=batched,
-                    E=np.asarray(rb.E_tot).tolist(), converged=int(np.sum(np.asarray(rb.converged)))),
-               dict(name="package, loop of relax", wall=loop_wall, E=e_ref.tolist(),
-                    converged=sum(bool(r.converged) for r in loop))]
+    results.append(dict(name="package, loop of relax", wall=loop_wall, E=e_ref.tolist(),
+                        converged=sum(bool(r.converged) for r in loop)))
+    # The package's grid: the vmapped call where it ran, else the loop (what
+    # phase_diagram does on a CPU, batched=None).
+    package = batched if batched is not None else loop_wall
     relax_blocked(a.Params.create(*pts[0]), mesh, tol=BASE_TOL, precondition="laplacian")
     t = time.perf_counter()
     loop_pre = [relax_blocked(a.Params.create(c, b), mesh, tol=BASE_TOL, precondition="laplacian")
@@ -552,7 +571,7 @@ def baselines(quick, raw):
     results.append(dict(name="package, loop of relax, precondition='laplacian'", wall=pre_wall,
                         E=[float(r.E_tot) for r in loop_pre],
                         converged=sum(bool(r.converged) for r in loop_pre)))
-    print(results[-3]["wall"], results[-2]["wall"], results[-1]["wall"], flush=True)
+    print([r["wall"] for r in results], flush=True)
     if lmp:
         t = time.perf_counter()
         out = []
@@ -586,33 +605,41 @@ def baselines(quick, raw):
     print(results[-1]["wall"], flush=True)
     n = len(pts)
     lines += [f"Grid of {n} points ({side} x {side}, C_s in [100, 900] x C_b in [2, 12]), "
-              f"tol {BASE_TOL:g}, same start. Package batched: one run after compiling it "
-              f"({compile_batched:.1f} s, not counted); loops: one run each, package loop after "
-              "compiling. 'same minimum': points whose E_tot is within 1e-8 relative of the "
-              "package loop's.", "",
-              "| solver | wall s | relaxations / s | converged | same minimum | package batched throughput / this |",
+              f"tol {BASE_TOL:g}, same start. "
+              + (f"Package batched: one run after compiling it ({compile_batched:.1f} s, not "
+                 "counted); " if batched is not None else
+                 "No vmapped call (on this CPU it is the slowest path: see the 16-point grid "
+                 "above); ")
+              + "loops: one run each, package loops after compiling. 'same minimum': points "
+              "whose E_tot is within 1e-8 relative of the package loop's.", "",
+              "| solver | wall s | relaxations / s | converged | same minimum | package "
+              + ("batched" if batched is not None else "loop") + " throughput / this |",
               "|---|---|---|---|---|---|"]
     for res in results:
         same = int(np.sum(np.abs(np.asarray(res["E"]) / e_ref - 1) <= 1e-8))
         res["same_minimum"] = same
         lines.append(f"| {res['name']} | {res['wall']:.1f} | {n / res['wall']:.2f} | "
-                     f"{res['converged']}/{n} | {same}/{n} | {res['wall'] / batched:.2f} |")
-    loop_best = min(results[1:], key=lambda r: r["wall"])
-    lmp_wall = results[3]["wall"] if lmp else float("nan")
-    lines += ["", f"Targets of the issue: package batched >= 20x LAMMPS loop and >= 50x SciPy "
-              f"loop throughput. Package batched / LAMMPS loop = {lmp_wall / batched:.2f}x; "
-              f"/ SciPy loop = {scipy_wall / batched:.2f}x. Package loop / SciPy loop = "
+                     f"{res['converged']}/{n} | {same}/{n} | {res['wall'] / package:.2f} |")
+    loop_best = min(results, key=lambda r: r["wall"])
+    lmp_wall = next((r["wall"] for r in results if r["name"].startswith("LAMMPS")), float("nan"))
+    lines += ["", "Targets of the issue: package grid >= 20x LAMMPS loop and >= 50x SciPy "
+              "loop throughput. Package "
+              + ("batched" if batched is not None else "grid (the loop, the CPU default)")
+              + f" / LAMMPS loop = {lmp_wall / package:.2f}x; "
+              f"/ SciPy loop = {scipy_wall / package:.2f}x. Package loop / SciPy loop = "
               f"{scipy_wall / loop_wall:.2f}x, / LAMMPS loop = {lmp_wall / loop_wall:.2f}x; "
               f"preconditioned loop / SciPy loop = {scipy_wall / pre_wall:.2f}x, / LAMMPS loop "
               f"= {lmp_wall / pre_wall:.2f}x. Fastest: {loop_best['name']}. (On a CPU "
               "`phase_diagram(s)` runs a fresh grid as the loop: `batched=None`.)", ""]
-    raw["baselines_grid"] = dict(points=n, compile_batched=compile_batched, results=results,
-                                 batched_iterations=np.asarray(rb.iterations).tolist(),
+    raw["baselines_grid" + tag] = dict(
+                                 points=n, compile_batched=compile_batched, results=results,
+                                 batched_iterations=(np.asarray(rb.iterations).tolist()
+                                                     if rb is not None else None),
                                  loop_iterations=[int(r.iterations) for r in loop],
                                  preconditioned_iterations=[int(r.iterations) for r in loop_pre],
                                  loop_evals=[int(r.n_evals) for r in loop])
     save_raw(raw)
-    _report.write_section(RESULTS, "Baselines", lines)
+    _report.write_section(RESULTS, title, lines)
     pareto(raw)
     if lmp:
         lmp.close()
@@ -767,6 +794,11 @@ def main(argv=None):
                     help=f"comma-separated sections to run, of {','.join(SECTIONS)}")
     ap.add_argument("--xla-default-threads", action="store_true",
                     help="leave XLA's CPU thread pool at its default (multi-threaded)")
+    ap.add_argument("--grid-side", type=int, default=None,
+                    help=f"side of the baselines' grid (default {GRID_SIDE}); with another "
+                         "side its results go to a section of their own")
+    ap.add_argument("--no-vmapped-grid", action="store_true",
+                    help="skip the vmapped call on the baselines' grid")
     ap.add_argument("--probe-memory", type=int, metavar="NU", help=argparse.SUPPRESS)
     ap.add_argument("--probe-threads", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -776,6 +808,8 @@ def main(argv=None):
     if args.probe_threads:
         thread_probe()
         return
+    GRID["side"] = args.grid_side if args.grid_side not in (None, GRID_SIDE) else None
+    GRID["vmapped"] = not args.no_vmapped_grid
     only = [s.strip() for s in args.only.split(",") if s.strip()]
     unknown = [s for s in only if s not in SECTIONS]
     if unknown:

@@ -1,0 +1,85 @@
+"""Index-2 transition states of the continued bands, pushed off their second
+negative mode (issue 8, item 4).
+
+    python benchmarks/mep_break.py     # writes benchmarks/mep_break.md
+
+benchmarks/mep_continuation.py's bands at C_b = 4.8 ... 4.5 converged, but
+their climbing image has two negative Hessian eigenvalues: the band sits on a
+ridge of the energy, and a lower path breaks its symmetry along the second
+mode v2. Here, for each such band (read from its cache, so run
+mep_continuation.py first), the interior images are displaced by
+``+-amp * exp(-((i - ci) / 3)^2) * v2 / max|v2|`` (ci the climbing image, amp
+= 0.15 sigma, both signs) and the band is relaxed again with the same
+settings (preconditioned FIRE, 24 images, springs 1-10, tol 3e-3). Reported:
+the barriers and the two lowest eigenvalues at the new climbing image, for
+each sign, against the unbroken band. Bands cached in
+benchmarks/.cache/mep/break_*.npz (not in git); the markdown is rewritten
+after each band.
+
+Why 0.15 sigma: the second eigenvalue is small (-0.0013 ... -0.03), so at a
+push of 0.02 sigma its restoring force (~|lambda_2| 0.02) lies far below the
+band's tol of 3e-3 and the band does not need to move: a first run with 0.02
+at C_b = 4.8 came back to the same state (barrier 0.8276 against 0.8277).
+"""
+
+import os
+import time
+
+import _report
+import numpy as np
+from mep import CS, DEEP, _hr
+from mep_continuation import cache_path, run
+
+import adhesive_shell as a
+from adhesive_shell.stability import lowest_modes
+
+CBS = ((4.8, "4.9"), (4.7, "4.8"), (4.6, "4.7"), (4.5, "4.6"))
+AMP = 0.15
+SETTINGS = dict(DEEP, n_images=24, max_iterations=15000, precondition="laplacian")
+
+
+def main():
+    mesh = a.icosphere(9, 0.75)
+    log = lambda s: print(s, flush=True)  # noqa: E731
+    t0 = time.perf_counter()
+    rows = []
+    head = ["# Index-2 transition states pushed off their second mode (issue 8)", "",
+            "Command: `python benchmarks/mep_break.py` (method in its docstring). C_s = 300, "
+            f"N = 812; amp = {AMP} sigma at the climbing image. Barriers in eps, eigenvalues "
+            "eps/sigma^2 (the two lowest at the climbing image, zero modes removed).", "",
+            "| C_b | band | forward | backward | H/R ts | ts eigenvalues | converged | steps |",
+            "|---|---|---|---|---|---|---|---|"]
+
+    def fmt(cb, name, b):
+        e = b["energies"]
+        top = b["climbing"] if b["climbing"] >= 0 else int(np.argmax(e[1:-1]) + 1)
+        w = b["saddle_eigenvalues"]
+        return (f"| {cb:g} | {name} | {e[top] - e[0]:.4f} | {e[top] - e[-1]:.4f} | "
+                f"{_hr(b['images'][top], mesh):.4f} | {w[0]:.3g}, {w[1]:.3g} | "
+                f"{'yes' if b['converged'] else 'NO'} | {b['iterations']} |")
+
+    for cb, source in CBS:
+        if not os.path.exists(cache_path(cb, SETTINGS, source)):
+            raise SystemExit(f"no cached continued band at C_b={cb}: run "
+                             "mep_continuation.py first")
+        base, _ = run(cb, mesh, None, None, None, source, SETTINGS, log)
+        rows.append(fmt(cb, f"continued from {source}", base))
+        ci = int(base["climbing"])
+        modes = lowest_modes(a.Params.create(CS, cb), mesh, base["images"][ci], k=2)
+        v2 = np.asarray(modes.eigenvectors[1])
+        v2 = v2 / np.max(np.abs(v2))
+        images = base["images"]
+        i = np.arange(len(images))
+        bump = np.exp(-(((i - ci) / 3.0) ** 2))[:, None, None]
+        for sign in (1, -1):
+            pushed = images + sign * AMP * bump * v2[None]
+            pushed[0], pushed[-1] = images[0], images[-1]
+            b, _ = run(cb, mesh, images[0], images[-1], pushed[1:-1],
+                       f"{source}, pushed {sign * AMP:+g} along v2", SETTINGS, log)
+            rows.append(fmt(cb, f"pushed {'+' if sign > 0 else '-'}{AMP} along v2", b))
+            _report.write_markdown("mep_break.md", head + rows + [
+                "", f"Total wall time: {time.perf_counter() - t0:.0f} s (cached bands count 0)."])
+
+
+if __name__ == "__main__":
+    main()
