@@ -233,9 +233,11 @@ def draw_figure5(study, cs_values=FIGURE5_CS, spinodals=None):
     ``spinodals``: optional list of dicts, one per C_s row, with ``C_s`` and
     ``disc`` and ``ring``: the C_b where each branch stops being a minimum
     (``arclength.stability_changes`` of a traced branch; None where not
-    found); then a second panel shows the (C_b, C_s) plane: each row's
-    coexistence interval from the sweeps, C_b*, the two stability-limit lines
-    and the critical point."""
+    found), and optionally ``junction``: the C_b where the ring branch joins
+    the disc at the disc's bifurcation (no coexistence on that row); then a
+    second panel shows the (C_b, C_s) plane: each row's coexistence interval
+    from the sweeps, C_b*, the two stability-limit lines, the junctions and
+    the critical point."""
     import matplotlib.pyplot as plt
 
     if spinodals:
@@ -287,6 +289,9 @@ def _draw_plane(ax, study, spinodals):
         if pts:
             ax.plot(*zip(*pts), marker + "-", color=color,
                     label=f"spinodal: {key} stops being a minimum")
+    joins = [(d["junction"], d["C_s"]) for d in rows if d.get("junction") is not None]
+    if joins:
+        ax.plot(*zip(*joins), "k*", ms=10, label="ring joins the disc (no coexistence)")
     c = study["critical"]
     if np.isfinite(c["C_s"]):
         ax.errorbar([c["C_b"]], [c["C_s"]], xerr=[np.nan_to_num(c["C_b_std"])],

@@ -80,8 +80,11 @@ the disc and the deep ring (a narrow barrier next to a long descent) equal
 springs leave the barrier with 2 sigma between images; energy-weighted springs
 (1 to 10) and a climbing image switched on only at climb_tol = 0.01 (not the
 default 10 tol = 0.03, which let the climbing image destabilise the band at
-C_b = 4.7) converge there (benchmarks/mep.md). A band that does not converge
-says so in ``message``: check ``converged``.
+C_b = 4.7) converge there (benchmarks/mep.md). At the transition itself
+(C_b* = 4.97) only a band continued from a converged one at nearby C_b
+(``via=band.images[1:-1]``) and moved along the preconditioned force
+(``precondition="laplacian"``) converged (benchmarks/mep_continuation.md).
+A band that does not converge says so in ``message``: check ``converged``.
 
 Example (Mueller-Brown surface, tests/test_neb.py):
   >>> band = nudged_elastic_band(mb, np.linspace(a, b, 15), spring=10.0)  # doctest: +SKIP

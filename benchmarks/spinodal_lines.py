@@ -112,10 +112,29 @@ def _segmented(path, cs, kind, start, x0, direction, meta):
     return dict(np.load(path))
 
 
+def _finished(path):
+    """A cached trace that is final: it ended at an index change or a bound,
+    or it has MAX_POINTS points. One cut short at a smaller MAX_POINTS is
+    moved back to its .part file, so that _segmented goes on from its end
+    (``--max-points``)."""
+    if not os.path.exists(path):
+        return False
+    d = dict(np.load(path))
+    last = str(d["message"])
+    if ("index changed" in last or "left the bounds" in last or "Newton failed" in last
+            or "s_curve.py" in last or len(d["values"]) >= MAX_POINTS):
+        return True
+    np.savez(path.replace(".npz", ".part.npz"), **d)
+    os.remove(path)
+    return False
+
+
 def disc_trace(cs, row):
     path = os.path.join(DATA, f"spin_disc_cs{cs:g}.npz")
-    if os.path.exists(path):
+    if _finished(path):
         return dict(np.load(path)), True
+    if os.path.exists(path.replace(".npz", ".part.npz")):
+        return _segmented(path, cs, "disc", None, None, -1, {}), False
     cached = os.path.join(DATA, f"branch_cs{cs:g}.npz")
     if os.path.exists(cached):
         d = dict(np.load(cached))
@@ -149,7 +168,7 @@ def ring_trace(cs, row):
     along its most negative Hessian mode both ways and relaxed, and the lower
     of the two minima is followed."""
     path = os.path.join(DATA, f"spin_ring_cs{cs:g}.npz")
-    if os.path.exists(path):
+    if _finished(path):
         return dict(np.load(path)), True
     part = path.replace(".npz", ".part.npz")
     lo = row["coexistence"][0]
@@ -182,6 +201,22 @@ def ring_trace(cs, row):
             x0 = np.asarray(best.positions)
         meta["prep_wall"] = time.perf_counter() - t0
     return _segmented(path, cs, "ring", start, x0, 1, meta), False
+
+
+def _junction(ring, disc, dcb=0.02, dhr=0.002, zero=1e-3):
+    """C_b where the ring trace meets the disc at the disc's limit (a point of
+    the ring trace within ``dcb`` of it in C_b and ``dhr`` of the disc's H/R
+    there, with an eigenvalue within ``zero`` of 0: both branches at one
+    bifurcation point), else None."""
+    if ring is None or disc is None:
+        return None
+    dl = limit(disc)[0]
+    if dl is None:
+        return None
+    v, h = np.asarray(ring["values"]), np.asarray(ring["H_over_R"])
+    eig = np.min(np.abs(np.asarray(ring["eigenvalues"])), axis=1)
+    near = (np.abs(v - dl["value"]) < dcb) & (np.abs(h - dl["H_over_R"]) < dhr) & (eig < zero)
+    return float(v[np.argmax(near)]) if near.any() else None
 
 
 def limit(d):
@@ -229,7 +264,7 @@ def report(results, rows):
              "| kind | H/R there | coexistence of minima | sweeps' coexistence | sweeps' C_b* "
              "| wall s (disc, ring) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    pts = []
+    pts, junctions = [], {}
     for cs in sorted(results):
         r, row = results[cs], rows[cs]
         cells, walls = [f"{cs:g}"], []
@@ -255,7 +290,16 @@ def report(results, rows):
                 lim[kind] = ch["value"]
                 cells += [f"{ch['value']:.4f}", f"{ch['kind']} {ch['index'][0]}->{ch['index'][1]}",
                           f"{ch['H_over_R']:.4f}"]
-        if "disc" in lim and "ring" in lim:
+        joined = _junction(r.get("ring"), r.get("disc"))
+        if joined is not None:
+            junctions[cs] = joined
+            # The ring trace ran into the disc's bifurcation and on along the
+            # disc branch: its later index change is not the ring's end.
+            cells[-3] += f" (past its junction with the disc at {joined:.3f})"
+            lim.pop("ring", None)
+            cells.append(f"none: the ring branch joins the disc at its bifurcation, "
+                         f"C_b = {joined:.3f}")
+        elif "disc" in lim and "ring" in lim:
             cells.append(f"[{lim['disc']:.3f}, {lim['ring']:.3f}]" if lim["ring"] > lim["disc"]
                          else "none (ring ends below the disc's limit)")
         else:
@@ -271,7 +315,27 @@ def report(results, rows):
               "eigenvalue) it was pushed off along that mode and relaxed first. A start that "
               "is not a minimum, or a limit outside the traced range ('none in [...]': "
               f"stopped after {MAX_POINTS} points or at a bound), is said so rather than "
-              "guessed.", "", "![spinodal lines](spinodal_lines.png)", ""]
+              "guessed.", ""]
+    # What the ring trace turned into: its H/R along the way, against the
+    # disc's at the disc limit (a ring branch that ends disc-like has not
+    # ended as a ring).
+    for cs in sorted(results):
+        r = results[cs].get("ring")
+        if r is None or len(r["values"]) < 2:
+            continue
+        v, h = np.asarray(r["values"]), np.asarray(r["H_over_R"])
+        text = (f"Ring trace at C_s = {cs:g}: H/R {h[0]:.4f} at C_b = {v[0]:.3f}, {h[-1]:.4f} "
+                f"at its end, C_b = {v[-1]:.3f}")
+        d = results[cs].get("disc")
+        dl = limit(d)[0] if d is not None else None
+        if dl is not None and v.min() <= dl["value"] <= v.max():
+            j = int(np.argmin(np.abs(v - dl["value"])))
+            hd = float(np.asarray(d["H_over_R"])[np.argmin(np.abs(np.asarray(d["values"])
+                                                               - dl["value"]))])
+            text += (f"; at the disc limit C_b = {dl['value']:.3f} the ring trace has H/R "
+                     f"{h[j]:.4f}, the disc {hd:.4f}")
+        lines.append(text + ".")
+    lines += ["", "![spinodal lines](spinodal_lines.png)", ""]
     fig, ax = plt.subplots(figsize=(6, 4.5))
     for k, (cs, dl, rl, co, star) in enumerate(pts):
         if co is not None:
@@ -284,6 +348,9 @@ def report(results, rows):
         xy = [(p[key], p[0]) for p in pts if p[key] is not None]
         if xy:
             ax.plot(*zip(*xy), mk + "-", color=col, label=name)
+    for k, (cs, cb) in enumerate(sorted(junctions.items())):
+        ax.plot(cb, cs, "k*", ms=11, label="ring joins the disc (no coexistence)"
+                if k == 0 else None)
     ax.set_xlabel("$C_b/\\epsilon$")
     ax.set_ylabel("$C_s/\\epsilon$")
     ax.set_title("Stability limits (pseudo-arclength, Hessian index)", fontsize=9)
@@ -291,7 +358,7 @@ def report(results, rows):
     fig.tight_layout()
     fig.savefig(os.path.join(_report.HERE, "spinodal_lines.png"), dpi=120)
     plt.close(fig)
-    spin = [dict(C_s=cs, disc=dl, ring=rl) for cs, dl, rl, _, _ in pts]
+    spin = [dict(C_s=cs, disc=dl, ring=rl, junction=junctions.get(cs)) for cs, dl, rl, _, _ in pts]
     with open(os.path.join(_report.HERE, "spinodal_lines.json"), "w") as f:
         json.dump(spin, f, indent=1)
     study = load_study()
@@ -308,11 +375,16 @@ def report(results, rows):
 
 
 def main():
+    global MAX_POINTS
     ap = argparse.ArgumentParser()
     ap.add_argument("--cs", type=float, nargs="+", default=list(DEFAULT_CS))
     ap.add_argument("--only", choices=("disc", "ring", "none"), default=None,
                     help="trace only this kind; 'none': rewrite the report from the cache")
+    ap.add_argument("--max-points", type=int, default=MAX_POINTS,
+                    help=f"points per trace at most (default {MAX_POINTS}); a cached trace cut "
+                         "at fewer goes on from its end")
     args = ap.parse_args()
+    MAX_POINTS = args.max_points
     rows = _rows()
     unknown = [c for c in args.cs if c not in rows or rows[c]["coexistence"] is None]
     if unknown:

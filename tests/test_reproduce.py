@@ -54,7 +54,17 @@ def test_figure5_draws_the_spinodal_lines_in_the_plane(small_study):
     np.testing.assert_array_equal(ring.get_xdata(), [5.6, 5.2, 4.4])
     np.testing.assert_array_equal(disc.get_ydata(), [200.0, 300.0])
     np.testing.assert_array_equal(ring.get_ydata(), [200.0, 300.0, 500.0])
+    assert "ring joins the disc (no coexistence)" not in lines
     assert len(draw_figure5(small_study, cs_values=(200.0,)).axes) == 1
+    # A row where the ring branch joins the disc: a star there, off the ring's line.
+    spin.append({"C_s": 100.0, "disc": 7.9, "ring": None, "junction": 7.89})
+    plane = draw_figure5(small_study, cs_values=(200.0,), spinodals=spin).axes[1]
+    lines = {ln.get_label(): ln for ln in plane.get_lines()}
+    star = lines["ring joins the disc (no coexistence)"]
+    np.testing.assert_array_equal(star.get_xdata(), [7.89])
+    np.testing.assert_array_equal(star.get_ydata(), [100.0])
+    np.testing.assert_array_equal(lines["spinodal: ring stops being a minimum"].get_ydata(),
+                                  [200.0, 300.0, 500.0])
 
 
 @pytest.mark.parametrize("n", ["3", "5"])
