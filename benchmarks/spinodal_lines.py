@@ -334,6 +334,19 @@ def report(results, rows):
                                                                - dl["value"]))])
             text += (f"; at the disc limit C_b = {dl['value']:.3f} the ring trace has H/R "
                      f"{h[j]:.4f}, the disc {hd:.4f}")
+        if d is not None and dl is None:
+            # No disc limit: has the disc trace run onto the ring's branch?
+            from adhesive_shell.neb import align_about_z
+            y, cb = np.asarray(d["positions"][-1]), float(d["values"][-1])
+            near = np.flatnonzero(np.abs(v - cb) < 0.05)
+            if near.size:
+                rms = min(float(np.sqrt(np.mean(np.sum(
+                    (align_about_z(np.asarray(r["positions"][i]), y) - y) ** 2, axis=1))))
+                    for i in near)
+                text += (f"; the disc trace's last point (C_b = {cb:.4f}, H/R "
+                         f"{float(d['H_over_R'][-1]):.4f}) lies {rms:.3g} sigma RMS per bead from "
+                         "the nearest ring-trace point within 0.05 in C_b"
+                         + (": one branch" if rms < 0.02 else ""))
         lines.append(text + ".")
     lines += ["", "![spinodal lines](spinodal_lines.png)", ""]
     fig, ax = plt.subplots(figsize=(6, 4.5))
