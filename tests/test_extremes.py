@@ -87,11 +87,11 @@ def _value_and_grad(mesh):
     return jax.jit(lambda x, p: a.PAPER_SCENE.value_and_grad(x, p, mesh))
 
 
-def traced_relax(params, mesh, x0, dtype="float64", max_iterations=MAX_ITERATIONS):
+def traced_relax(params, mesh, x0, dtype="float64", max_iterations=MAX_ITERATIONS, **options):
     """relax() of one shell with the trajectory recorded; returns
-    (Relaxation, steps)."""
+    (Relaxation, steps). ``options``: further solver options."""
     dt = solve.resolve_dtype(dtype)
-    config = solve.solver_config(dt, max_iterations=max_iterations)
+    config = solve.solver_config(dt, max_iterations=max_iterations, **options)
     x0 = solve._check_positions(x0, mesh, a.PAPER_SCENE)
     del _STEPS[:]
     r = _relaxer(mesh.astype(dt), config)(params.astype(dt), jnp.asarray(x0, dt))
@@ -139,14 +139,14 @@ def assert_honest(r, mesh, tol, max_iterations):
     np.testing.assert_allclose(float(r.max_grad), float(jnp.max(jnp.abs(g))), rtol=1e-5)
 
 
-def run_case(name):
+def run_case(name, **options):
     nu, dtype, kwargs, z_low = CASES[name]
     mesh = _mesh(nu)
     x0 = a.initial_positions(mesh)
     if z_low is not None:
         x0[:, 2] += z_low - x0[:, 2].min()
     iterations = ITERATIONS.get(name, MAX_ITERATIONS)
-    r, steps = traced_relax(a.Params.create(**kwargs), mesh, x0, dtype, iterations)
+    r, steps = traced_relax(a.Params.create(**kwargs), mesh, x0, dtype, iterations, **options)
     return mesh, r, steps, iterations
 
 
@@ -164,6 +164,15 @@ def _case(results, name):
 @pytest.mark.parametrize("name", list(CASES))
 def test_extreme_case_is_finite_feasible_and_honest(results, name):
     mesh, r, steps, iterations = _case(results, name)
+    assert_trajectory_feasible(steps, r)
+    tol = solve.default_tol(np.asarray(r.positions).dtype)
+    assert_honest(r, mesh, tol, iterations)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_extreme_case_with_the_preconditioner(name):
+    """The same cases with precondition="laplacian": the same guarantees."""
+    mesh, r, steps, iterations = run_case(name, precondition="laplacian")
     assert_trajectory_feasible(steps, r)
     tol = solve.default_tol(np.asarray(r.positions).dtype)
     assert_honest(r, mesh, tol, iterations)
