@@ -39,13 +39,22 @@ SETTINGS = dict(DEEP, n_images=24, max_iterations=15000, precondition="laplacian
 
 
 def main():
+    import argparse
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--amp", type=float, default=AMP, help="push at the climbing image (sigma)")
+    ap.add_argument("--cb", type=float, nargs="+", default=[c for c, _ in CBS])
+    ap.add_argument("--out", default="mep_break", help="name of the .md")
+    args = ap.parse_args()
+    amp = args.amp
+    cbs = [(c, s) for c, s in CBS if c in args.cb]
     mesh = a.icosphere(9, 0.75)
     log = lambda s: print(s, flush=True)  # noqa: E731
     t0 = time.perf_counter()
     rows = []
     head = ["# Index-2 transition states pushed off their second mode (issue 8)", "",
-            "Command: `python benchmarks/mep_break.py` (method in its docstring). C_s = 300, "
-            f"N = 812; amp = {AMP} sigma at the climbing image. Barriers in eps, eigenvalues "
+            f"Command: `python benchmarks/mep_break.py --amp {amp:g} --cb "
+            f"{' '.join(f'{c:g}' for c, _ in cbs)} --out {args.out}` (method in its docstring). "
+            f"C_s = 300, N = 812; amp = {amp:g} sigma at the climbing image. Barriers in eps, eigenvalues "
             "eps/sigma^2 (the two lowest at the climbing image, zero modes removed).", "",
             "| C_b | band | forward | backward | H/R ts | ts eigenvalues | converged | steps |",
             "|---|---|---|---|---|---|---|---|"]
@@ -58,7 +67,7 @@ def main():
                 f"{_hr(b['images'][top], mesh):.4f} | {w[0]:.3g}, {w[1]:.3g} | "
                 f"{'yes' if b['converged'] else 'NO'} | {b['iterations']} |")
 
-    for cb, source in CBS:
+    for cb, source in cbs:
         if not os.path.exists(cache_path(cb, SETTINGS, source)):
             raise SystemExit(f"no cached continued band at C_b={cb}: run "
                              "mep_continuation.py first")
@@ -72,12 +81,12 @@ def main():
         i = np.arange(len(images))
         bump = np.exp(-(((i - ci) / 3.0) ** 2))[:, None, None]
         for sign in (1, -1):
-            pushed = images + sign * AMP * bump * v2[None]
+            pushed = images + sign * amp * bump * v2[None]
             pushed[0], pushed[-1] = images[0], images[-1]
             b, _ = run(cb, mesh, images[0], images[-1], pushed[1:-1],
-                       f"{source}, pushed {sign * AMP:+g} along v2", SETTINGS, log)
-            rows.append(fmt(cb, f"pushed {'+' if sign > 0 else '-'}{AMP} along v2", b))
-            _report.write_markdown("mep_break.md", head + rows + [
+                       f"{source}, pushed {sign * amp:+g} along v2", SETTINGS, log)
+            rows.append(fmt(cb, f"pushed {'+' if sign > 0 else '-'}{amp:g} along v2", b))
+            _report.write_markdown(args.out + ".md", head + rows + [
                 "", f"Total wall time: {time.perf_counter() - t0:.0f} s (cached bands count 0)."])
 
 
