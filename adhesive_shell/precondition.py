@@ -16,8 +16,9 @@ eigenvalues run from 0.034 to 1.1e5 eps/sigma^2, at (1000, 1000) from 0.09 to
 4.8e6, and L-BFGS needs thousands of iterations (benchmarks/precondition.md).
 The stiff part is the spring network, whose stiffness grows with the square of
 a deformation's wavenumber like a graph Laplacian's: preconditioning with the
-inverse of the mesh's Laplacian L (shifted) brings the spread to ~4 decades
-(measured with the dense matrices) and cuts the iterations several-fold.
+inverse of the mesh's Laplacian L (shifted) brings the spread at (150, 9)
+from 3.2e6 to 3.8e4 (the dense inverse) or 1.6e5 (the low-rank form below),
+and cuts the iterations 2-14x (benchmarks/precondition.md).
 
 Formula. With L the graph Laplacian of the springs (N x N: degree on the
 diagonal, -1 per spring) and u_1..u_k, lambda_1..lambda_k the Rayleigh-Ritz
