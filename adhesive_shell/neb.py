@@ -534,11 +534,9 @@ _NEB_SHIFT = 0.1
 def _shell_preconditioner(mesh: Mesh):
     """(P normalised, its largest eigenvalue) for the shell's NEB; cached per
     mesh, so the FIRE kernels compile once."""
-    from .precondition import laplacian_modes, laplacian_preconditioner
-    _, lam = laplacian_modes(mesh)
-    c = _NEB_SHIFT * lam[1]
-    return (laplacian_preconditioner(mesh, shift=_NEB_SHIFT, normalise=True),
-            float((lam[-1] + c) / c))
+    from .precondition import laplacian_preconditioner
+    pre = laplacian_preconditioner(mesh, shift=_NEB_SHIFT, normalise=True)
+    return pre, pre.largest_eigenvalue
 
 
 @functools.lru_cache(maxsize=16)

@@ -49,6 +49,7 @@ import numpy as np
 from jax import lax
 
 from . import checks
+from .precondition import DEFAULT_DEGREE, DEFAULT_SHIFT
 
 __all__ = ["Status", "STATUS_MESSAGES", "SolverConfig", "OptimiseResult", "minimise",
            "SOLVERS", "PRECONDITIONERS"]
@@ -124,8 +125,8 @@ class SolverConfig:
     c2: float | None = None
     stall_iterations: int | None = None
     precondition: str = "none"
-    precondition_degree: int = 6
-    precondition_shift: float = 0.01
+    precondition_degree: int = DEFAULT_DEGREE
+    precondition_shift: float = DEFAULT_SHIFT
 
     def __post_init__(self):
         checks.choice(self.solver, SOLVERS, "solver")

@@ -61,21 +61,15 @@ __all__ = ["laplacian_modes", "laplacian_preconditioner", "DEFAULT_DEGREE", "DEF
 #: Spherical-harmonic degree of the exact part (k = 49 modes); measured in
 #: benchmarks/precondition.md.
 DEFAULT_DEGREE = 6
-#: c / lambda_(2): 0.01 took 0.46x plain L-BFGS's summed time over Figure 2's
-#: four points, 0.1 0.58x and 1 0.64x (benchmarks/precondition.md, section 2).
+#: c / lambda_(2): at degree 6, shifts 0.001, 0.01, 0.1, 1 took 0.60, 0.40, 0.57,
+#: 0.58x plain L-BFGS's summed time over Figure 2's four points
+#: (benchmarks/precondition.md, section 2).
 DEFAULT_SHIFT = 0.01
 
 
 def graph_laplacian(mesh: Mesh) -> np.ndarray:
-    """(N, N) float64 graph Laplacian of the springs."""
-    n = mesh.n_beads
-    e = np.asarray(mesh.edges)
-    lap = np.zeros((n, n))
-    np.add.at(lap, (e[:, 0], e[:, 0]), 1.0)
-    np.add.at(lap, (e[:, 1], e[:, 1]), 1.0)
-    np.add.at(lap, (e[:, 0], e[:, 1]), -1.0)
-    np.add.at(lap, (e[:, 1], e[:, 0]), -1.0)
-    return lap
+    """(N, N) float64 graph Laplacian of the springs (dense: for checks)."""
+    return _laplacian_apply(mesh, np.eye(mesh.n_beads))
 
 
 def _laplacian_apply(mesh: Mesh, v: np.ndarray) -> np.ndarray:
@@ -120,8 +114,9 @@ def laplacian_preconditioner(mesh: Mesh, degree: int = DEFAULT_DEGREE,
     """The operator P of the module docstring, ``(3N,) -> (3N,)`` (or (N, 3)
     -> (N, 3)) in ``dtype``. ``normalise``: P (lambda_tail + c), which leaves
     the fine modes unchanged and amplifies the smooth ones (for a dynamics
-    whose time step is set by the stiffest mode, e.g. the NEB's FIRE);
-    its largest eigenvalue is then (lambda_tail + c) / c."""
+    whose time step is set by the stiffest mode, e.g. the NEB's FIRE).
+    The returned function carries P's largest eigenvalue as
+    ``largest_eigenvalue`` ((lambda_tail + c) / c when normalised)."""
     shift = checks.real(shift, "precondition_shift", minimum=0)
     u, lam = laplacian_modes(mesh, degree)
     c = shift * lam[1]
@@ -137,4 +132,5 @@ def laplacian_preconditioner(mesh: Mesh, degree: int = DEFAULT_DEGREE,
         q3 = q.reshape(n, 3)
         return (tail * q3 + u_j.T @ (w_j * (u_j @ q3))).reshape(q.shape)
 
+    apply.largest_eigenvalue = float(tail + np.max(weights))
     return apply
