@@ -93,21 +93,26 @@ def _eig(cb, mesh, x):
     return w
 
 
-def run_band(name, cb, mesh, x_a, x_b, settings, log):
-    """One NEB, from the cache when done before with the same settings."""
+def run_band(name, cb, mesh, x_a, x_b, settings, log, via=None, source=None):
+    """One NEB (started through ``via``, if given, described by ``source``),
+    from the cache when done before with the same settings and source. A
+    cached file without a key (mep_continuation.py's first ones, whose name
+    holds a digest of settings and source) is taken as it is."""
     path = os.path.join(CACHE, f"{name}.npz")
-    key = repr(sorted(settings.items()))
+    key = repr(sorted(settings.items())) + ("" if source is None else f"; from {source}")
     if os.path.exists(path):
         d = dict(np.load(path, allow_pickle=False))
-        if str(d["key"]) == key:
+        if str(d.get("key", key)) == key:
             return {k: (v.item() if v.ndim == 0 else v) for k, v in d.items()}, True
     t0 = time.perf_counter()
-    band = minimum_energy_path(a.Params.create(CS, cb), mesh, x_a, x_b, check_saddle=True,
+    band = minimum_energy_path(a.Params.create(CS, cb), mesh, x_a, x_b, via=via,
+                               check_saddle=True,
                                progress=lambda it, f, c: log(
                                    f"  {name}: {it} steps, max force {f:.2e}, climbing {c}, "
                                    f"{time.perf_counter() - t0:.0f} s"), **settings)
     wall = time.perf_counter() - t0
-    ci = band.climbing if band.climbing >= 0 else int(np.argmax(band.energies))
+    # Without a climbing image: the highest interior image, as Band's barriers.
+    ci = band.climbing if band.climbing >= 0 else int(np.argmax(band.energies[1:-1]) + 1)
     out = dict(key=key, cb=cb, images=band.images, energies=band.energies, climbing=ci,
                barrier_forward=band.barrier_forward, barrier_backward=band.barrier_backward,
                converged=band.converged, iterations=band.iterations, rejected=band.rejected,
@@ -116,9 +121,10 @@ def run_band(name, cb, mesh, x_a, x_b, settings, log):
                saddle_eigenvalues=(band.saddle_eigenvalues if band.saddle_eigenvalues
                                    is not None else np.full(2, np.nan)),
                end_max_grad=band.end_max_grad, message=band.message, wall=wall,
-               hr_ts=_hr(band.images[ci], mesh))
+               hr_ts=_hr(band.images[ci], mesh), source=source or "straight line")
     os.makedirs(CACHE, exist_ok=True)
-    np.savez(path, **out)
+    np.savez(path + ".tmp.npz", **out)
+    os.replace(path + ".tmp.npz", path)
     return out, False
 
 

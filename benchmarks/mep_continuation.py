@@ -36,10 +36,9 @@ import time
 
 import _report
 import numpy as np
-from mep import CACHE, CS, DEEP, SWEEP_CB, _hr, _relaxed, draw_transition_states
+from mep import CACHE, CS, DEEP, SWEEP_CB, _hr, _relaxed, draw_transition_states, run_band
 
 import adhesive_shell as a
-from adhesive_shell.neb import minimum_energy_path
 from adhesive_shell.sweep import phase_diagrams
 
 DEFAULT_CB = (5.0, 4.97, 4.9, 4.8, 4.7, 4.6, 4.5, 4.4, 4.3, 4.2, 5.15)
@@ -53,28 +52,10 @@ def cache_path(cb, settings, source):
 
 
 def run(cb, mesh, xd, xr, via, source, settings, log):
-    """One band, from the cache when computed before with the same settings
-    and the same source band."""
-    path = cache_path(cb, settings, source)
-    if os.path.exists(path):
-        d = dict(np.load(path, allow_pickle=False))
-        return {k: (v.item() if v.ndim == 0 else v) for k, v in d.items()}, True
-    t0 = time.perf_counter()
-    band = minimum_energy_path(a.Params.create(CS, cb), mesh, xd, xr, via=via, check_saddle=True,
-                               progress=lambda it, f, c: log(
-                                   f"  C_b={cb:g}: {it} steps, max force {f:.2e}, climbing {c}, "
-                                   f"{time.perf_counter() - t0:.0f} s"), **settings)
-    out = dict(images=band.images, energies=band.energies, climbing=band.climbing,
-               converged=band.converged, iterations=band.iterations, max_force=band.max_force,
-               path_length=band.path_length, local_minima=np.asarray(band.local_minima, int),
-               saddle_eigenvalues=(band.saddle_eigenvalues if band.saddle_eigenvalues is not None
-                                   else np.full(2, np.nan)),
-               message=band.message, wall=time.perf_counter() - t0, cb=cb,
-               hr_ts=_hr(band.images[max(band.climbing, 0)], mesh), source=source)
-    os.makedirs(CACHE, exist_ok=True)
-    np.savez(path + ".tmp.npz", **out)
-    os.replace(path + ".tmp.npz", path)
-    return out, False
+    """One band (mep.run_band), cached under a name that holds C_b and a digest
+    of the settings and the source band."""
+    name = os.path.basename(cache_path(cb, settings, source))[:-len(".npz")]
+    return run_band(name, cb, mesh, xd, xr, settings, log, via=via, source=source)
 
 
 def main():
