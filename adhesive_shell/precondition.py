@@ -33,10 +33,11 @@ lambda_(2) (the first non-zero Ritz value, so that the shift scales with N
 like the smooth modes do). So the smooth modes are treated exactly as
 (L + c)^-1 would, and the finer ones alike (their stiffness spread, ~ the
 Laplacian's top over lambda_tail, is what is left). Cost per application:
-two (k, N) x (N, 3) products (22 us at k = 25, 51 us at k = 49, N = 812, on
-one thread here), against ~90 us for an energy+gradient. The exact inverse of
-L + c (dense N x N) cuts the iterations further, but its product alone costs
-4x an energy evaluation at N = 812 and grows as N^2.
+two (k, N) x (N, 3) products (22 us at k = 25, 54 us at k = 49, N = 812, on
+one thread here), against 48 us for an energy+gradient (benchmarks/
+precondition.md, section 4). The exact inverse of L + c (dense N x N) cuts the
+iterations further, but its product alone costs 235 us, ~5x an energy
+evaluation at N = 812, and grows as N^2.
 
 Why not position dependent (the shell's own stretching Hessian): it would
 have to be rebuilt and factored as the shape changes; this one is built once

@@ -20,7 +20,12 @@
    (degree 6, shift 0.01) and shift 0.1 (not at N = 10242). Wall: the second
    of two identical calls (the first compiles).
 
-One XLA thread (set before jax loads), the shared 2-core CPU.
+4. **Cost** (``cost``): us per application of P (low rank at degrees 4 and 6,
+   and the dense exact (L + c)^-1) against one energy+gradient, N = 812.
+
+``python benchmarks/precondition.py SECTION ...`` runs the sections named and
+replaces them in precondition.md, keeping the others. One XLA thread (set
+before jax loads), the shared 2-core CPU.
 """
 
 import os
@@ -132,6 +137,45 @@ def knob_lines(mesh, repeats=3):
     return lines + [""]
 
 
+def cost_lines(mesh, calls=200, repeats=5):
+    """us per application of P (low rank, degrees 4 and 6; the dense exact
+    (L + c)^-1) against one energy+gradient, each in a fori_loop of ``calls``
+    dependent calls (so none is optimised away), median of ``repeats``."""
+    from adhesive_shell.precondition import DEFAULT_SHIFT, laplacian_preconditioner
+    n = mesh.n_beads
+    p = a.Params.create(150.0, 9.0)
+    x0 = jnp.asarray(a.initial_positions(mesh, 0))
+    _, lam = laplacian_modes(mesh, 6)
+    dense = jnp.asarray(np.linalg.inv(graph_laplacian(mesh) + DEFAULT_SHIFT * lam[1] * np.eye(n)))
+    ops = [(f"P, low rank, degree {d} (k = {(d + 1) ** 2})",
+            laplacian_preconditioner(mesh, d)) for d in (4, 6)]
+    ops.append(("exact (L + c)^-1, dense N x N", lambda q: (dense @ q.reshape(n, 3)).reshape(-1)))
+
+    def timed(loop, v0):
+        f = jax.jit(lambda v: jax.lax.fori_loop(0, calls, loop, v))
+        jax.block_until_ready(f(v0))
+        ts = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            jax.block_until_ready(f(v0))
+            ts.append(time.perf_counter() - t)
+        return statistics.median(ts) / calls * 1e6
+
+    q0 = x0.reshape(-1)
+    rows = [(name, timed(lambda i, v, op=op: v + 1e-3 * op(v), q0)) for name, op in ops]
+    rows.append(("energy + gradient at (150, 9)", timed(
+        lambda i, y: y + 1e-12 * a.PAPER_SCENE.value_and_grad(y, p, mesh)[1], x0)))
+    lines = [f"## 4. Cost of one application (N = {n})", "",
+             f"us per call, median of {repeats} runs of {calls} dependent calls in a jitted "
+             "fori_loop, one XLA thread; run at "
+             f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average "
+             f"{', '.join(f'{v:.1f}' for v in os.getloadavg())}.", "",
+             "| operation | us per call |", "|---|---|"]
+    lines += [f"| {name} | {us:.0f} |" for name, us in rows]
+    print("\n".join(lines), flush=True)
+    return lines + [""]
+
+
 def mesh_lines():
     ref = a.icosphere(9, 0.75)
     l0 = ref.mean_spring_length
@@ -172,7 +216,7 @@ def mesh_lines():
 def main():
     t0 = time.perf_counter()
     mesh = a.icosphere(9, 0.75)
-    sections = sys.argv[1:] or ["spectrum", "knobs", "mesh"]
+    sections = sys.argv[1:] or ["spectrum", "knobs", "mesh", "cost"]
     command = " ".join(["python benchmarks/precondition.py"] + sys.argv[1:])
     head = ["# L-BFGS with the spring-network preconditioner (issue 5)", "",
             f"Command: `{command}`. Machine: {platform.machine()}, {os.cpu_count()} CPU cores "
@@ -182,11 +226,19 @@ def main():
             "docstring; the operator in adhesive_shell/precondition.py.", ""]
     body = []
     for name, fn in (("spectrum", lambda: spectrum_lines(mesh)),
-                     ("knobs", lambda: knob_lines(mesh)), ("mesh", mesh_lines)):
+                     ("knobs", lambda: knob_lines(mesh)), ("mesh", mesh_lines),
+                     ("cost", lambda: cost_lines(mesh))):
         if name in sections:
-            body += fn()
-            _report.write_markdown(OUT, head + body)
-    _report.write_markdown(OUT, head + body + [f"Total wall time: {time.perf_counter() - t0:.0f} s."])
+            lines = fn()
+            if sys.argv[1:]:
+                # Some sections only: replace them in the report, keep the rest.
+                _report.write_section(OUT, lines[0][3:], lines)
+            else:
+                body += lines
+                _report.write_markdown(OUT, head + body)
+    if not sys.argv[1:]:
+        _report.write_markdown(OUT, head + body + [f"Total wall time: "
+                                                   f"{time.perf_counter() - t0:.0f} s."])
 
 
 if __name__ == "__main__":

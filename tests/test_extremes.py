@@ -9,7 +9,8 @@ are finite and equal an independent NumPy evaluation of the energies.
 
 Run as a script, ``PYTHONPATH=. python tests/test_extremes.py [--long]``, it
 prints the table of README "Extremes and bad input" (``--long``: each case
-that hit its iteration limit again with relax's default 20000; minutes).
+that hit its iteration limit again with relax's default 20000; minutes;
+``--precondition``: the cases with precondition="laplacian").
 """
 
 import functools
@@ -325,11 +326,13 @@ if __name__ == "__main__":
     # 20000 iterations (minutes: N = 2562 in float32 is the slow one).
     jax.config.update("jax_enable_x64", True)
     long = "--long" in sys.argv
+    # --precondition: the same cases with precondition="laplacian".
+    options = dict(precondition="laplacian") if "--precondition" in sys.argv else {}
     print("| case | N | dtype | converged | status | iterations | max abs grad E | E_tot | H/R |"
           " min z |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name in CASES:
-        mesh, r, _, _ = run_case(name)
+        mesh, r, _, _ = run_case(name, **options)
         x = np.asarray(r.positions)
         print(f"| {name} | {mesh.n_beads} | {CASES[name][1]} | {bool(r.converged)} | "
               f"{Status(int(r.status)).name} | {int(r.iterations)} | "
@@ -338,7 +341,7 @@ if __name__ == "__main__":
               f"{float(x[:, 2].min()):.4f} |", flush=True)
         if long and int(r.status) == Status.MAX_ITERATIONS:
             ITERATIONS[name] = 20000
-            r = run_case(name)[1]
+            r = run_case(name, **options)[1]
             print(f"|   same, 20000 iterations | | | {bool(r.converged)} | "
                   f"{Status(int(r.status)).name} | {int(r.iterations)} | "
                   f"{float(r.max_grad):.2e} | {float(r.E_tot):.6g} | | |", flush=True)
