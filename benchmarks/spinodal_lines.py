@@ -332,21 +332,26 @@ def report(results, rows):
             j = int(np.argmin(np.abs(v - dl["value"])))
             hd = float(np.asarray(d["H_over_R"])[np.argmin(np.abs(np.asarray(d["values"])
                                                                - dl["value"]))])
-            text += (f"; at the disc limit C_b = {dl['value']:.3f} the ring trace has H/R "
-                     f"{h[j]:.4f}, the disc {hd:.4f}")
+            w = np.asarray(r["eigenvalues"])[j][:2]
+            text += (f"; at the disc limit C_b = {dl['value']:.3f} the ring trace (its point at "
+                     f"C_b = {v[j]:.4f}) has H/R {h[j]:.4f}, the disc {hd:.4f}, and the ring "
+                     f"trace's two lowest eigenvalues there are {w[0]:.2g}, {w[1]:.2g}")
         if d is not None and dl is None:
             # No disc limit: has the disc trace run onto the ring's branch?
             from adhesive_shell.neb import align_about_z
             y, cb = np.asarray(d["positions"][-1]), float(d["values"][-1])
             near = np.flatnonzero(np.abs(v - cb) < 0.05)
             if near.size:
-                rms = min(float(np.sqrt(np.mean(np.sum(
+                dist = {i: float(np.sqrt(np.mean(np.sum(
                     (align_about_z(np.asarray(r["positions"][i]), y) - y) ** 2, axis=1))))
-                    for i in near)
+                    for i in near}
+                i = min(dist, key=dist.get)
+                wd, wr = np.asarray(d["eigenvalues"])[-1][:2], np.asarray(r["eigenvalues"])[i][:2]
                 text += (f"; the disc trace's last point (C_b = {cb:.4f}, H/R "
-                         f"{float(d['H_over_R'][-1]):.4f}) lies {rms:.3g} sigma RMS per bead from "
-                         "the nearest ring-trace point within 0.05 in C_b"
-                         + (": one branch" if rms < 0.02 else ""))
+                         f"{float(d['H_over_R'][-1]):.4f}, two lowest eigenvalues {wd[0]:.2g}, "
+                         f"{wd[1]:.2g}) lies {dist[i]:.3g} sigma RMS per bead from the ring-trace "
+                         f"point at C_b = {v[i]:.4f} (H/R {h[i]:.4f}, {wr[0]:.2g}, {wr[1]:.2g})"
+                         + (": one branch" if dist[i] < 0.02 else ""))
         lines.append(text + ".")
     lines += ["", "![spinodal lines](spinodal_lines.png)", ""]
     fig, ax = plt.subplots(figsize=(6, 4.5))
