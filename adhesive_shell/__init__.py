@@ -55,7 +55,8 @@ Derivatives, fits and stability
     (M, 3) or from observables; a ``FitResult``. ``loss_landscape``: its loss
     on a grid; ``sample_cloud``: a synthetic noisy measurement of a shape.
   * ``lowest_modes(params, mesh, positions)``: the lowest Hessian eigenvalues
-    (eps/sigma^2): is a state a minimum or a saddle?
+    (eps/sigma^2): is a state a minimum or a saddle? ``relax_to_minimum``:
+    relax, and push a saddle off along its negative mode until it is a minimum.
   * ``adhesive_shell.arclength.follow(params, mesh, x0)``: the branch of
     equilibria through folds (pseudo-arclength in C_b), its stability index,
     the folds (spinodals) and, with ``arclength.barriers``, the barrier.
@@ -84,7 +85,7 @@ from .figures import branch_study
 from .reproduce import reproduce
 from .implicit import equilibrium, sensitivity
 from .fit import FitResult, fit, loss_landscape, sample_cloud
-from .stability import lowest_modes
+from .stability import lowest_modes, relax_to_minimum
 from .neb import Band, minimum_energy_path, nudged_elastic_band
 from .plot import gallery, phase_map, shell_views, view3d
 
@@ -98,6 +99,7 @@ __all__ = [
     "Relaxation", "default_tol", "initial_positions", "relax", "PhaseDiagram",
     "phase_diagram", "phase_diagrams", "branch_study", "reproduce", "equilibrium",
     "sensitivity", "fit", "FitResult", "loss_landscape", "sample_cloud", "lowest_modes",
+    "relax_to_minimum",
     "Band", "minimum_energy_path", "nudged_elastic_band",
     "shell_views", "view3d", "gallery", "phase_map",
     "Floor", "Plate", "PointForce", "Pressure", "SelfAvoidance",

@@ -234,7 +234,9 @@ def draw_figure5(study, cs_values=FIGURE5_CS, spinodals=None):
     ``disc`` and ``ring``: the C_b where each branch stops being a minimum
     (``arclength.stability_changes`` of a traced branch; None where not
     found), and optionally ``junction``: the C_b where the ring branch joins
-    the disc at the disc's bifurcation (no coexistence on that row); then a
+    the disc at the disc's bifurcation (no coexistence on that row), and
+    ``other_buckled``: the end of a buckled branch that is not the ring the
+    sweeps follow (drawn, not joined to the ring's line); then a
     second panel shows the (C_b, C_s) plane: each row's coexistence interval
     from the sweeps, C_b*, the two stability-limit lines, the junctions and
     the critical point."""
@@ -289,6 +291,10 @@ def _draw_plane(ax, study, spinodals):
         if pts:
             ax.plot(*zip(*pts), marker + "-", color=color,
                     label=f"spinodal: {key} stops being a minimum")
+    other = [(d["other_buckled"], d["C_s"]) for d in rows if d.get("other_buckled") is not None]
+    if other:
+        ax.plot(*zip(*other), "^", color="C2", mfc="none", ls="none",
+                label="end of another buckled branch")
     joins = [(d["junction"], d["C_s"]) for d in rows if d.get("junction") is not None]
     if joins:
         ax.plot(*zip(*joins), "k*", ms=10, label="ring joins the disc (no coexistence)")

@@ -21,6 +21,12 @@ degenerate lowest modes of (b)); 1000 iterations (the default cap, ~10-14 s
 on a 2-core CPU) converge the lowest four to residuals below 1e-4, with
 lowest eigenvalues 0.034 (b), 0.29 (c), 2.33 (d): all three are minima.
 With ``iterations >= 3N - 3`` the result is exact to round-off.
+
+``relax_to_minimum(params, mesh, x0)`` relaxes and then checks: where the
+equilibrium reached is a saddle (a continuation that keeps a symmetry stops on
+symmetric saddles, whose descent directions carry no gradient), it pushes the
+shape off along the most negative mode, both ways, relaxes both, keeps the
+lower, and repeats until the state is a minimum or ``max_pushes`` is spent.
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ from .implicit import _check_scalar_params, zero_modes
 from .mesh import Mesh
 from .solve import _shape_at
 
-__all__ = ["Modes", "lowest_modes", "screen"]
+__all__ = ["Minimum", "Modes", "lowest_modes", "relax_to_minimum", "screen"]
 
 
 class Modes(NamedTuple):
@@ -208,3 +214,90 @@ def screen(diagram, mesh: Mesh, *, k: int = 2, eps: float = 1.0, sigma: float = 
     index = np.where(done, np.sum(np.nan_to_num(eig, nan=1.0) < 0, axis=2), -1)
     return {"eigenvalues": eig, "residuals": res, "index": index,
             "minimum": done & (index == 0)}
+
+
+class Minimum(NamedTuple):
+    """What :func:`relax_to_minimum` reached.
+
+    ``relaxation``: the last :class:`~adhesive_shell.solve.Relaxation` (its
+    positions, energies, ``converged``); ``eigenvalues``, ``residuals`` (k,)
+    there; ``index``: how many of the k are below ``-negative``; ``pushes``:
+    how many saddles were pushed off on the way; ``minimum``: converged with
+    index 0; ``message``: says which, and why not where it is not.
+    """
+    relaxation: object
+    eigenvalues: np.ndarray
+    residuals: np.ndarray
+    index: int
+    pushes: int
+    minimum: bool
+    message: str
+
+
+def relax_to_minimum(params: Params, mesh: Mesh, x0=None, *, k: int = 2, push: float = 0.5,
+                     max_pushes: int = 4, negative: float = 1e-5, scene: Scene = PAPER_SCENE,
+                     iterations: int | None = None, seed: int = 0,
+                     **relax_options) -> Minimum:
+    """Relax one shell to a state whose Hessian has no negative eigenvalue.
+
+    relax -> :func:`lowest_modes`; while the lowest eigenvalue is below
+    ``-negative`` (eps/sigma^2): relax again from x + push v and x - push v
+    (v the unit eigenvector over all 3N coordinates, so ``push`` is the norm of
+    the displacement in sigma; the default 0.5 moves a bead of the paper's mesh
+    by ~0.02 sigma), keep the lower-energy result that converged, and check it.
+    Decision: both ways and the lower kept, because the two sides of a saddle
+    can lead to different minima and the physics asks for the lower one next
+    to the start; a push never compares with states far from it.
+
+    Args:
+      params: scalar :class:`Params`; mesh; x0: start (default: relax's).
+      k, iterations, seed: of :func:`lowest_modes` (k lowest modes checked).
+      push: displacement norm in sigma (> 0); max_pushes: saddles pushed off at most.
+      negative: an eigenvalue below -negative counts as negative.
+      scene; **relax_options: as for :func:`~adhesive_shell.solve.relax`.
+
+    Returns:
+      :class:`Minimum`. Not a minimum (``minimum=False``) where a relaxation did
+      not converge or ``max_pushes`` ran out; the message says which.
+
+    Example:
+      >>> m = relax_to_minimum(Params.create(100.0, 7.5), mesh, x0=sweep_state)  # doctest: +SKIP
+      >>> m.minimum, m.pushes, m.eigenvalues[0]                                   # doctest: +SKIP
+    """
+    from .solve import relax
+
+    _check_scalar_params(params, "relax_to_minimum")
+    checks.instance(mesh, Mesh, "mesh")
+    push = checks.real(push, "push", minimum=0.0)
+    max_pushes = checks.integer(max_pushes, "max_pushes", minimum=0)
+    negative = checks.real(negative, "negative", minimum=0.0, strict_minimum=False)
+    checks.integer(k, "k", minimum=1)
+
+    def check(r):
+        m = lowest_modes(params, mesh, r.positions, k, scene=scene, iterations=iterations,
+                         seed=seed)
+        return np.asarray(m.eigenvalues), np.asarray(m.residuals), np.asarray(m.eigenvectors)
+
+    r = relax(params, mesh, scene=scene, x0=x0, **relax_options)
+    pushes = 0
+    while True:
+        if not bool(r.converged):
+            return Minimum(r, np.full(k, np.nan), np.full(k, np.nan), -1, pushes, False,
+                           f"relaxation did not converge (max |grad E| = {float(r.max_grad):.3g}) "
+                           f"after {pushes} push(es)")
+        w, res, v = check(r)
+        index = int(np.sum(w < -negative))
+        if index == 0:
+            return Minimum(r, w, res, 0, pushes, True,
+                           f"minimum (lowest eigenvalue {w[0]:.3g}) after {pushes} push(es)")
+        if pushes == max_pushes:
+            return Minimum(r, w, res, index, pushes, False,
+                           f"still a saddle of index >= {index} (lowest eigenvalue {w[0]:.3g}) "
+                           f"after max_pushes = {max_pushes} push(es)")
+        x = np.asarray(r.positions)
+        d = v[0] / np.linalg.norm(v[0])
+        tries = [relax(params, mesh, scene=scene, x0=x + s * push * d, **relax_options)
+                 for s in (1.0, -1.0)]
+        done = [t for t in tries if bool(t.converged)]
+        r = min(done, key=lambda t: float(t.E_tot)) if done else tries[0]
+        pushes += 1

@@ -61,6 +61,32 @@ def _rows():
         return {float(r["C_s"]): r for r in json.load(f)["rows"]}
 
 
+#: The study's C_b grid step: an interpolated interval is widened to it.
+GRID_STEP = 0.25
+
+
+def interpolated_row(cs, rows):
+    """A row for a C_s between two rows of the study that both have a
+    coexistence interval: its ends interpolated linearly in C_s and rounded
+    outwards to the study's C_b grid (the starts of the traces only need to be
+    on the right side of the limits: the disc above, the ring below), with no
+    C_b*. Decision: this, rather than a new pair of sweeps, because the traces
+    find the limits themselves; the row is marked ``interpolated`` and the
+    report says so. None if ``cs`` is not inside two such rows."""
+    known = sorted(c for c, r in rows.items() if r["coexistence"] is not None)
+    below = [c for c in known if c < cs]
+    above = [c for c in known if c > cs]
+    if not below or not above:
+        return None
+    c0, c1 = below[-1], above[0]
+    t = (cs - c0) / (c1 - c0)
+    lo, hi = ((1 - t) * rows[c0]["coexistence"][k] + t * rows[c1]["coexistence"][k]
+              for k in (0, 1))
+    return {"C_s": cs, "coexistence": [float(np.floor(lo / GRID_STEP) * GRID_STEP),
+                                       float(np.ceil(hi / GRID_STEP) * GRID_STEP)],
+            "cb_star": None, "interpolated": (c0, c1)}
+
+
 FIELDS = ("values", "positions", "E_tot", "H_over_R", "Delta", "dlam_ds", "index",
           "eigenvalues", "max_grad")
 #: A trace is run in segments of this many points, each cached, so a killed run
@@ -305,11 +331,24 @@ def report(results, rows):
         else:
             cells.append("-")
         co = row.get("coexistence")
-        cells.append("-" if co is None else f"[{co[0]:g}, {co[1]:g}]")
+        if row.get("interpolated"):
+            cells.append(f"not in the study (trace starts from [{co[0]:g}, {co[1]:g}], "
+                         f"interpolated between C_s = {row['interpolated'][0]:g} and "
+                         f"{row['interpolated'][1]:g})")
+            co = None  # not drawn as the sweeps' coexistence
+        else:
+            cells.append("-" if co is None else f"[{co[0]:g}, {co[1]:g}]")
         cells.append("-" if row.get("cb_star") is None else f"{row['cb_star']:.3f}")
         cells.append(", ".join(walls))
         lines.append("| " + " | ".join(cells) + " |")
-        pts.append((cs, lim.get("disc"), lim.get("ring"), co, row.get("cb_star")))
+        ring = r.get("ring")
+        # The ring line joins only the limits of traces that began on the up
+        # sweep's own ring (class c, a minimum as it came): a trace pushed off
+        # the sweep's saddle, or started on a polygon (class d), follows another
+        # buckled branch, whose end is drawn but not joined to the line.
+        own = ring is not None and "pushed_E_drop" not in ring and \
+            str(ring.get("start_class", "c")) == "c"
+        pts.append((cs, lim.get("disc"), lim.get("ring"), co, row.get("cb_star"), own))
     lines += ["", "Ring start: the up sweep's state at the C_b given, the index of the state "
               "followed in brackets; where the sweep state is a saddle (negative lowest "
               "eigenvalue) it was pushed off along that mode and relaxed first. A start that "
@@ -355,7 +394,7 @@ def report(results, rows):
         lines.append(text + ".")
     lines += ["", "![spinodal lines](spinodal_lines.png)", ""]
     fig, ax = plt.subplots(figsize=(6, 4.5))
-    for k, (cs, dl, rl, co, star) in enumerate(pts):
+    for k, (cs, dl, rl, co, star, _) in enumerate(pts):
         if co is not None:
             ax.plot(co, [cs, cs], color="0.75", lw=5, solid_capstyle="butt",
                     label="coexistence in the sweeps" if k == 0 else None)
@@ -363,9 +402,14 @@ def report(results, rows):
             ax.plot(star, cs, "k|", ms=10, label="sweeps' $C_b^*$" if k == 0 else None)
     for key, col, mk, name in ((1, "C3", "v", "disc stops being a minimum"),
                                (2, "C2", "^", "ring stops being a minimum")):
-        xy = [(p[key], p[0]) for p in pts if p[key] is not None]
+        xy = [(p[key], p[0]) for p in pts if p[key] is not None and (key == 1 or p[5])]
         if xy:
             ax.plot(*zip(*xy), mk + "-", color=col, label=name)
+    other = [(p[2], p[0]) for p in pts if p[2] is not None and not p[5]]
+    if other:
+        ax.plot(*zip(*other), "^", color="C2", mfc="none", ls="none",
+                label="end of another buckled branch\n(pushed off the sweep's saddle, "
+                      "or class d)")
     for k, (cs, cb) in enumerate(sorted(junctions.items())):
         ax.plot(cb, cs, "k*", ms=11, label="ring joins the disc (no coexistence)"
                 if k == 0 else None)
@@ -376,7 +420,9 @@ def report(results, rows):
     fig.tight_layout()
     fig.savefig(os.path.join(_report.HERE, "spinodal_lines.png"), dpi=120)
     plt.close(fig)
-    spin = [dict(C_s=cs, disc=dl, ring=rl, junction=junctions.get(cs)) for cs, dl, rl, _, _ in pts]
+    spin = [dict(C_s=cs, disc=dl, ring=rl if own else None, junction=junctions.get(cs),
+                 **({} if own or rl is None else {"other_buckled": rl}))
+            for cs, dl, rl, _, _, own in pts]
     with open(os.path.join(_report.HERE, "spinodal_lines.json"), "w") as f:
         json.dump(spin, f, indent=1)
     study = load_study()
@@ -404,9 +450,13 @@ def main():
     args = ap.parse_args()
     MAX_POINTS = args.max_points
     rows = _rows()
+    for cs in args.cs:
+        if cs not in rows and interpolated_row(cs, rows) is not None:
+            rows[cs] = interpolated_row(cs, rows)
     unknown = [c for c in args.cs if c not in rows or rows[c]["coexistence"] is None]
     if unknown:
-        raise SystemExit(f"no coexistence interval in docs/summary.json for C_s = {unknown}")
+        raise SystemExit(f"no coexistence interval in docs/summary.json for C_s = {unknown}, "
+                         "nor two rows around it to interpolate one from")
     os.makedirs(DATA, exist_ok=True)
     results = {}
     for kind, trace in (("disc", disc_trace), ("ring", ring_trace)):
@@ -422,7 +472,13 @@ def main():
                 continue
             results.setdefault(cs, {})[kind] = d
             report(results, rows)
-    # Cached traces of rows not asked for this time stay in the report.
+    # Cached traces of rows not asked for this time stay in the report,
+    # interpolated rows (traced by an earlier run) included.
+    for name in sorted(os.listdir(DATA)):
+        if name.startswith("spin_") and name.endswith(".npz"):
+            cs = float(name.split("_cs")[1].split(".npz")[0].replace(".part", ""))
+            if cs not in rows and interpolated_row(cs, rows) is not None:
+                rows[cs] = interpolated_row(cs, rows)
     # A trace cut short (killed) is shown up to its last cached segment.
     for cs in rows:
         for kind in ("disc", "ring"):

@@ -71,7 +71,27 @@ def main():
                              + f" | {float(np.max(np.asarray(m.residuals))):.0e} | "
                              f"{'yes' if w[0] > 0 else 'no: saddle'} |")
                 print(lines[-1], flush=True)
-        _report.write_markdown("transition_check.md", lines)
+        _report.write_markdown("transition_check.md", merged(lines, args.cs))
+
+
+def merged(lines, asked):
+    """``lines`` with the table rows of C_s values not asked this time kept
+    from the existing transition_check.md, all rows in the order of C_s."""
+    import os
+    path = os.path.join(_report.HERE, "transition_check.md")
+    old = open(path).read().splitlines() if os.path.exists(path) else []
+
+    def cs_of(line):
+        try:
+            return float(line.split("|")[1])
+        except (IndexError, ValueError):
+            return None
+
+    keep = [ln for ln in old if cs_of(ln) is not None and cs_of(ln) not in asked]
+    new = [ln for ln in lines if cs_of(ln) is not None]
+    head = [ln for ln in lines if cs_of(ln) is None]
+    rows = sorted(keep + new, key=cs_of)  # stable: each row's own order is kept
+    return head + rows
 
 
 if __name__ == "__main__":

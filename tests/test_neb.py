@@ -211,7 +211,8 @@ def test_align_about_z_undoes_a_rigid_motion(rng):
 
 # ---------------------------------------------------------------- paper scene
 
-def test_paper_scene_transition_state_is_a_first_order_saddle(small_mesh):
+@pytest.fixture(scope="module")
+def paper_band(small_mesh):
     # nu = 3 (92 beads) at C_s = 300 has two coexisting minima at C_b = 0.75:
     # the relaxed fresh start (shallow) and the one continued from C_b = 0.6 (deep).
     p = a.Params.create(300.0, 0.75)
@@ -219,10 +220,16 @@ def test_paper_scene_transition_state_is_a_first_order_saddle(small_mesh):
     deep = a.relax(a.Params.create(300.0, 0.6), small_mesh, tol=1e-9, max_iterations=50000)
     rb = a.relax(p, small_mesh, x0=deep.positions, tol=1e-9, max_iterations=50000)
     assert bool(ra.converged) and bool(rb.converged)
+    band = minimum_energy_path(p, small_mesh, np.asarray(ra.positions), np.asarray(rb.positions),
+                               n_images=9, tol=1e-6, check_saddle=True)
+    return p, ra, rb, band
+
+
+def test_paper_scene_transition_state_is_a_first_order_saddle(small_mesh, paper_band):
+    p, ra, rb, band = paper_band
     xa, xb = np.asarray(ra.positions), np.asarray(rb.positions)
     hr = [a.indentation(x, small_mesh.radius, small_mesh.rest_height) for x in (xa, xb)]
     assert float(hr[1]) - float(hr[0]) > 0.03  # two different shapes
-    band = minimum_energy_path(p, small_mesh, xa, xb, n_images=9, tol=1e-6, check_saddle=True)
     assert band.converged, band.message
     assert np.all(band.images[:, :, 2] > 0)
     x = band.images[band.climbing]
@@ -242,3 +249,33 @@ def test_paper_scene_transition_state_is_a_first_order_saddle(small_mesh):
     assert np.max(np.abs(xp - x)) < 1e-4
     with pytest.raises(ValueError, match="precondition"):
         minimum_energy_path(p, small_mesh, xa, xb, precondition="exact")
+
+
+def test_relax_to_minimum_leaves_the_transition_state_for_the_lower_minimum(small_mesh,
+                                                                             paper_band):
+    # Started on the index-1 saddle, relax alone stays there (it is an
+    # equilibrium to its tol 1e-6; at 1e-9 it drifts off by itself); relax_to_minimum pushes off along the negative mode both
+    # ways, and the two sides are the band's two ends: it keeps the lower.
+    p, ra, rb, band = paper_band
+    ts = band.images[band.climbing]
+    stuck = a.relax(p, small_mesh, x0=ts, tol=1e-6, max_iterations=50000)
+    assert bool(stuck.converged) and float(stuck.E_tot) > max(float(ra.E_tot), float(rb.E_tot))
+    m = a.relax_to_minimum(p, small_mesh, x0=ts, tol=1e-6, max_iterations=50000)
+    assert m.minimum and m.index == 0 and m.pushes == 1, m.message
+    assert m.eigenvalues[0] > 0
+    low = min((ra, rb), key=lambda r: float(r.E_tot))
+    assert float(m.relaxation.E_tot) == pytest.approx(float(low.E_tot), abs=1e-8)
+    y = np.asarray(low.positions)
+    assert np.max(np.abs(align_about_z(np.asarray(m.relaxation.positions), y) - y)) < 1e-4
+    # A minimum is returned as it is, with no push.
+    same = a.relax_to_minimum(p, small_mesh, x0=np.asarray(ra.positions), tol=1e-9)
+    assert same.minimum and same.pushes == 0
+    assert float(same.relaxation.E_tot) == pytest.approx(float(ra.E_tot), abs=1e-10)
+    # No pushes allowed: the saddle is reported as one, not as a minimum.
+    kept = a.relax_to_minimum(p, small_mesh, x0=ts, tol=1e-6, max_pushes=0)
+    assert not kept.minimum and kept.index >= 1 and "saddle" in kept.message
+    for bad in (dict(push=0.0), dict(push=float("nan")), dict(max_pushes=-1),
+                dict(negative=-1.0)):
+        name = next(iter(bad))
+        with pytest.raises(ValueError, match=name):
+            a.relax_to_minimum(p, small_mesh, x0=ts, **bad)

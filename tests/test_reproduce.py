@@ -65,6 +65,15 @@ def test_figure5_draws_the_spinodal_lines_in_the_plane(small_study):
     np.testing.assert_array_equal(star.get_ydata(), [100.0])
     np.testing.assert_array_equal(lines["spinodal: ring stops being a minimum"].get_ydata(),
                                   [200.0, 300.0, 500.0])
+    # The end of another buckled branch: its own marker, not on the ring's line.
+    spin.append({"C_s": 380.0, "disc": 3.5, "ring": None, "other_buckled": 3.57})
+    plane = draw_figure5(small_study, cs_values=(200.0,), spinodals=spin).axes[1]
+    lines = {ln.get_label(): ln for ln in plane.get_lines()}
+    np.testing.assert_array_equal(lines["end of another buckled branch"].get_xdata(), [3.57])
+    np.testing.assert_array_equal(lines["spinodal: ring stops being a minimum"].get_ydata(),
+                                  [200.0, 300.0, 500.0])
+    np.testing.assert_array_equal(lines["spinodal: disc stops being a minimum"].get_ydata(),
+                                  [100.0, 200.0, 300.0, 380.0])
 
 
 @pytest.mark.parametrize("n", ["3", "5"])

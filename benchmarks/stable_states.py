@@ -1,0 +1,241 @@
+"""The transition between *minima* near the critical point: continuations in
+C_b that verify every state is a minimum (issue 8).
+
+    python benchmarks/stable_states.py [--cs 100 125 150] [--step 0.05]   # writes stable_states.{md,png}
+
+Why: the sweeps' continuations keep the symmetry of their start and converge
+to symmetric saddles past the symmetric branches' bifurcations (README,
+issue 8), so at small C_s their coexistence and C_b* compare saddles. Here
+each continuation step is ``stability.relax_to_minimum`` from the previous
+state: relax (L-BFGS with the Laplacian preconditioner, tol 1e-8), then the
+two lowest Hessian eigenvalues (Lanczos, 1000 steps); a saddle is pushed off
+along its negative mode, both ways, and the lower minimum kept.
+
+Protocol, per C_s, on the paper's mesh (N = 812, float64), from the cached
+traces of ``spinodal_lines.py`` (run it first for that C_s):
+
+* **down**: from the disc trace's point nearest C_b = max(disc limit, ring
+  limit) + margin (``--margin``, default 1), a minimum, down in steps of
+  ``--step`` to min(...) - 0.3;
+* **up**: from the ring trace's point nearest min(...) - 0.2, up to
+  max(...) + margin (the ring's limit: where its symmetric trace changes
+  index, or where it joins the disc).
+
+At every C_b on both, the two states are compared after the rigid motion
+that best aligns them (``neb.align_about_z``): the same minimum where they are
+within 0.005 sigma RMS per bead. Where they differ, two minima coexist; where
+the energies of the two cross, is the transition between minima (linear
+interpolation of E_down - E_up). Each point is appended to a cache in
+benchmarks/s_curve_data/ (git-ignored) as soon as it is done, so a killed run
+loses one point.
+"""
+
+import argparse
+import glob
+import os
+import time
+
+import _report
+import numpy as np
+from s_curve import DATA
+from spinodal_lines import MESH, _junction, limit
+
+import adhesive_shell as a
+from adhesive_shell.neb import align_about_z
+from adhesive_shell.stability import relax_to_minimum
+
+SAME = 0.005  # sigma RMS per bead: the same minimum
+SOLVE = dict(tol=1e-8, max_iterations=50000, precondition="laplacian")
+
+
+def _rms(x, y):
+    x, y = np.asarray(x), np.asarray(y)
+    return float(np.sqrt(np.mean(np.sum((align_about_z(x, y) - y) ** 2, axis=1))))
+
+
+def _trace(cs, kind):
+    path = os.path.join(DATA, f"spin_{kind}_cs{cs:g}.npz")
+    if not os.path.exists(path):
+        raise SystemExit(f"no cached {kind} trace at C_s = {cs:g}: run "
+                         f"python benchmarks/spinodal_lines.py --cs {cs:g} first")
+    return dict(np.load(path))
+
+
+def _grid(a0, a1, step):
+    n = int(round(abs(a1 - a0) / step))
+    return np.round(a0 + np.sign(a1 - a0) * step * np.arange(n + 1), 6)
+
+
+def limits(cs):
+    """(disc trace, ring trace, the disc's limit C_b, the ring's): where the
+    ring trace ran into the disc's bifurcation, that junction is its limit."""
+    disc, ring = _trace(cs, "disc"), _trace(cs, "ring")
+    dl, rl = limit(disc)[0], limit(ring)[0]
+    joined = _junction(ring, disc)
+    if dl is None or (rl is None and joined is None):
+        raise SystemExit(f"C_s = {cs:g}: a trace has no stability limit")
+    return disc, ring, dl["value"], (rl["value"] if joined is None else joined)
+
+
+def continuation(cs, kind, step, margin=1.0):
+    """The cached or computed minima continuation 'down' or 'up' at C_s; a
+    cached 'up' is extended to a larger ``margin``."""
+    disc, ring, dl, rl = limits(cs)
+    lo, hi = min(dl, rl), max(dl, rl)
+    src, (a0, a1) = ((disc, (hi + margin, lo - 0.3)) if kind == "down"
+                     else (ring, (lo - 0.2, hi + margin)))
+    i = int(np.argmin(np.abs(np.asarray(src["values"]) - a0)))
+    x = np.asarray(src["positions"][i])
+    first = float(np.round(src["values"][i] / step) * step)
+    grid = _grid(first, a1, step)
+    path = os.path.join(DATA, f"stable_{kind}_cs{cs:g}_step{step:g}_from{first:g}.npz")
+    out = dict(np.load(path)) if os.path.exists(path) else {
+        "C_b": np.zeros(0), "positions": np.zeros((0, MESH.n_beads, 3)), "E_tot": np.zeros(0),
+        "H_over_R": np.zeros(0), "eigenvalues": np.zeros((0, 2)), "pushes": np.zeros(0, int),
+        "minimum": np.zeros(0, bool), "wall": np.zeros(0),
+        "start": np.array([float(src["values"][i])])}
+    if len(out["C_b"]):
+        x = out["positions"][-1]
+    for cb in grid[len(out["C_b"]):]:
+        t0 = time.perf_counter()
+        m = relax_to_minimum(a.Params.create(cs, float(cb)), MESH, x0=x, **SOLVE)
+        r = m.relaxation
+        x = np.asarray(r.positions)
+        row = dict(C_b=float(cb), positions=x, E_tot=float(r.E_tot),
+                   H_over_R=float(a.indentation(x, MESH.radius, MESH.rest_height)),
+                   eigenvalues=m.eigenvalues[:2], pushes=m.pushes, minimum=m.minimum,
+                   wall=time.perf_counter() - t0)
+        out = {k: (np.concatenate([out[k], np.asarray(row[k])[None]]) if k in row else out[k])
+               for k in out}
+        tmp = path.replace(".npz", ".tmp.npz")
+        np.savez(tmp, **out)
+        os.replace(tmp, path)
+        print(f"  {kind} C_s={cs:g} C_b={cb:.3f} E={row['E_tot']:.5f} H/R={row['H_over_R']:.4f} "
+              f"lowest={m.eigenvalues[0]:.3g} pushes={m.pushes} {row['wall']:.0f} s "
+              f"({m.message})", flush=True)
+        if not m.minimum:
+            print(f"  {kind} C_s={cs:g}: stopped, C_b={cb:.3f} is not a verified minimum",
+                  flush=True)
+            break
+    return out, (dl, rl)
+
+
+def compare(down, up):
+    """Per common C_b: (C_b, E_down - E_up, RMS distance)."""
+    rows = []
+    for j, cb in enumerate(up["C_b"]):
+        i = np.flatnonzero(np.abs(down["C_b"] - cb) < 1e-9)
+        if i.size and down["minimum"][i[0]] and up["minimum"][j]:
+            i = int(i[0])
+            rows.append((float(cb), float(down["E_tot"][i] - up["E_tot"][j]),
+                         _rms(up["positions"][j], down["positions"][i])))
+    return sorted(rows)
+
+
+def summary(rows):
+    """(coexistence [first, last] C_b with two distinct minima, or None;
+    C_b where E_down - E_up changes sign among them, or None)."""
+    two = [(cb, dE) for cb, dE, d in rows if d > SAME]
+    if not two:
+        return None, None
+    star = None
+    for (c0, e0), (c1, e1) in zip(two, two[1:]):
+        if e0 * e1 < 0:
+            star = c0 + (c1 - c0) * e0 / (e0 - e1)
+    return (two[0][0], two[-1][0]), star
+
+
+def report(results, step):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lines = ["# Minima near the critical point: continuations that verify every state (issue 8)",
+             "", f"Command: `python benchmarks/stable_states.py --cs "
+             f"{' '.join(f'{c:g}' for c in sorted(results))} --step {step:g}` (protocol in its "
+             "docstring). N = 812, float64; every state `relax_to_minimum` "
+             f"(tol {SOLVE['tol']:g}, lowest two Hessian eigenvalues by Lanczos, a saddle "
+             f"pushed off along its negative mode); 'same' = within {SAME:g} sigma RMS per bead "
+             "after the best rigid motion.", "",
+             "| C_s | symmetric disc ends (C_b) | symmetric ring ends (C_b) | C_b with two distinct "
+             "minima | E_down = E_up at C_b | saddles pushed off (down, up) | not verified | "
+             "wall s |", "|---|---|---|---|---|---|---|---|"]
+    fig, axes = plt.subplots(2, len(results), figsize=(4.2 * len(results), 6), squeeze=False)
+    for col, cs in enumerate(sorted(results)):
+        (down, up), (dl, rl) = results[cs]
+        rows = compare(down, up)
+        co, star = summary(rows)
+        bad = int(np.sum(~down["minimum"]) + np.sum(~up["minimum"]))
+        lines.append(
+            f"| {cs:g} | {dl:.4f} | {rl:.4f} | "
+            + ("none (the two continuations are one minimum at every common C_b)" if co is None
+               else f"{co[0]:.3f} ... {co[1]:.3f}")
+            + f" | {'-' if star is None else f'{star:.3f}'} | {int(np.sum(down['pushes'] > 0))}, "
+            f"{int(np.sum(up['pushes'] > 0))} | {bad} | "
+            f"{float(np.sum(down['wall']) + np.sum(up['wall'])):.0f} |")
+        ax, bx = axes[0, col], axes[1, col]
+        for d, name, c in ((down, "down (from the disc)", "C3"), (up, "up (from the ring)", "C0")):
+            ok = d["minimum"]
+            ax.plot(d["C_b"][ok], d["H_over_R"][ok], ".-", color=c, label=name)
+            pushed = ok & (d["pushes"] > 0)
+            ax.plot(d["C_b"][pushed], d["H_over_R"][pushed], "o", mfc="none", color=c)
+        for v, ls, name in ((dl, ":", "symmetric disc ends"), (rl, "--", "symmetric ring ends")):
+            ax.axvline(v, color="0.5", ls=ls, lw=1, label=name)
+            bx.axvline(v, color="0.5", ls=ls, lw=1)
+        ax.set_title(f"$C_s$ = {cs:g} (open: pushed off a saddle)", fontsize=9)
+        ax.set_ylabel("H/R")
+        if rows:
+            cb, dE, dist = map(np.asarray, zip(*rows))
+            two = dist > SAME
+            bx.plot(cb, dE, "k.-", lw=0.8)
+            bx.plot(cb[two], dE[two], "ko", label="two distinct minima")
+            bx.axhline(0, color="0.7", lw=0.8)
+        bx.set_xlabel("$C_b/\\epsilon$")
+        bx.set_ylabel("$E_{down} - E_{up}$ ($\\epsilon$)")
+        if col == 0:
+            ax.legend(fontsize=6)
+            bx.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(os.path.join(_report.HERE, "stable_states.png"), dpi=110)
+    plt.close(fig)
+    lines += ["", "Per C_b (minima only): E_down - E_up (eps), RMS distance (sigma):", ""]
+    for cs in sorted(results):
+        rows = compare(*results[cs][0])
+        lines.append(f"* C_s = {cs:g}: " + "; ".join(f"{cb:.2f}: {dE:+.4f}, {d:.3g}"
+                                                     for cb, dE, d in rows))
+    lines += ["", "![minima near the critical point](stable_states.png)", ""]
+    _report.write_markdown("stable_states.md", lines)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cs", type=float, nargs="+", default=[100.0, 125.0, 150.0])
+    ap.add_argument("--step", type=float, default=0.05)
+    ap.add_argument("--margin", type=float, default=1.0,
+                    help="how far past the outer limits the continuations go (a cached one is "
+                         "extended)")
+    ap.add_argument("--only", choices=("down", "up", "none"), default=None,
+                    help="compute only this continuation; 'none': rewrite the report from the cache")
+    args = ap.parse_args()
+    if not args.step > 0 or not args.margin > 0:
+        raise SystemExit(f"--step and --margin must be > 0, got {args.step}, {args.margin}")
+    results = {}
+    for cs in args.cs:
+        got = {}
+        for kind in ("down", "up"):
+            if args.only in (None, kind):
+                got[kind], _ = continuation(cs, kind, args.step, args.margin)
+            else:
+                done = sorted(glob.glob(os.path.join(
+                    DATA, f"stable_{kind}_cs{cs:g}_step{args.step:g}_from*.npz")))
+                done = [d for d in done if not d.endswith(".tmp.npz")]
+                if done:
+                    got[kind] = dict(np.load(max(done, key=os.path.getmtime)))
+        if len(got) == 2:
+            results[cs] = ((got["down"], got["up"]), limits(cs)[2:])
+    if results:
+        report(results, args.step)
+
+
+if __name__ == "__main__":
+    main()
