@@ -236,7 +236,9 @@ def draw_figure5(study, cs_values=FIGURE5_CS, spinodals=None):
     found), and optionally ``junction``: the C_b where the ring branch joins
     the disc at the disc's bifurcation (no coexistence on that row), and
     ``other_buckled``: the end of a buckled branch that is not the ring the
-    sweeps follow (drawn, not joined to the ring's line); then a
+    sweeps follow (drawn, not joined to the ring's line), ``minima``: the
+    C_b interval where continuations that verify every state find two
+    distinct minima, and ``minima_cb_star``: their transition; then a
     second panel shows the (C_b, C_s) plane: each row's coexistence interval
     from the sweeps, C_b*, the two stability-limit lines, the junctions and
     the critical point."""
@@ -291,6 +293,16 @@ def _draw_plane(ax, study, spinodals):
         if pts:
             ax.plot(*zip(*pts), marker + "-", color=color,
                     label=f"spinodal: {key} stops being a minimum")
+    label = "two distinct minima (verified)"
+    for d in rows:
+        if d.get("minima") is not None:
+            ax.plot(d["minima"], [d["C_s"]] * 2, color="C0", lw=2, solid_capstyle="butt",
+                    label=label)
+            label = None
+    stars = [(d["minima_cb_star"], d["C_s"]) for d in rows if d.get("minima_cb_star") is not None]
+    if stars:
+        ax.plot(*zip(*stars), "D", color="C0", ms=5, ls="none",
+                label="$C_b^*$ between minima")
     other = [(d["other_buckled"], d["C_s"]) for d in rows if d.get("other_buckled") is not None]
     if other:
         ax.plot(*zip(*other), "^", color="C2", mfc="none", ls="none",

@@ -36,6 +36,7 @@ only, no scatter-adds, which is what makes it fast on CPUs (see
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 from typing import Any
 
@@ -44,7 +45,7 @@ import numpy as np
 
 from . import checks
 
-__all__ = ["Mesh", "icosphere", "MAX_NU"]
+__all__ = ["Mesh", "icosphere", "MAX_NU", "symmetries"]
 
 #: Largest geodesic frequency accepted (N = 10 nu^2 + 2 = 249 642 beads). The
 #: limit keeps a mistyped nu (say 1000: N = 10^7) from starting a build that
@@ -323,3 +324,62 @@ def _with_digest(mesh: Mesh) -> Mesh:
         h.update(str((arr.dtype, arr.shape)).encode())
         h.update(arr.tobytes())
     return dataclasses.replace(mesh, digest=h.hexdigest())
+
+
+def symmetries(mesh: Mesh) -> np.ndarray:
+    """The 60 rotations of the icosahedron as bead relabellings of ``mesh``.
+
+    Returns (60, N) int32 ``perm``: rotation g takes rest bead i onto rest
+    bead ``perm[g, i]``, and maps springs to springs and triangles to
+    triangles with their orientation, so ``x[perm[g]]`` (bead i placed where
+    bead perm[g, i] is) is the same shape as ``x`` with its beads relabelled:
+    every energy of the package is unchanged. The first row is the identity.
+    NumPy; cached per mesh. Found from the 12 five-fold beads: each rotation
+    sends an ordered adjacent pair of them, and the five-fold bead next to
+    both on the counter-clockwise side, onto another such triple.
+    """
+    return _symmetries(mesh.digest or id(mesh), mesh)
+
+
+@functools.lru_cache(maxsize=8)
+def _symmetries(key, mesh):
+    rest = np.asarray(mesh.rest_positions, dtype=np.float64)
+    rest = rest / np.linalg.norm(rest, axis=1, keepdims=True)
+    degree = np.asarray(mesh.vertex_edge_mask).sum(axis=1)
+    five = np.flatnonzero(degree == 5)
+    if five.size != 12:
+        raise ValueError(f"mesh has {five.size} five-fold beads, not the icosahedron's 12")
+    cos = rest[five] @ rest[five].T
+    near = np.isclose(cos, np.max(cos - 2 * np.eye(12), axis=1)[:, None], atol=1e-9)
+    np.fill_diagonal(near, False)
+
+    def triples():
+        for a in range(12):
+            for b in np.flatnonzero(near[a]):
+                for c in np.flatnonzero(near[a] & near[b]):
+                    # counter-clockwise seen from outside: (b - a) x (c - a) . a > 0
+                    if np.cross(rest[five[b]] - rest[five[a]],
+                                rest[five[c]] - rest[five[a]]) @ rest[five[a]] > 0:
+                        yield rest[five[[a, b, c]]]
+
+    ref = next(triples())
+    faces = {tuple(np.roll(f, -int(np.argmin(f)))) for f in np.asarray(mesh.faces).tolist()}
+    perms = []
+    for t in triples():
+        R = t.T @ np.linalg.inv(ref.T)          # R @ ref_k = t_k
+        moved = rest @ R.T
+        d = moved @ rest.T
+        perm = np.argmax(d, axis=1)
+        if np.max(np.abs(d[np.arange(len(rest)), perm] - 1.0)) > 1e-8:
+            continue
+        if len(set(perm.tolist())) != len(rest):
+            continue
+        mapped = perm[np.asarray(mesh.faces)]
+        if all(tuple(np.roll(f, -int(np.argmin(f)))) in faces for f in mapped.tolist()):
+            perms.append(perm.astype(np.int32))
+    perms = np.unique(np.stack(perms), axis=0)
+    ident = np.arange(len(rest), dtype=np.int32)
+    perms = np.concatenate([ident[None], perms[~np.all(perms == ident, axis=1)]])
+    if len(perms) != 60:
+        raise ValueError(f"found {len(perms)} rotations of the mesh, expected 60")
+    return perms

@@ -69,7 +69,12 @@ spurious perpendicular force (without the tangent's projection, the
 projected spring force balanced a perpendicular force of 2e-7 in the tests);
 ``minimum_energy_path`` first moves x_b rigidly (rotation about z, shift in
 x/y) to the best match of x_a (``align``), so that no rigid motion lengthens
-the path.
+the path, after relabelling it by the mesh's rotations and mirroring it
+(``relabel``, :func:`match_labels`), so that no relabelling does: two runs can
+end in the same shape with different beads at the bottom, and a band between
+them bead by bead rolls the shell over (measured: bead-by-bead RMS 0.69 sigma
+between two minima 0.013 sigma apart, a band barrier of 0.29 eps over an
+index-2 point; benchmarks/mep_critical.md).
 
 Resolution: the climbing image's tangent comes from its neighbours, so the
 band must resolve the barrier. Measured at C_s = 300, C_b = 4.1978 (near the
@@ -108,7 +113,7 @@ from .implicit import _check_scalar_params, zero_modes
 from .mesh import Mesh
 from .solve import _check_positions
 
-__all__ = ["Band", "nudged_elastic_band", "minimum_energy_path"]
+__all__ = ["Band", "nudged_elastic_band", "minimum_energy_path", "match_labels"]
 
 # FIRE constants (Bitzek et al. 2006, their recommended values).
 _N_MIN, _F_INC, _F_DEC, _ALPHA0, _F_ALPHA = 5, 1.1, 0.5, 0.1, 0.99
@@ -524,6 +529,35 @@ def align_about_z(x, reference):
     return out
 
 
+def match_labels(x, reference, mesh: Mesh, mirror: bool = True):
+    """``x`` (N, 3) relabelled, mirrored and moved to the best match of
+    ``reference``: the same physical shape with the least bead-by-bead RMS
+    distance to it.
+
+    E_tot is unchanged by a relabelling of the beads by a rotation of the
+    icosahedral mesh (:func:`~adhesive_shell.mesh.symmetries`, 60), by the
+    mirror x -> -x (lengths, heights and every n_i . n_j are kept), and by
+    the rigid motions of :func:`align_about_z` (the mirror only for scenes
+    without a signed volume: ``mirror=False`` leaves it out). Two states found by different
+    runs (say a disc continued from one start and a buckled shape from
+    another) can be the same shape up to these with different beads at the
+    bottom; a band between them bead by bead would roll the shell over.
+    This tries the 120 combinations, aligns each about z and keeps the
+    closest. NumPy; sigma.
+    """
+    from .mesh import symmetries
+    x, reference = np.asarray(x, dtype=np.float64), np.asarray(reference, dtype=np.float64)
+    best, best_d = None, np.inf
+    for perm in symmetries(mesh):
+        for sign in ((1.0, -1.0) if mirror else (1.0,)):
+            y = x[perm] * np.array([sign, 1.0, 1.0])
+            y = align_about_z(y, reference)
+            d = float(np.sum((y - reference) ** 2))
+            if d < best_d:
+                best, best_d = y, d
+    return best
+
+
 #: Relative shift of the NEB's preconditioner (degree 6): the setting measured
 #: in benchmarks/mep_continuation.md. A smaller shift amplifies the smoothest
 #: modes more, which shortens FIRE's step through the springs' dt bound.
@@ -560,7 +594,8 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
                         scene: Scene = PAPER_SCENE, spring: float = 1.0, tol: float = 1e-3,
                         climb: bool = True, climb_tol: float | None = None,
                         max_iterations: int = 100000, max_move: float = 0.05,
-                        align: bool = True, end_tol: float | None = None,
+                        align: bool = True, relabel: bool = True,
+                        end_tol: float | None = None,
                         check_saddle: bool = False, chunk: int = 2000,
                         progress=None, precondition: str = "none") -> Band:
     """The MEP of the shell from ``x_a`` to ``x_b`` and its barrier (module docstring).
@@ -583,6 +618,9 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
       climb, climb_tol, max_iterations, max_move (sigma), chunk, progress: as
         :func:`nudged_elastic_band`.
       align: first move x_b rigidly (rotation about z, x/y shift) onto x_a.
+      relabel: with ``align``, also relabel and mirror x_b (and each ``via``
+        shape) to its copy closest to x_a (:func:`match_labels`): the same
+        shape, the same energy, and no band that rolls the shell over.
       end_tol: the ends must be equilibria, max |grad E| <= end_tol (eps/sigma;
         default ``tol``), else ValueError (after one compiled gradient).
       precondition: "none" or "laplacian": FIRE moves each image along P F,
@@ -623,10 +661,23 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
         if f is not None and not callable(f):
             raise ValueError(f"{name} must be callable or None, got {name}={f!r}")
     x_a, x_b = ends[0], ends[1]
-    if align:
-        x_b = align_about_z(x_b, x_a)
+    # The mirror keeps E_tot only in scenes without a signed volume: kept
+    # where one energy evaluation says so.
+    mirror = False
+    if align and relabel:
+        def energy(y):
+            return float(scene.value_and_grad(jnp.asarray(y), params, mesh)[0])
+        flipped = x_b * np.array([-1.0, 1.0, 1.0])
+        mirror = abs(energy(flipped) - energy(x_b)) <= 1e-9 * max(1.0, abs(energy(x_b)))
+
+    def aligned(y):
+        if not align:
+            return y
+        return match_labels(y, x_a, mesh, mirror) if relabel else align_about_z(y, x_a)
+
+    x_b = aligned(x_b)
     knots = [] if via is None else list(ends[2].reshape(-1, mesh.n_beads, 3))
-    knots = [x_a] + [align_about_z(k, x_a) if align else k for k in knots] + [x_b]
+    knots = [x_a] + [aligned(k) for k in knots] + [x_b]
     images = _resample(np.stack(knots), n_images)
     _, spring, tol, max_iterations, climb_tol, max_move, _, chunk = _check_band(
         images, spring, tol, max_iterations, climb_tol, max_move, None, chunk)

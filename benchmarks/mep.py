@@ -93,7 +93,7 @@ def _eig(cb, mesh, x):
     return w
 
 
-def run_band(name, cb, mesh, x_a, x_b, settings, log, via=None, source=None):
+def run_band(name, cb, mesh, x_a, x_b, settings, log, via=None, source=None, cs=CS):
     """One NEB (started through ``via``, if given, described by ``source``),
     from the cache when done before with the same settings and source. A
     cached file without a key (mep_continuation.py's first ones, whose name
@@ -105,7 +105,7 @@ def run_band(name, cb, mesh, x_a, x_b, settings, log, via=None, source=None):
         if str(d.get("key", key)) == key:
             return {k: (v.item() if v.ndim == 0 else v) for k, v in d.items()}, True
     t0 = time.perf_counter()
-    band = minimum_energy_path(a.Params.create(CS, cb), mesh, x_a, x_b, via=via,
+    band = minimum_energy_path(a.Params.create(cs, cb), mesh, x_a, x_b, via=via,
                                check_saddle=True,
                                progress=lambda it, f, c: log(
                                    f"  {name}: {it} steps, max force {f:.2e}, climbing {c}, "

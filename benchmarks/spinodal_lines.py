@@ -73,7 +73,8 @@ def interpolated_row(cs, rows):
     C_b*. Decision: this, rather than a new pair of sweeps, because the traces
     find the limits themselves; the row is marked ``interpolated`` and the
     report says so. None if ``cs`` is not inside two such rows."""
-    known = sorted(c for c, r in rows.items() if r["coexistence"] is not None)
+    known = sorted(c for c, r in rows.items()
+                   if r["coexistence"] is not None and not r.get("interpolated"))
     below = [c for c in known if c < cs]
     above = [c for c in known if c > cs]
     if not below or not above:
@@ -287,7 +288,7 @@ def report(results, rows):
              "`arclength.stability_changes` classifies it. Sweeps: the committed study "
              "(`docs/summary.json`, grid step 0.25).", "",
              "| C_s | disc limit C_b | kind | H/R there | ring start C_b (index) | ring limit C_b "
-             "| kind | H/R there | coexistence of minima | sweeps' coexistence | sweeps' C_b* "
+             "| kind | H/R there | both traced branches minima on | sweeps' coexistence | sweeps' C_b* "
              "| wall s (disc, ring) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     pts, junctions = [], {}
@@ -327,7 +328,7 @@ def report(results, rows):
                          f"C_b = {joined:.3f}")
         elif "disc" in lim and "ring" in lim:
             cells.append(f"[{lim['disc']:.3f}, {lim['ring']:.3f}]" if lim["ring"] > lim["disc"]
-                         else "none (ring ends below the disc's limit)")
+                         else "none on the traced branches (the ring's ends below the disc's limit)")
         else:
             cells.append("-")
         co = row.get("coexistence")
@@ -354,7 +355,11 @@ def report(results, rows):
               "eigenvalue) it was pushed off along that mode and relaxed first. A start that "
               "is not a minimum, or a limit outside the traced range ('none in [...]': "
               f"stopped after {MAX_POINTS} points or at a bound), is said so rather than "
-              "guessed.", ""]
+              "guessed. A trace stops at its first index change; past a symmetry-breaking "
+              "bifurcation a less symmetric minimum can go on, which a trace does not follow: "
+              "near the critical point, `benchmarks/stable_states.md` follows the minima "
+              "themselves (there, two distinct minima coexist at C_s = 125, where the traced "
+              "branches' stability intervals do not overlap).", ""]
     # What the ring trace turned into: its H/R along the way, against the
     # disc's at the disc limit (a ring branch that ends disc-like has not
     # ended as a ring).
@@ -423,6 +428,16 @@ def report(results, rows):
     spin = [dict(C_s=cs, disc=dl, ring=rl if own else None, junction=junctions.get(cs),
                  **({} if own or rl is None else {"other_buckled": rl}))
             for cs, dl, rl, _, _, own in pts]
+    # The verified minima of stable_states.py, where it has run: their
+    # coexistence and transition go into Figure 5's plane too.
+    minima = os.path.join(_report.HERE, "stable_states.json")
+    if os.path.exists(minima):
+        with open(minima) as f:
+            found = {float(d["C_s"]): d for d in json.load(f)["rows"]}
+        for d in spin:
+            if d["C_s"] in found:
+                d["minima"] = found[d["C_s"]]["coexistence"]
+                d["minima_cb_star"] = found[d["C_s"]]["cb_star"]
     with open(os.path.join(_report.HERE, "spinodal_lines.json"), "w") as f:
         json.dump(spin, f, indent=1)
     study = load_study()

@@ -15,15 +15,16 @@ Protocol, per C_s, on the paper's mesh (N = 812, float64), from the cached
 traces of ``spinodal_lines.py`` (run it first for that C_s):
 
 * **down**: from the disc trace's point nearest C_b = max(disc limit, ring
-  limit) + margin (``--margin``, default 1), a minimum, down in steps of
-  ``--step`` to min(...) - 0.3;
+  limit) + margin (``--margin``, default 1), a minimum (where the trace has
+  no point within two steps of it, from the default perturbed sphere relaxed
+  there), down in steps of ``--step`` to min(...) - 0.3;
 * **up**: from the ring trace's point nearest min(...) - 0.2, up to
   max(...) + margin (the ring's limit: where its symmetric trace changes
   index, or where it joins the disc).
 
-At every C_b on both, the two states are compared after the rigid motion
-that best aligns them (``neb.align_about_z``): the same minimum where they are
-within 0.005 sigma RMS per bead. Where they differ, two minima coexist; where
+At every C_b on both, the two states are compared by a distance blind to
+bead labels and to rigid motions (``_distance``: sorted heights and sorted
+distances from the axis): the same minimum where it is below 1e-3 sigma. Where they differ, two minima coexist; where
 the energies of the two cross, is the transition between minima (linear
 interpolation of E_down - E_up). Each point is appended to a cache in
 benchmarks/s_curve_data/ (git-ignored) as soon as it is done, so a killed run
@@ -32,6 +33,7 @@ loses one point.
 
 import argparse
 import glob
+import json
 import os
 import time
 
@@ -41,16 +43,25 @@ from s_curve import DATA
 from spinodal_lines import MESH, _junction, limit
 
 import adhesive_shell as a
-from adhesive_shell.neb import align_about_z
 from adhesive_shell.stability import relax_to_minimum
 
-SAME = 0.005  # sigma RMS per bead: the same minimum
+SAME = 1e-3  # sigma (``_distance``): the same minimum
 SOLVE = dict(tol=1e-8, max_iterations=50000, precondition="laplacian")
 
 
-def _rms(x, y):
-    x, y = np.asarray(x), np.asarray(y)
-    return float(np.sqrt(np.mean(np.sum((align_about_z(x, y) - y) ** 2, axis=1))))
+def _distance(x, y):
+    """A distance between two shapes that ignores which bead is which: the
+    RMS difference of their sorted bead heights z and sorted distances from
+    the vertical axis through the centroid (sigma). A non-axisymmetric state
+    and its copy turned by a symmetry of the mesh are the same state with the
+    beads relabelled, which a bead-by-bead RMS (even after the best rigid
+    motion) calls different."""
+    def inv(a):
+        a = np.asarray(a)
+        r = np.linalg.norm(a[:, :2] - a[:, :2].mean(axis=0), axis=1)
+        return np.sort(a[:, 2]), np.sort(r)
+    (zx, rx), (zy, ry) = inv(x), inv(y)
+    return float(np.sqrt(np.mean((zx - zy) ** 2) + np.mean((rx - ry) ** 2)))
 
 
 def _trace(cs, kind):
@@ -87,13 +98,18 @@ def continuation(cs, kind, step, margin=1.0):
     i = int(np.argmin(np.abs(np.asarray(src["values"]) - a0)))
     x = np.asarray(src["positions"][i])
     first = float(np.round(src["values"][i] / step) * step)
+    if kind == "down" and abs(float(src["values"][i]) - a0) > 2 * step:
+        # The disc trace starts below max + margin (C_s = 150's is the
+        # S-curve's, from C_b = 6): start from the default perturbed sphere
+        # there instead, which is a disc above the coexistence interval.
+        first, x = float(np.round(a0 / step) * step), None
     grid = _grid(first, a1, step)
     path = os.path.join(DATA, f"stable_{kind}_cs{cs:g}_step{step:g}_from{first:g}.npz")
     out = dict(np.load(path)) if os.path.exists(path) else {
         "C_b": np.zeros(0), "positions": np.zeros((0, MESH.n_beads, 3)), "E_tot": np.zeros(0),
         "H_over_R": np.zeros(0), "eigenvalues": np.zeros((0, 2)), "pushes": np.zeros(0, int),
         "minimum": np.zeros(0, bool), "wall": np.zeros(0),
-        "start": np.array([float(src["values"][i])])}
+        "start": np.array([first if x is None else float(src["values"][i])])}
     if len(out["C_b"]):
         x = out["positions"][-1]
     for cb in grid[len(out["C_b"]):]:
@@ -128,7 +144,7 @@ def compare(down, up):
         if i.size and down["minimum"][i[0]] and up["minimum"][j]:
             i = int(i[0])
             rows.append((float(cb), float(down["E_tot"][i] - up["E_tot"][j]),
-                         _rms(up["positions"][j], down["positions"][i])))
+                         _distance(up["positions"][j], down["positions"][i])))
     return sorted(rows)
 
 
@@ -145,6 +161,90 @@ def summary(rows):
     return (two[0][0], two[-1][0]), star
 
 
+def _h_at(down, up, star):
+    """H/R of (down, up) at C_b = star, linear between grid points; None
+    without a star."""
+    if star is None:
+        return None
+    return tuple(float(np.interp(star, *(np.asarray(d[k])[np.argsort(d["C_b"])]
+                                          for k in ("C_b", "H_over_R")))) for d in (down, up))
+
+
+def critical(found):
+    """``transition.critical_point`` (the study's mean-field fit: the H/R jump
+    squared linear in C_s over the three smallest C_s with a located
+    transition) on the transitions between verified minima."""
+    from adhesive_shell.transition import critical_point
+    rows = []
+    for d in found:
+        h = d["H_over_R_at_star"]
+        rows.append(dict(discontinuous=d["coexistence"] is not None, cb_star=d["cb_star"],
+                         jumps=None if h is None else {"H_over_R": h[1] - h[0]},
+                         H_at_transition=None if h is None else 0.5 * (h[0] + h[1])))
+    return critical_point([d["C_s"] for d in found], rows)
+
+
+def _plane(found, c):
+    """critical_point.png: the (C_b, C_s) plane around the rows of ``found``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    spin_path = os.path.join(_report.HERE, "spinodal_lines.json")
+    study_path = os.path.join(_report.HERE, "..", "docs", "summary.json")
+    if not (os.path.exists(spin_path) and os.path.exists(study_path)):
+        return False
+    top = max(d["C_s"] for d in found) + 30
+    with open(spin_path) as f:
+        spin = [d for d in json.load(f) if d["C_s"] <= top]
+    with open(study_path) as f:
+        rows = [r for r in json.load(f)["rows"] if r["C_s"] <= top]
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    named = set()
+
+    def once(name):  # a legend entry for the first item of each kind only
+        if name in named:
+            return None
+        named.add(name)
+        return name
+
+    for r in rows:
+        if r["coexistence"] is not None:
+            ax.plot(r["coexistence"], [r["C_s"] - 1.5] * 2, color="0.7", lw=5,
+                    solid_capstyle="butt", label=once("sweeps' coexistence"))
+        if r["cb_star"] is not None:
+            ax.plot(r["cb_star"], r["C_s"] - 1.5, "k|", ms=12, label=once("sweeps' $C_b^*$"))
+    for key, col, mk, name in (("disc", "C3", "v", "disc stops being a minimum (trace)"),
+                               ("ring", "C2", "^", "ring stops being a minimum (trace)")):
+        xy = [(d[key], d["C_s"]) for d in sorted(spin, key=lambda d: d["C_s"])
+              if d.get(key) is not None]
+        if xy:
+            ax.plot(*zip(*xy), mk + "-", color=col, label=name, lw=1)
+    for d in spin:
+        if d.get("junction") is not None:
+            ax.plot(d["junction"], d["C_s"], "k*", ms=10,
+                    label=once("ring trace joins the disc (one minimum)"))
+    for d in found:
+        if d["coexistence"] is not None:
+            ax.plot(d["coexistence"], [d["C_s"] + 1.5] * 2, color="C0", lw=3,
+                    solid_capstyle="butt", label=once("two distinct minima"))
+        if d["cb_star"] is not None:
+            ax.plot(d["cb_star"], d["C_s"] + 1.5, "D", color="C0", ms=5,
+                    label=once("$C_b^*$ between minima"))
+    if c["reason"] is None:
+        ax.errorbar([c["C_b"]], [c["C_s"]], xerr=[c["C_b_std"]], yerr=[c["C_s_std"]],
+                    fmt="ko", ms=5, capsize=3, label="critical point of the minima (fit)")
+    ax.set_xlabel("$C_b/\\epsilon$")
+    ax.set_ylabel("$C_s/\\epsilon$")
+    ax.set_title("Near the critical point (grey/black: committed sweeps; blue: verified minima)",
+                 fontsize=8)
+    ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(os.path.join(_report.HERE, "critical_point.png"), dpi=120)
+    plt.close(fig)
+    return True
+
+
 def report(results, step):
     import matplotlib
     matplotlib.use("Agg")
@@ -155,22 +255,29 @@ def report(results, step):
              f"{' '.join(f'{c:g}' for c in sorted(results))} --step {step:g}` (protocol in its "
              "docstring). N = 812, float64; every state `relax_to_minimum` "
              f"(tol {SOLVE['tol']:g}, lowest two Hessian eigenvalues by Lanczos, a saddle "
-             f"pushed off along its negative mode); 'same' = within {SAME:g} sigma RMS per bead "
-             "after the best rigid motion.", "",
+             f"pushed off along its negative mode); 'same' = within {SAME:g} sigma by a distance "
+             "blind to bead labels and rigid motions (sorted heights and distances from the "
+             "axis).", "",
              "| C_s | symmetric disc ends (C_b) | symmetric ring ends (C_b) | C_b with two distinct "
-             "minima | E_down = E_up at C_b | saddles pushed off (down, up) | not verified | "
-             "wall s |", "|---|---|---|---|---|---|---|---|"]
+             "minima | E_down = E_up at C_b | H/R there (down, up) | saddles pushed off "
+             "(down, up) | not verified | wall s |", "|---|---|---|---|---|---|---|---|---|"]
     fig, axes = plt.subplots(2, len(results), figsize=(4.2 * len(results), 6), squeeze=False)
+    found = []
     for col, cs in enumerate(sorted(results)):
         (down, up), (dl, rl) = results[cs]
         rows = compare(down, up)
         co, star = summary(rows)
+        h = _h_at(down, up, star)
+        found.append(dict(C_s=cs, coexistence=None if co is None else list(co), cb_star=star,
+                          H_over_R_at_star=h, step=step))
         bad = int(np.sum(~down["minimum"]) + np.sum(~up["minimum"]))
         lines.append(
             f"| {cs:g} | {dl:.4f} | {rl:.4f} | "
             + ("none (the two continuations are one minimum at every common C_b)" if co is None
                else f"{co[0]:.3f} ... {co[1]:.3f}")
-            + f" | {'-' if star is None else f'{star:.3f}'} | {int(np.sum(down['pushes'] > 0))}, "
+            + f" | {'-' if star is None else f'{star:.3f}'} | "
+            f"{'-' if h is None else f'{h[0]:.4f}, {h[1]:.4f}'} | "
+            f"{int(np.sum(down['pushes'] > 0))}, "
             f"{int(np.sum(up['pushes'] > 0))} | {bad} | "
             f"{float(np.sum(down['wall']) + np.sum(up['wall'])):.0f} |")
         ax, bx = axes[0, col], axes[1, col]
@@ -198,13 +305,38 @@ def report(results, step):
     fig.tight_layout()
     fig.savefig(os.path.join(_report.HERE, "stable_states.png"), dpi=110)
     plt.close(fig)
-    lines += ["", "Per C_b (minima only): E_down - E_up (eps), RMS distance (sigma):", ""]
+    c = critical(found)
+    lines += ["", f"C_b grid step {step:g}: a limit lies within one step outside the interval "
+              "of two distinct minima.", ""]
+    if c["reason"] is None:
+        lines += [f"Critical point of the minima (`transition.critical_point`, the study's fit: "
+                  f"H/R jump squared linear in C_s, rows {', '.join(f'{r:g}' for r in c['rows'])}): "
+                  f"C_s = {c['C_s']:.1f} +- {c['C_s_std']:.1f}, C_b = {c['C_b']:.3f} +- "
+                  f"{c['C_b_std']:.3f}, H/R = {c['H_over_R']:.4f} +- {c['H_over_R_std']:.4f}"
+                  + ("" if c["bracket"] is None else
+                     f"; bracketed by the rows: continuous at {c['bracket'][0]}, discontinuous "
+                     f"at {c['bracket'][1]:g}") + ".", ""]
+    else:
+        lines += [f"Critical point of the minima: not estimated ({c['reason']}).", ""]
+    lines += [
+              "Per C_b (both states minima): E_down - E_up (eps), distance (sigma):", ""]
     for cs in sorted(results):
         rows = compare(*results[cs][0])
         lines.append(f"* C_s = {cs:g}: " + "; ".join(f"{cb:.2f}: {dE:+.4f}, {d:.3g}"
                                                      for cb, dE, d in rows))
     lines += ["", "![minima near the critical point](stable_states.png)", ""]
+    if _plane(found, c):
+        lines += ["The (C_b, C_s) plane near the critical point: the sweeps' coexistence and "
+                  "C_b* (committed study), the traced branches' stability limits "
+                  "(spinodal_lines.json), the intervals with two distinct verified minima, "
+                  "their transition and the fitted critical point:", "",
+                  "![critical point of the minima](critical_point.png)", ""]
     _report.write_markdown("stable_states.md", lines)
+    # Read by spinodal_lines.py, which draws these into the (C_b, C_s) plane.
+    with open(os.path.join(_report.HERE, "stable_states.json"), "w") as f:
+        clean = {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                 for k, v in c.items()}  # strict JSON has no NaN
+        json.dump(dict(rows=found, critical=clean), f, indent=1, default=float)
 
 
 def main():

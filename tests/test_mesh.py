@@ -280,3 +280,27 @@ def test_bad_input_raises_value_error_naming_value(kwargs, name, value):
 def test_numpy_integer_nu_is_accepted():
     m = a.icosphere(np.int64(2), 0.75)
     assert m.n_beads == 42
+
+
+def test_symmetries_are_the_60_rotations_and_keep_every_energy(rng):
+    import jax.numpy as jnp
+
+    from adhesive_shell.mesh import symmetries
+    mesh = a.icosphere(2, 0.75)
+    perms = symmetries(mesh)
+    assert perms.shape == (60, mesh.n_beads) and perms.dtype == np.int32
+    np.testing.assert_array_equal(perms[0], np.arange(mesh.n_beads))
+    assert len({tuple(p) for p in perms.tolist()}) == 60
+    edges = {tuple(e) for e in np.asarray(mesh.edges).tolist()}
+    x = np.asarray(mesh.rest_positions) + rng.normal(0.0, 0.03, (mesh.n_beads, 3))
+    x[:, 2] += 1.1
+    p = a.Params.create(300.0, 5.0)
+    e0 = float(a.PAPER_SCENE.value_and_grad(jnp.asarray(x), p, mesh)[0])
+    for perm in perms[::5]:
+        assert {tuple(sorted(e)) for e in perm[np.asarray(mesh.edges)].tolist()} == edges
+        e = float(a.PAPER_SCENE.value_and_grad(jnp.asarray(x[perm]), p, mesh)[0])
+        assert e == pytest.approx(e0, rel=1e-12)
+    # A relabelling that is not a symmetry changes the energy.
+    swap = np.arange(mesh.n_beads)
+    swap[[0, 1]] = swap[[1, 0]]
+    assert abs(float(a.PAPER_SCENE.value_and_grad(jnp.asarray(x[swap]), p, mesh)[0]) - e0) > 1e-3

@@ -279,3 +279,20 @@ def test_relax_to_minimum_leaves_the_transition_state_for_the_lower_minimum(smal
         name = next(iter(bad))
         with pytest.raises(ValueError, match=name):
             a.relax_to_minimum(p, small_mesh, x0=ts, **bad)
+
+
+def test_match_labels_undoes_a_relabelling_mirror_and_rotation(rng):
+    from adhesive_shell.mesh import symmetries
+    from adhesive_shell.neb import match_labels
+    mesh = a.icosphere(2, 0.75)
+    x = np.asarray(mesh.rest_positions) + rng.normal(0.0, 0.03, (mesh.n_beads, 3))
+    x[:, 2] += 1.1
+    t = 0.4
+    rot = np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]])
+    for mirror in (1.0, -1.0):
+        moved = (x[symmetries(mesh)[17]] * np.array([mirror, 1.0, 1.0])) @ rot.T + [0.2, -0.4, 0]
+        assert np.sqrt(np.mean(np.sum((align_about_z(moved, x) - x) ** 2, axis=1))) > 0.1
+        np.testing.assert_allclose(match_labels(moved, x, mesh), x, atol=1e-10)
+    # Without the mirror, a mirrored copy is not undone.
+    mirrored = x * np.array([-1.0, 1.0, 1.0])
+    assert np.max(np.abs(match_labels(mirrored, x, mesh, mirror=False) - x)) > 1e-3

@@ -74,6 +74,14 @@ def test_figure5_draws_the_spinodal_lines_in_the_plane(small_study):
                                   [200.0, 300.0, 500.0])
     np.testing.assert_array_equal(lines["spinodal: disc stops being a minimum"].get_ydata(),
                                   [100.0, 200.0, 300.0, 380.0])
+    # Verified minima: their coexistence interval and transition.
+    spin.append({"C_s": 125.0, "disc": 6.1, "ring": None, "minima": [6.15, 6.85],
+                 "minima_cb_star": 6.76})
+    plane = draw_figure5(small_study, cs_values=(200.0,), spinodals=spin).axes[1]
+    lines = {ln.get_label(): ln for ln in plane.get_lines()}
+    np.testing.assert_array_equal(lines["two distinct minima (verified)"].get_xdata(),
+                                  [6.15, 6.85])
+    np.testing.assert_array_equal(lines["$C_b^*$ between minima"].get_ydata(), [125.0])
 
 
 @pytest.mark.parametrize("n", ["3", "5"])
