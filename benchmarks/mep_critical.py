@@ -86,6 +86,11 @@ def _broken(cs, cb, xd, xb, band, lines):
     v = min(vs, key=lambda u: abs(u @ t)).reshape(images.shape[1:])
     s = np.asarray(band["path_length"]) / band["path_length"][-1]
     w = np.sin(np.pi * s[1:-1])[:, None, None]
+    w0 = band["saddle_eigenvalues"]
+    lines.append(f"| {cs:g} | {cb:g} | (first band: index 2) | {band['barrier_forward']:.4f} | "
+                 f"{band['barrier_backward']:.4f} | {band['hr_ts']:.4f} (ts) | "
+                 f"{w0[0]:.3g}, {w0[1]:.3g} | {'yes' if band['converged'] else 'NO'} "
+                 f"({band['iterations']} steps) | {band['wall']:.0f} |")
     best = None
     for sign in (1.0, -1.0):
         via = images[1:-1] + sign * AMP * w * v
