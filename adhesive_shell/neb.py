@@ -660,27 +660,26 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
     for name, f in (("progress", progress),):
         if f is not None and not callable(f):
             raise ValueError(f"{name} must be callable or None, got {name}={f!r}")
-    x_a, x_b = ends[0], ends[1]
-    # The mirror keeps E_tot only in scenes without a signed volume: kept
-    # where one energy evaluation says so.
-    mirror = False
-    if align and relabel:
-        def energy(y):
-            return float(scene.value_and_grad(jnp.asarray(y), params, mesh)[0])
-        flipped = x_b * np.array([-1.0, 1.0, 1.0])
-        mirror = abs(energy(flipped) - energy(x_b)) <= 1e-9 * max(1.0, abs(energy(x_b)))
+    x_a = ends[0]
+    via_shapes = [] if via is None else list(ends[2].reshape(-1, mesh.n_beads, 3))
 
-    def aligned(y):
-        if not align:
-            return y
-        return match_labels(y, x_a, mesh, mirror) if relabel else align_about_z(y, x_a)
+    def band_start(aligned):
+        knots = [x_a] + [aligned(k) for k in via_shapes] + [aligned(ends[1])]
+        return knots[-1], _resample(np.stack(knots), n_images)
 
-    x_b = aligned(x_b)
-    knots = [] if via is None else list(ends[2].reshape(-1, mesh.n_beads, 3))
-    knots = [x_a] + [aligned(k) for k in knots] + [x_b]
-    images = _resample(np.stack(knots), n_images)
+    # Every value is checked on the rigidly aligned band before anything is
+    # evaluated or compiled; the relabelled band replaces it after.
+    x_b, images = band_start(lambda y: align_about_z(y, x_a) if align else y)
     _, spring, tol, max_iterations, climb_tol, max_move, _, chunk = _check_band(
         images, spring, tol, max_iterations, climb_tol, max_move, None, chunk)
+    if align and relabel:
+        # The mirror keeps E_tot only in scenes without a signed volume: used
+        # where one energy evaluation says so.
+        def energy(y):
+            return float(scene.value_and_grad(jnp.asarray(y), params, mesh)[0])
+        e_b = energy(x_b)
+        mirror = abs(energy(x_b * np.array([-1.0, 1.0, 1.0])) - e_b) <= 1e-9 * max(1.0, abs(e_b))
+        x_b, images = band_start(lambda y: match_labels(y, x_a, mesh, mirror))
     end_tol = tol if end_tol is None else end_tol
     p64 = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), params)
     m64 = mesh.astype(jnp.float64)
