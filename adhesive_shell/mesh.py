@@ -326,6 +326,7 @@ def _with_digest(mesh: Mesh) -> Mesh:
     return dataclasses.replace(mesh, digest=h.hexdigest())
 
 
+@functools.lru_cache(maxsize=8)
 def symmetries(mesh: Mesh) -> np.ndarray:
     """The 60 rotations of the icosahedron as bead relabellings of ``mesh``.
 
@@ -338,11 +339,6 @@ def symmetries(mesh: Mesh) -> np.ndarray:
     sends an ordered adjacent pair of them, and the five-fold bead next to
     both on the counter-clockwise side, onto another such triple.
     """
-    return _symmetries(mesh.digest or id(mesh), mesh)
-
-
-@functools.lru_cache(maxsize=8)
-def _symmetries(key, mesh):
     rest = np.asarray(mesh.rest_positions, dtype=np.float64)
     rest = rest / np.linalg.norm(rest, axis=1, keepdims=True)
     degree = np.asarray(mesh.vertex_edge_mask).sum(axis=1)
@@ -382,4 +378,5 @@ def _symmetries(key, mesh):
     perms = np.concatenate([ident[None], perms[~np.all(perms == ident, axis=1)]])
     if len(perms) != 60:
         raise ValueError(f"found {len(perms)} rotations of the mesh, expected 60")
+    perms.flags.writeable = False  # cached: shared by every caller
     return perms

@@ -110,7 +110,7 @@ import numpy as np
 from . import checks
 from .energy import PAPER_SCENE, Params, Scene
 from .implicit import _check_scalar_params, zero_modes
-from .mesh import Mesh
+from .mesh import Mesh, symmetries
 from .solve import _check_positions
 
 __all__ = ["Band", "nudged_elastic_band", "minimum_energy_path", "match_labels"]
@@ -545,7 +545,6 @@ def match_labels(x, reference, mesh: Mesh, mirror: bool = True):
     This tries the 120 combinations, aligns each about z and keeps the
     closest. NumPy; sigma.
     """
-    from .mesh import symmetries
     x, reference = np.asarray(x, dtype=np.float64), np.asarray(reference, dtype=np.float64)
     best, best_d = None, np.inf
     for perm in symmetries(mesh):

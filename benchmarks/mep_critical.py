@@ -21,27 +21,25 @@ and relaxed again (``_broken``). Bands are cached in benchmarks/.cache/mep/
 """
 
 import argparse
-import glob
 import os
 import time
 
 import _report
 import numpy as np
-from mep import run_band
+from mep import _hr, run_band
 from s_curve import DATA
 from spinodal_lines import MESH
-from stable_states import _distance
+from stable_states import _distance, newest
 
 SETTINGS = dict(n_images=24, spring=(1.0, 10.0), tol=1e-3, climb_tol=1e-2,
                 max_iterations=15000, precondition="laplacian")
 
 
 def _newest(kind, cs):
-    paths = [p for p in glob.glob(os.path.join(DATA, f"stable_{kind}_cs{cs:g}_step*_from*.npz"))
-             if not p.endswith(".tmp.npz")]
-    if not paths:
+    d = newest(kind, cs)
+    if d is None:
         raise SystemExit(f"no stable_states.py continuation at C_s = {cs:g}: run it first")
-    return dict(np.load(max(paths, key=os.path.getmtime)))
+    return d
 
 
 def ends(cs):
@@ -170,7 +168,6 @@ def main():
         t0 = time.perf_counter()
         b, cached = run_band(f"critical_labels_cs{cs:g}_cb{cb:g}", cb, MESH, xd, xb, SETTINGS,
                              lambda m: print(m, flush=True), source="stable_states.py", cs=cs)
-        from mep import _hr
         w = b["saddle_eigenvalues"]
         if b["converged"] and w[1] < -1e-4:
             b = _broken(cs, cb, xd, xb, b, lines)

@@ -88,6 +88,16 @@ def interpolated_row(cs, rows):
             "cb_star": None, "interpolated": (c0, c1)}
 
 
+def _add_interpolated(rows, cs_values):
+    """Adds to ``rows`` an :func:`interpolated_row` for each C_s of
+    ``cs_values`` that is not a row and lies between two."""
+    for cs in cs_values:
+        if cs not in rows:
+            row = interpolated_row(cs, rows)
+            if row is not None:
+                rows[cs] = row
+
+
 FIELDS = ("values", "positions", "E_tot", "H_over_R", "Delta", "dlam_ds", "index",
           "eigenvalues", "max_grad")
 #: A trace is run in segments of this many points, each cached, so a killed run
@@ -465,9 +475,7 @@ def main():
     args = ap.parse_args()
     MAX_POINTS = args.max_points
     rows = _rows()
-    for cs in args.cs:
-        if cs not in rows and interpolated_row(cs, rows) is not None:
-            rows[cs] = interpolated_row(cs, rows)
+    _add_interpolated(rows, args.cs)
     unknown = [c for c in args.cs if c not in rows or rows[c]["coexistence"] is None]
     if unknown:
         raise SystemExit(f"no coexistence interval in docs/summary.json for C_s = {unknown}, "
@@ -489,11 +497,9 @@ def main():
             report(results, rows)
     # Cached traces of rows not asked for this time stay in the report,
     # interpolated rows (traced by an earlier run) included.
-    for name in sorted(os.listdir(DATA)):
-        if name.startswith("spin_") and name.endswith(".npz"):
-            cs = float(name.split("_cs")[1].split(".npz")[0].replace(".part", ""))
-            if cs not in rows and interpolated_row(cs, rows) is not None:
-                rows[cs] = interpolated_row(cs, rows)
+    _add_interpolated(rows, [float(name.split("_cs")[1].split(".npz")[0].replace(".part", ""))
+                             for name in sorted(os.listdir(DATA))
+                             if name.startswith("spin_") and name.endswith(".npz")])
     # A trace cut short (killed) is shown up to its last cached segment.
     for cs in rows:
         for kind in ("disc", "ring"):

@@ -77,6 +77,14 @@ def _grid(a0, a1, step):
     return np.round(a0 + np.sign(a1 - a0) * step * np.arange(n + 1), 6)
 
 
+def newest(kind, cs, step=None):
+    """The most recently written cached continuation ``kind`` ('down' or
+    'up') at ``cs`` (any start; any step unless ``step``), or None."""
+    pattern = f"stable_{kind}_cs{cs:g}_step{'*' if step is None else f'{step:g}'}_from*.npz"
+    paths = [p for p in glob.glob(os.path.join(DATA, pattern)) if not p.endswith(".tmp.npz")]
+    return dict(np.load(max(paths, key=os.path.getmtime))) if paths else None
+
+
 def limits(cs):
     """(disc trace, ring trace, the disc's limit C_b, the ring's): where the
     ring trace ran into the disc's bifurcation, that junction is its limit."""
@@ -262,10 +270,10 @@ def report(results, step):
              "minima | E_down = E_up at C_b | H/R there (down, up) | saddles pushed off "
              "(down, up) | not verified | wall s |", "|---|---|---|---|---|---|---|---|---|"]
     fig, axes = plt.subplots(2, len(results), figsize=(4.2 * len(results), 6), squeeze=False)
-    found = []
+    found, per_cb = [], {}
     for col, cs in enumerate(sorted(results)):
         (down, up), (dl, rl) = results[cs]
-        rows = compare(down, up)
+        rows = per_cb[cs] = compare(down, up)
         co, star = summary(rows)
         h = _h_at(down, up, star)
         found.append(dict(C_s=cs, coexistence=None if co is None else list(co), cb_star=star,
@@ -321,9 +329,8 @@ def report(results, step):
     lines += [
               "Per C_b (both states minima): E_down - E_up (eps), distance (sigma):", ""]
     for cs in sorted(results):
-        rows = compare(*results[cs][0])
         lines.append(f"* C_s = {cs:g}: " + "; ".join(f"{cb:.2f}: {dE:+.4f}, {d:.3g}"
-                                                     for cb, dE, d in rows))
+                                                     for cb, dE, d in per_cb[cs]))
     lines += ["", "![minima near the critical point](stable_states.png)", ""]
     if _plane(found, c):
         lines += ["The (C_b, C_s) plane near the critical point: the sweeps' coexistence and "
@@ -357,12 +364,8 @@ def main():
         for kind in ("down", "up"):
             if args.only in (None, kind):
                 got[kind], _ = continuation(cs, kind, args.step, args.margin)
-            else:
-                done = sorted(glob.glob(os.path.join(
-                    DATA, f"stable_{kind}_cs{cs:g}_step{args.step:g}_from*.npz")))
-                done = [d for d in done if not d.endswith(".tmp.npz")]
-                if done:
-                    got[kind] = dict(np.load(max(done, key=os.path.getmtime)))
+            elif (cached := newest(kind, cs, args.step)) is not None:
+                got[kind] = cached
         if len(got) == 2:
             results[cs] = ((got["down"], got["up"]), limits(cs)[2:])
     if results:
