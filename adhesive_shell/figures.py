@@ -314,7 +314,7 @@ def _draw_plane(ax, study, spinodals):
     if np.isfinite(c["C_s"]):
         ax.errorbar([c["C_b"]], [c["C_s"]], xerr=[np.nan_to_num(c["C_b_std"])],
                     yerr=[np.nan_to_num(c["C_s_std"])], fmt="ko", ms=5, capsize=3,
-                    label="critical point (fit)")
+                    label="critical point of the sweeps (fit)")
     ax.set_xlabel("$C_b/\\epsilon$")
     ax.set_ylabel("$C_s/\\epsilon$")
     ax.set_title("grey: coexistence in the sweeps, |: $C_b^*$;\nlines: where each branch "

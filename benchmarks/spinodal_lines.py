@@ -346,7 +346,6 @@ def report(results, rows):
             cells.append(f"not in the study (trace starts from [{co[0]:g}, {co[1]:g}], "
                          f"interpolated between C_s = {row['interpolated'][0]:g} and "
                          f"{row['interpolated'][1]:g})")
-            co = None  # not drawn as the sweeps' coexistence
         else:
             cells.append("-" if co is None else f"[{co[0]:g}, {co[1]:g}]")
         cells.append("-" if row.get("cb_star") is None else f"{row['cb_star']:.3f}")
@@ -359,7 +358,7 @@ def report(results, rows):
         # buckled branch, whose end is drawn but not joined to the line.
         own = ring is not None and "pushed_E_drop" not in ring and \
             str(ring.get("start_class", "c")) == "c"
-        pts.append((cs, lim.get("disc"), lim.get("ring"), co, row.get("cb_star"), own))
+        pts.append((cs, lim.get("disc"), lim.get("ring"), own))
     lines += ["", "Ring start: the up sweep's state at the C_b given, the index of the state "
               "followed in brackets; where the sweep state is a saddle (negative lowest "
               "eigenvalue) it was pushed off along that mode and relaxed first. A start that "
@@ -407,37 +406,9 @@ def report(results, rows):
                          f"point at C_b = {v[i]:.4f} (H/R {h[i]:.4f}, {wr[0]:.2g}, {wr[1]:.2g})"
                          + (": one branch" if dist[i] < 0.02 else ""))
         lines.append(text + ".")
-    lines += ["", "![spinodal lines](spinodal_lines.png)", ""]
-    fig, ax = plt.subplots(figsize=(6, 4.5))
-    for k, (cs, dl, rl, co, star, _) in enumerate(pts):
-        if co is not None:
-            ax.plot(co, [cs, cs], color="0.75", lw=5, solid_capstyle="butt",
-                    label="coexistence in the sweeps" if k == 0 else None)
-        if star is not None:
-            ax.plot(star, cs, "k|", ms=10, label="sweeps' $C_b^*$" if k == 0 else None)
-    for key, col, mk, name in ((1, "C3", "v", "disc stops being a minimum"),
-                               (2, "C2", "^", "ring stops being a minimum")):
-        xy = [(p[key], p[0]) for p in pts if p[key] is not None and (key == 1 or p[5])]
-        if xy:
-            ax.plot(*zip(*xy), mk + "-", color=col, label=name)
-    other = [(p[2], p[0]) for p in pts if p[2] is not None and not p[5]]
-    if other:
-        ax.plot(*zip(*other), "^", color="C2", mfc="none", ls="none",
-                label="end of another buckled branch\n(pushed off the sweep's saddle, "
-                      "or class d)")
-    for k, (cs, cb) in enumerate(sorted(junctions.items())):
-        ax.plot(cb, cs, "k*", ms=11, label="ring joins the disc (no coexistence)"
-                if k == 0 else None)
-    ax.set_xlabel("$C_b/\\epsilon$")
-    ax.set_ylabel("$C_s/\\epsilon$")
-    ax.set_title("Stability limits (pseudo-arclength, Hessian index)", fontsize=9)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(_report.HERE, "spinodal_lines.png"), dpi=120)
-    plt.close(fig)
     spin = [dict(C_s=cs, disc=dl, ring=rl if own else None, junction=junctions.get(cs),
                  **({} if own or rl is None else {"other_buckled": rl}))
-            for cs, dl, rl, _, _, own in pts]
+            for cs, dl, rl, own in pts]
     # The verified minima of stable_states.py, where it has run: their
     # coexistence and transition go into Figure 5's plane too.
     minima = os.path.join(_report.HERE, "stable_states.json")
@@ -452,7 +423,14 @@ def report(results, rows):
         json.dump(spin, f, indent=1)
     study = load_study()
     if study is not None:
-        from adhesive_shell.figures import FIGURE5_CS, draw_figure5
+        from adhesive_shell.figures import FIGURE5_CS, _draw_plane, draw_figure5
+        # The plane alone (Figure 5's right panel, figures._draw_plane).
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        _draw_plane(ax, study, spin)
+        fig.tight_layout()
+        fig.savefig(os.path.join(_report.HERE, "spinodal_lines.png"), dpi=120)
+        plt.close(fig)
+        lines += ["", "![spinodal lines](spinodal_lines.png)", ""]
         fig = draw_figure5(study, FIGURE5_CS, spinodals=spin)
         fig.savefig(os.path.join(_report.HERE, "figure5_spinodals.png"), dpi=120)
         plt.close(fig)

@@ -193,57 +193,44 @@ def critical(found):
 
 
 def _plane(found, c):
-    """critical_point.png: the (C_b, C_s) plane around the rows of ``found``."""
+    """critical_point.png: Figure 5's (C_b, C_s) plane (``figures._draw_plane``:
+    the sweeps' coexistence and C_b*, the traced stability limits of
+    spinodal_lines.json, with these continuations' intervals of two distinct
+    minima and their C_b*) zoomed on the rows of ``found``, with the critical
+    point of the minima. False where the committed study or the traces are
+    missing."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from spinodal_lines import load_study
+
+    from adhesive_shell.figures import _draw_plane
 
     spin_path = os.path.join(_report.HERE, "spinodal_lines.json")
-    study_path = os.path.join(_report.HERE, "..", "docs", "summary.json")
-    if not (os.path.exists(spin_path) and os.path.exists(study_path)):
+    study = load_study()
+    if study is None or not os.path.exists(spin_path):
         return False
-    top = max(d["C_s"] for d in found) + 30
     with open(spin_path) as f:
-        spin = [d for d in json.load(f) if d["C_s"] <= top]
-    with open(study_path) as f:
-        rows = [r for r in json.load(f)["rows"] if r["C_s"] <= top]
-    fig, ax = plt.subplots(figsize=(6, 4.5))
-    named = set()
-
-    def once(name):  # a legend entry for the first item of each kind only
-        if name in named:
-            return None
-        named.add(name)
-        return name
-
-    for r in rows:
-        if r["coexistence"] is not None:
-            ax.plot(r["coexistence"], [r["C_s"] - 1.5] * 2, color="0.7", lw=5,
-                    solid_capstyle="butt", label=once("sweeps' coexistence"))
-        if r["cb_star"] is not None:
-            ax.plot(r["cb_star"], r["C_s"] - 1.5, "k|", ms=12, label=once("sweeps' $C_b^*$"))
-    for key, col, mk, name in (("disc", "C3", "v", "disc stops being a minimum (trace)"),
-                               ("ring", "C2", "^", "ring stops being a minimum (trace)")):
-        xy = [(d[key], d["C_s"]) for d in sorted(spin, key=lambda d: d["C_s"])
-              if d.get(key) is not None]
-        if xy:
-            ax.plot(*zip(*xy), mk + "-", color=col, label=name, lw=1)
+        spin = json.load(f)
+    now = {d["C_s"]: d for d in found}   # this run's minima, not the file's copy
     for d in spin:
-        if d.get("junction") is not None:
-            ax.plot(d["junction"], d["C_s"], "k*", ms=10,
-                    label=once("ring trace joins the disc (one minimum)"))
-    for d in found:
-        if d["coexistence"] is not None:
-            ax.plot(d["coexistence"], [d["C_s"] + 1.5] * 2, color="C0", lw=3,
-                    solid_capstyle="butt", label=once("two distinct minima"))
-        if d["cb_star"] is not None:
-            ax.plot(d["cb_star"], d["C_s"] + 1.5, "D", color="C0", ms=5,
-                    label=once("$C_b^*$ between minima"))
+        if d["C_s"] in now:
+            d["minima"], d["minima_cb_star"] = now[d["C_s"]]["coexistence"], now[d["C_s"]]["cb_star"]
+    top = max(now) + 30
+    shown = [d for d in spin if d["C_s"] <= top]
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    _draw_plane(ax, study, shown)
     if c["reason"] is None:
         ax.errorbar([c["C_b"]], [c["C_s"]], xerr=[c["C_b_std"]], yerr=[c["C_s_std"]],
-                    fmt="ko", ms=5, capsize=3, label="critical point of the minima (fit)")
-    ax.set_xlabel("$C_b/\\epsilon$")
-    ax.set_ylabel("$C_s/\\epsilon$")
+                    fmt="s", color="C0", ms=5, capsize=3,
+                    label="critical point of the minima (fit)")
+    xs = [v for d in shown for k in ("disc", "ring", "junction", "other_buckled")
+          if (v := d.get(k)) is not None]
+    xs += [v for d in shown if d.get("minima") for v in d["minima"]]
+    xs += [v for t, cs in zip(study["transitions"], study["C_s"])
+           if cs <= top and t["coexistence"] for v in t["coexistence"]]
+    ax.set_xlim(min(xs) - 0.2, max(xs) + 0.2)
+    ax.set_ylim(min(d["C_s"] for d in shown) - 10, top)
     ax.set_title("Near the critical point (grey/black: committed sweeps; blue: verified minima)",
                  fontsize=8)
     ax.legend(fontsize=6)
