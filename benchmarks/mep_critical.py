@@ -31,6 +31,8 @@ from s_curve import DATA
 from spinodal_lines import MESH
 from stable_states import _distance, newest
 
+from adhesive_shell.neb import align_about_z, match_labels
+
 SETTINGS = dict(n_images=24, spring=(1.0, 10.0), tol=1e-3, climb_tol=1e-2,
                 max_iterations=15000, precondition="laplacian")
 
@@ -157,9 +159,26 @@ def main():
              "disc | H/R disc, ts, buckled | lowest two eigenvalues at ts | converged | wall s "
              "| ends' RMS (sigma) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
+    rolled = ["", "Why the buckled end is taken from the disc's end: the up continuation's own "
+              "copy of that minimum, against the disc (bead-by-bead RMS after the best rotation "
+              "about z, after `neb.match_labels`, and the label-blind `_distance`), and the band "
+              "to that copy without relabelling (`relabel=False`, as this script's first "
+              "version ran it):", "",
+              "| C_s | C_b | RMS aligned | RMS relabelled | label-blind distance | barrier "
+              "disc -> copy | lowest two eigenvalues at ts | converged |",
+              "|---|---|---|---|---|---|---|---|"]
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for cs in args.cs:
         cb, xd, xb, dE = ends(cs)
+        rms = [np.sqrt(np.mean(np.sum((y - xd) ** 2, axis=1)))
+               for y in (align_about_z(xb, xd), match_labels(xb, xd, MESH))]
+        r, _ = run_band(f"critical_cs{cs:g}_cb{cb:g}", cb, MESH, xd, xb,
+                        dict(SETTINGS, relabel=False), lambda m: print(m, flush=True),
+                        source="stable_states.py, up continuation's copy", cs=cs)
+        rolled.append(f"| {cs:g} | {cb:g} | {rms[0]:.3f} | {rms[1]:.3f} | "
+                      f"{_distance(xd, xb):.4f} | {r['barrier_forward']:.4f} | "
+                      f"{r['saddle_eigenvalues'][0]:.3g}, {r['saddle_eigenvalues'][1]:.3g} | "
+                      f"{'yes' if r['converged'] else 'NO'} ({r['iterations']} steps) |")
         # The up continuation's buckled state has other beads at the bottom
         # than the disc (bead-by-bead RMS 0.2-0.7 sigma for shapes 0.01-0.02
         # sigma apart): a band between them would roll the shell. The same
@@ -184,7 +203,8 @@ def main():
               flush=True)
         s = np.asarray(b["path_length"])
         ax.plot(s / s[-1], e - e[0], "o-", ms=3, label=f"$C_s$ = {cs:g}, $C_b$ = {cb:g}")
-        _report.write_markdown("mep_critical.md", lines + ["", "![bands](mep_critical.png)"])
+        _report.write_markdown("mep_critical.md",
+                               lines + rolled + ["", "![bands](mep_critical.png)"])
         ax.set_xlabel("reaction coordinate (path length, normalised)")
         ax.set_ylabel("$E - E_{disc}$ ($\\epsilon$)")
         ax.legend(fontsize=7)
