@@ -1,29 +1,40 @@
 # make demo: create .venv, install the package, compute the paper's Figure 2 into ./figures
 # make test: the test suite (what CI runs)
-# make bench: speed against accuracy, SciPy and LAMMPS baselines -> benchmarks/RESULTS.md, pareto.png
-#   (808 s in its last full run on 2 shared cores at load 2-4, 2026-12-13; the preconditioned rows added
-#   since cost ~1 min more. `make bench-quick` is a ~10 min smoke run (565 s at load ~10); `make bench-extra`
-#   reruns the older, longer studies speed.py, solvers.py, batch.py; benchmarks/overhead.py, ~10 min, the
-#   solver's overhead; benchmarks/precondition.py, ~12 min, the preconditioner's knobs)
+# make bench: speed against accuracy, SciPy and LAMMPS baselines -> benchmarks/results/ (RESULTS.md, pareto.png);
+#   `make bench-quick` a short smoke run of it; `make bench-extra` speed.py, solvers.py, batch.py.
+#   What each measures and how long it runs: benchmarks/README.md.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
+# Separate stamps: `make demo` installs the package alone (`pip install -e .`),
+# `make test` the package with its test extra; each reinstalls when
+# pyproject.toml changes. Needs only python3 (with its venv module) and make.
+VENV_STAMP := $(VENV)/.created
+DEMO_STAMP := $(VENV)/.installed-demo
+TEST_STAMP := $(VENV)/.installed-test
+STAMP := $(TEST_STAMP)
 
 .PHONY: demo test install bench bench-quick bench-extra bench-deps clean
 
-$(STAMP): pyproject.toml
-	$(PYTHON) -m venv $(VENV)
+$(VENV_STAMP):
+	$(PYTHON) -m venv $(VENV) || { echo "make: '$(PYTHON) -m venv' failed: install Python's venv module (e.g. apt install python3-venv)" >&2; exit 1; }
 	$(BIN)/python -m pip install --quiet --upgrade pip
+	touch $(VENV_STAMP)
+
+$(DEMO_STAMP): pyproject.toml $(VENV_STAMP)
+	$(BIN)/python -m pip install --quiet -e .
+	touch $(DEMO_STAMP)
+
+$(TEST_STAMP): pyproject.toml $(VENV_STAMP)
 	$(BIN)/python -m pip install --quiet -e ".[test]"
-	touch $(STAMP)
+	touch $(TEST_STAMP) $(DEMO_STAMP)
 
-install: $(STAMP)
+install: $(DEMO_STAMP)
 
-demo: $(STAMP)
+demo: $(DEMO_STAMP)
 	$(BIN)/adhesive-shell figure2 --out figures
 
-test: $(STAMP)
+test: $(TEST_STAMP)
 	$(BIN)/python -m pytest -q
 
 bench-deps: $(STAMP)

@@ -66,9 +66,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .energy import PAPER_SCENE, Params, Scene
-from .implicit import _gradient, zero_modes
+from .implicit import gradient_and_hvp, zero_modes
 from .mesh import Mesh
 from .observables import asphericity, indentation
+from .optim import Status, chord_newton, subspace_iteration
 
 __all__ = ["Branch", "follow", "find_folds", "stability_changes", "barriers", "MAX_BEADS",
            "PARAMETERS"]
@@ -95,7 +96,9 @@ class Branch:
       folds: per fold, a dict with the interpolated ``value`` and ``E_tot``,
         ``H_over_R``, and ``between`` (the two point indices).
       converged: the continuation reached its end (bound, step count) without a
-        Newton failure at the smallest step; message: why it stopped.
+        Newton failure at the smallest step; message: why it stopped; status:
+        a :class:`~adhesive_shell.optim.Status` code, CONVERGED or
+        SUBSOLVE_FAILED (the corrector failed at the smallest step).
     """
 
     parameter: str
@@ -112,6 +115,7 @@ class Branch:
     folds: list
     converged: bool
     message: str
+    status: int
 
     @property
     def stable(self):
@@ -123,7 +127,7 @@ class Branch:
 def _kernels(mesh: Mesh, scene: Scene, parameter: str):
     """Jitted gradient, d(gradient)/dlam and dense Hessian for one mesh/scene."""
 
-    grad_x, hvp_at = _gradient(scene, mesh)
+    grad_x, hvp = gradient_and_hvp(scene, mesh)
 
     def at(params, lam):
         return dataclasses.replace(params, **{parameter: lam})
@@ -138,8 +142,8 @@ def _kernels(mesh: Mesh, scene: Scene, parameter: str):
         return jax.jvp(lambda l: grad(x, l, params), (lam,), (jnp.ones_like(lam),))[1]
 
     def hessian(x, lam, params):
-        hvp = hvp_at(x, at(params, lam))
-        columns = jax.lax.map(lambda v: hvp(v.reshape(x.shape)).reshape(-1),
+        point = (x, at(params, lam))
+        columns = jax.lax.map(lambda v: hvp(v.reshape(x.shape), point).reshape(-1),
                               jnp.eye(x.size, dtype=x.dtype), batch_size=256)
         return columns  # symmetric: rows are columns
 
@@ -198,6 +202,9 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
       ds, ds_max: initial and largest arclength step (the norm is the
         Euclidean one of (x / sigma, constant)).
       n_steps: most points; tol: max |grad E| of every point (eps/sigma).
+      scene: the energy terms (default the paper's).
+      max_newton: most chord-Newton corrector iterations per point (they also
+        set the step control, module docstring).
       stability: compute the k lowest eigenvalues and the index at each point.
       max_folds: stop at the point after this many folds (e.g. 1 to locate one
         spinodal); None: no limit.
@@ -247,20 +254,14 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
     def feasible(x):
         return not scene.needs_positive_z or bool(np.all(x[:, 2] > 0))
 
+    # The k eigenvalues of the shifted Hessian closest to zero: subspace
+    # iteration with its inverse (the LU factors Newton uses anyway), warm
+    # started from the previous point's subspace.
     rng = np.random.default_rng(0)
     basis = [rng.standard_normal((n, max(2 * k, 8)))]
 
-    def lowest(H, lu):
-        """The k eigenvalues of the shifted Hessian closest to zero: subspace
-        iteration with its inverse (the LU factors Newton uses anyway), warm
-        started from the previous point's subspace, then Rayleigh-Ritz."""
-        V = basis[0]
-        for _ in range(12):
-            V, _ = np.linalg.qr(solve(lu, V))
-        w, S = np.linalg.eigh(V.T @ H @ V)
-        order = np.argsort(np.abs(w))
-        basis[0] = V @ S
-        return np.sort(w[order[:k]])
+    def lu_solve(b, lu):
+        return solve(lu, b)
 
     # Polish x0 at fixed lam (Newton on grad E = 0 with the shifted Hessian).
     for _ in range(max_newton):
@@ -285,11 +286,24 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
                    Delta=float(asphericity(x)), max_grad=float(np.max(np.abs(F(x, lam)))),
                    dlam_ds=float(t[n]))
         if stability:
-            w = lowest(H, lu)
+            w, basis[0] = subspace_iteration(lu_solve, H, basis[0], lu, k=k)
             row["eigenvalues"], row["index"] = w, int(np.sum(w < 0))
         rows.append(row)
         if progress is not None:
             progress(len(rows) - 1, lam)
+
+    def corrector_residual(v, args):
+        """(grad E, arclength condition) at v = (x, lam) for the predictor
+        u_pred along the tangent t: args = (t, u_pred, J)."""
+        t, u_pred, _ = args
+        f = F(v[:n].reshape(x.shape), float(v[n]))
+        return np.concatenate([f, [float(t @ (v - u_pred))]])
+
+    def admissible(v, args):
+        return float(v[n]) > 0 and feasible(v[:n].reshape(x.shape))
+
+    def chord_solve(b, args):
+        return solve(args[2], b)  # the bordered LU factors J
 
     record(x, lam, t, H, lu)
     converged, message = True, f"stopped after n_steps={n_steps} points"
@@ -301,19 +315,9 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
         ok = False
         while not ok:
             u_pred = u + step * t
-            v = u_pred.copy()
-            for it in range(max_newton):
-                xv, lv = v[:n].reshape(x.shape), float(v[n])
-                if lv <= 0 or not feasible(xv):
-                    break
-                f = F(xv, lv)
-                r = float(t @ (v - u_pred))
-                if np.max(np.abs(f)) <= tol and abs(r) <= tol:
-                    ok = True
-                    break
-                v = v - solve(J, np.concatenate([f, [r]]))
-                if not np.all(np.isfinite(v)):
-                    break
+            v, ok, it = chord_newton(corrector_residual, u_pred, (t, u_pred, J),
+                                     solve=chord_solve, tol=tol, max_iterations=max_newton,
+                                     admissible=admissible)
             if not ok:
                 step /= 2
                 if step < 1e-4 * ds:
@@ -358,7 +362,8 @@ def follow(params: Params, mesh: Mesh, x0, *, parameter: str = "C_b", direction:
                   max_grad=np.array([r["max_grad"] for r in rows]), dlam_ds=dlam,
                   eigenvalues=np.stack([r["eigenvalues"] for r in rows]) if stability else None,
                   index=np.array([r["index"] for r in rows]) if stability else None,
-                  folds=folds, converged=converged, message=message)
+                  folds=folds, converged=converged, message=message,
+                  status=int(Status.CONVERGED if converged else Status.SUBSOLVE_FAILED))
 
 
 def find_folds(values, dlam_ds, E_tot, H_over_R) -> list:

@@ -5,11 +5,12 @@ Contract
 Each helper takes a value and the name the user knows it by, returns the value
 in canonical form (a Python ``float``/``int``, or a float64 NumPy array), and
 raises ``ValueError`` naming the value when it is out of range. They use NumPy
-only, never JAX, so an entry point that calls them first raises before
-anything is traced or compiled (tests/test_bad_input.py counts compilations to
-prove it).
+only, never JAX (``single_params`` lists a pytree's leaves with
+``jax.tree_util``, which compiles nothing), so an entry point that calls them
+first raises before anything is traced or compiled (tests/test_bad_input.py
+counts compilations to prove it).
 
-Decisions (README, "Extremes and bad input"):
+Decisions (docs/guide/extremes.md):
 
 * Numbers must be real numbers: ``bool``, ``str``, ``None`` and complex values
   are refused rather than coerced (``float("1e-6")`` or ``np.asarray(1+2j,
@@ -28,8 +29,16 @@ import os
 
 import numpy as np
 
-__all__ = ["real", "integer", "real_array", "float_array", "instance", "choice",
-           "writable_directory", "readable_file"]
+__all__ = ["BadInput", "real", "integer", "real_array", "float_array", "instance", "choice",
+           "writable_directory", "readable_file", "positions", "single_params"]
+
+
+class BadInput(ValueError):
+    """A value or a file the caller gave is wrong (not a bug in the package).
+
+    A ValueError, so ``except ValueError`` still catches it. The command line
+    reports it as one line with exit status 2; any other exception there is
+    an internal error and keeps its traceback."""
 
 
 def _is_real_number(value) -> bool:
@@ -154,3 +163,31 @@ def readable_file(path, name: str) -> str:
     if not os.access(path, os.R_OK):
         raise ValueError(f"{name} is not readable: {path!r}")
     return path
+
+
+def positions(value, mesh, scene, name: str = "x0") -> np.ndarray:
+    """Bead positions (..., N, 3) for ``mesh`` as a float64 array: a float
+    array (not int, bool or complex), finite, and above the substrate when
+    ``scene`` has one (``scene.needs_positive_z``). Raises ValueError naming
+    the first bad entry."""
+    arr = float_array(value, name, (mesh.n_beads, 3))
+    if scene.needs_positive_z and np.any(arr[..., 2] <= 0):
+        i = tuple(int(k) for k in np.argwhere(arr[..., 2] <= 0)[0])
+        raise ValueError(f"bead {i} of {name} is at or below the substrate: "
+                         f"z={arr[i + (2,)].item()!r} (need z > 0)")
+    return arr
+
+
+def single_params(params, who: str) -> None:
+    """``params`` is a :class:`~adhesive_shell.energy.Params` with scalar
+    leaves (one shell), in range where concrete (tracers, under grad or vmap,
+    pass through); ``who`` names the caller in the message."""
+    import jax
+
+    from .energy import Params  # energy imports this module
+
+    instance(params, Params, "params").validate()
+    if any(np.ndim(leaf) != 0 for leaf in jax.tree_util.tree_leaves(params)):
+        raise ValueError(f"{who} takes one shell: params leaves must be scalars, got "
+                         f"shapes {[np.shape(v) for v in jax.tree_util.tree_leaves(params)]}; "
+                         "use jax.vmap for a batch")

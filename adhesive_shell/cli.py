@@ -1,38 +1,81 @@
 """Command line: ``adhesive-shell relax``, ``figure2`` ... ``figure5``,
-``phase-diagram``, ``reproduce``, ``fit`` and ``compress``.
+``phase-diagram``, ``reproduce``, ``fit``, ``compress`` and ``export``.
+
+This module only parses arguments and calls the library: every picture is
+drawn by :mod:`adhesive_shell.plot` or :mod:`adhesive_shell.paper`, every file
+read by :mod:`adhesive_shell.archive`, every shape exported by
+:func:`adhesive_shell.export`. ``adhesive-shell COMMAND --help`` shows each
+option's default and lists the files the command writes.
 
 Long commands (figure3-5, phase-diagram, fit, reproduce) draw a progress bar
 on stderr, one step per chunk of C_s rows or per fit start; ``--no-progress``
-turns it off. ``relax --color E_b`` colours the views by each bead's share of
-an energy (:mod:`adhesive_shell.plot`).
+turns it off.
 
-Bad input (a negative constant, nu < 1, an unknown solver, a missing or
-malformed file, an output directory that cannot be written...) ends the
-program with a one-line message ``adhesive-shell: error: ...`` naming the
-value on stderr and exit status 2, before anything is compiled; never a
-traceback. That includes argparse's own errors (an unknown option, a
-non-integer --nu), which argparse would print as a usage block.
+Exit status:
+
+* 0: done, and every relaxation (or the fit) converged;
+* 1: done, outputs written, but something did not converge (the output says
+  what);
+* 2: bad input, refused before anything is computed: a value out of range, an
+  unknown option, a missing or malformed input file, an output directory
+  that cannot be written, a missing optional package. One line on stderr,
+  ``adhesive-shell: error: ...``, naming the value or the file; no traceback.
+  A file that cannot be read or written later on (disk full...) is reported
+  the same way;
+* 3: an internal error (a bug in adhesive_shell, not in the input): Python's
+  traceback on stderr, then ``adhesive-shell: internal error (TYPE: message);
+  this is a bug in adhesive_shell, not in the input``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
+import traceback
 
 import numpy as np
 
 from . import checks
+from .checks import BadInput
 
-__all__ = ["main"]
+__all__ = ["main", "run"]
+
+EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 
 
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors ("adhesive-shell: error: ..."), exit 2."""
 
     def error(self, message):
-        self.exit(2, f"adhesive-shell: error: {message}\n")
+        self.exit(EXIT_BAD_INPUT, f"adhesive-shell: error: {message}\n")
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the epilog's line breaks and appends "(default: X)" to every
+    option that has a default worth showing (not None, not a flag)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("%(default)" in text or action.default in (None, argparse.SUPPRESS)
+                or isinstance(action.default, bool) or action.required
+                or not action.option_strings):
+            return text
+        return text + " (default: %(default)s)"
+
+
+@contextlib.contextmanager
+def _validating():
+    """Checks of the input: a ValueError raised here is bad input (exit 2).
+    Outside this block a ValueError is a bug and keeps its traceback."""
+    try:
+        yield
+    except BadInput:
+        raise
+    except ValueError as err:
+        raise BadInput(str(err)) from err
 
 
 def _finite_float(text):
@@ -43,23 +86,33 @@ def _finite_float(text):
     return value
 
 
+def _command(sub, name, help, epilog, description=None):
+    return sub.add_parser(name, help=help, description=description or help,
+                          epilog="writes:\n" + epilog, formatter_class=_Formatter)
+
+
 def _add_model_options(p, relax_point=True):
     if relax_point:
         p.add_argument("--cs", type=_finite_float, required=True, help="C_s/eps, stretching constant")
         p.add_argument("--cb", type=_finite_float, required=True, help="C_b/eps, bending constant")
-        p.add_argument("--eps", type=_finite_float, default=1.0, help="well depth (default 1)")
-        p.add_argument("--sigma", type=_finite_float, default=1.0, help="adhesion length (default 1)")
-    p.add_argument("--nu", type=int, default=9, help="geodesic frequency (default 9: N=812)")
-    p.add_argument("--radius", type=_finite_float, default=0.75, help="R/sigma (default 0.75)")
+        p.add_argument("--eps", type=_finite_float, default=1.0, help="adhesion well depth")
+        p.add_argument("--sigma", type=_finite_float, default=1.0, help="adhesion length")
+    p.add_argument("--nu", type=int, default=9, help="geodesic frequency (N = 10 nu^2 + 2 beads; "
+                   "9: the paper's N=812)")
+    p.add_argument("--radius", type=_finite_float, default=0.75, help="R/sigma")
     p.add_argument("--orientation", default="face", choices=("face", "vertex", "edge"),
-                   help="what points down at the start (default face)")
+                   help="what points down at the start")
     p.add_argument("--seed", type=int, default=0, help="seed of the start's perturbation")
-    p.add_argument("--dtype", default="float64", choices=("float64", "float32"))
-    p.add_argument("--solver", default="lbfgs", choices=("lbfgs", "cg"))
+    p.add_argument("--dtype", default="float64", choices=("float64", "float32"),
+                   help="floating-point precision of the computation")
+    p.add_argument("--solver", default="lbfgs", choices=("lbfgs", "cg"),
+                   help="minimiser: L-BFGS or nonlinear conjugate gradients")
     p.add_argument("--tol", type=_finite_float, default=None,
-                   help="tolerance on max |grad E| (default 1e-6 float64, 1e-2 float32)")
-    p.add_argument("--max-iterations", type=int, default=20000)
-    p.add_argument("--out", required=True, help="output directory")
+                   help="tolerance on max |grad E|, eps/sigma (default: 1e-6 for float64, "
+                        "1e-2 for float32)")
+    p.add_argument("--max-iterations", type=int, default=20000, help="solver iterations")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory (created if missing)")
 
 
 def _add_progress(p):
@@ -67,78 +120,164 @@ def _add_progress(p):
                    help="do not draw the progress bar on stderr")
 
 
+def _add_chunks(p):
+    p.add_argument("--rows-per-chunk", type=int, default=1,
+                   help="C_s rows per saved chunk (DIR/chunks/; a rerun with the same "
+                        "arguments resumes from the finished chunks)")
+
+
+_EXPORT_HELP = ("also write the relaxed shape for a viewer to this file: .vtu, .ply or .obj "
+                "(format from the suffix; per-bead energies and displacement as point data; "
+                "needs pip install 'adhesive_shell[export]')")
+
+
 def _parser():
+    from . import __version__
+
     parser = _Parser(
-        prog="adhesive-shell",
-        description="Adhesion-induced buckling of spherical shells (Tamura, Komura, Kato).")
-    sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("relax", help="relax one shell; writes shell.npz and side/bottom/3D views")
+        prog="adhesive-shell", formatter_class=_Formatter,
+        description="Adhesion-induced buckling of spherical shells (Tamura, Komura, Kato).",
+        epilog="exit status: 0 done and converged, 1 done but not converged,\n"
+               "  2 bad input (one line on stderr), 3 internal error (traceback).\n"
+               "adhesive-shell COMMAND --help lists a command's options (with their\n"
+               "defaults) and the files it writes.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = _command(sub, "relax", "relax one shell from the documented start", (
+        "  DIR/shell.npz         the relaxed shell (positions, mesh, energies, observables,\n"
+        "                        solver status; format in adhesive_shell.archive)\n"
+        "  DIR/observables.json  the observables (Delta, H/R, shape class, contact ...)\n"
+        "  DIR/side.png, DIR/bottom.png, DIR/view3d.png  pictures (coloured with --color)\n"
+        "  FILE                  with --export FILE: the shape as .vtu/.ply/.obj"))
     _add_model_options(p)
     p.add_argument("--color", default="none", choices=("none", "E_s", "E_b", "W", "E_tot", "z"),
-                   help="colour the views by each bead's share of an energy, or by height "
-                        "(default none: grey shading)")
-    p = sub.add_parser("figure2", help="the paper's Figure 2: the four shape classes")
+                   help="colour the pictures by each bead's share of an energy, or by height "
+                        "(none: grey shading)")
+    p.add_argument("--export", default=None, metavar="FILE", help=_EXPORT_HELP)
+
+    p = _command(sub, "figure2", "the paper's Figure 2: the four shape classes", (
+        "  DIR/figure2.png   the four relaxed shapes, side and bottom views\n"
+        "  DIR/figure2.json  each panel's observables and the paper's class\n"
+        "  DIR/figure2.md    the same as a Markdown table"))
     _add_model_options(p, relax_point=False)
     for name, cs_default, what in (
             ("figure3", "260:380:20", "Delta against C_b, both branches"),
             ("figure4", "300", "energies across the transition, both branches"),
             ("figure5", "100:900:200", "H/R against C_b, coexistence, critical point")):
-        p = sub.add_parser(name, help=f"the paper's {name.title()[:-1]} {name[-1]}: {what}")
-        p.add_argument("--cs", default=cs_default, help=f"C_s rows (default {cs_default})")
-        p.add_argument("--cb", default="2:12:0.25", help="C_b values (default 2:12:0.25)")
-        p.add_argument("--rows-per-chunk", type=int, default=1,
-                       help="C_s rows per saved chunk (a rerun resumes from finished chunks)")
+        p = _command(sub, name, f"the paper's Figure {name[-1]}: {what}", (
+            f"  DIR/{name}.png   the figure\n"
+            f"  DIR/{name}.json  both branches' observables per C_s row, the transition"
+            + (" and\n                   the critical point" if name != "figure4" else "") + "\n"
+            "  DIR/chunks/       finished chunks of rows (a rerun resumes from them)"))
+        p.add_argument("--cs", default=cs_default,
+                       help="C_s rows: a,b,c or start:stop:step (inclusive)")
+        p.add_argument("--cb", default="2:12:0.25", help="C_b values: a,b,c or start:stop:step")
+        _add_chunks(p)
         _add_model_options(p, relax_point=False)
         _add_progress(p)
-    p = sub.add_parser("fit", help="fit C_s and C_b to a measured shape or to observables")
+
+    p = _command(sub, "fit", "fit C_s and C_b to a measured shape or to observables", (
+        "  standard output: C_s, C_b with standard errors, the loss, each start\n"
+        "  FILE               with --json FILE: the fit record"),
+        description="Fit C_s and C_b (eps units) to a measured shape (a point cloud) or to "
+                    "measured observables. Give one of the two: a SHAPE file, or "
+                    "--observables.")
     p.add_argument("shape", nargs="?", default=None,
-                   help="an .npy (or .txt/.csv) file with an (M, 3) array of surface points, "
-                        "sigma units, z from the substrate")
+                   help="an .npy, .npz (one array, or one named 'points'), .txt or .csv file "
+                        "with an (M, 3) array of surface points, sigma units, z from the "
+                        "substrate")
     p.add_argument("--observables", default=None,
-                   help="fit observables instead: e.g. H_R=0.2,Delta=0.01,contact_radius=0.3 "
-                        "(value or value+-uncertainty)")
-    p.add_argument("--json", default=None, help="write the fit record (C_s, C_b, C_s_std, "
-                   "C_b_std, converged, loss, ...) to this path")
-    p.add_argument("--nu", type=int, default=9, help="model mesh frequency (default 9: N=812)")
-    p.add_argument("--radius", type=_finite_float, default=0.75)
-    p.add_argument("--eps", type=_finite_float, default=1.0)
-    p.add_argument("--sigma", type=_finite_float, default=1.0)
+                   help="fit observables instead: NAME=VALUE[+-UNCERTAINTY],... with NAME "
+                        "one of H_R, Delta, contact_radius, e.g. H_R=0.2,Delta=0.01+-0.001")
+    p.add_argument("--json", default=None, metavar="FILE",
+                   help="write the fit record (C_s, C_b, C_s_std, C_b_std, converged, loss, "
+                        "...) to this file")
+    p.add_argument("--nu", type=int, default=9, help="model mesh frequency (9: N=812)")
+    p.add_argument("--radius", type=_finite_float, default=0.75, help="R/sigma")
+    p.add_argument("--eps", type=_finite_float, default=1.0, help="adhesion well depth")
+    p.add_argument("--sigma", type=_finite_float, default=1.0, help="adhesion length")
     p.add_argument("--max-iterations", type=int, default=30,
-                   help="Levenberg-Marquardt iterations per start (default 30)")
+                   help="Levenberg-Marquardt iterations per start")
     _add_progress(p)
-    p = sub.add_parser("reproduce", help="Figures 2-5, summary.json and table.md (paper vs ours)")
+
+    p = _command(sub, "reproduce", "Figures 2-5, summary.json and table.md (paper vs ours)", (
+        "  DIR/figure2.png, figure2.json, figure2.md, figure3.png, figure4.png, figure5.png\n"
+        "  DIR/down.npz, DIR/up.npz  both branches (phase.npz format)\n"
+        "  DIR/summary.json   every number compared with the paper\n"
+        "  DIR/table.md       the paper-vs-ours table (also printed)\n"
+        "  DIR/chunks/        finished chunks of rows (a rerun resumes from them)"))
     p.add_argument("--cs", default=None, help="C_s rows (default: those of Figures 3 and 5 "
                    "plus 50, 75, 150, 200 near the critical point)")
-    p.add_argument("--cb", default="2:12:0.25", help="C_b values (default 2:12:0.25)")
+    p.add_argument("--cb", default="2:12:0.25", help="C_b values")
     p.add_argument("--rows-per-chunk", type=int, default=1,
-                   help="C_s rows per saved chunk (default 1: fastest on CPU, see benchmarks)")
+                   help="C_s rows per saved chunk (1 is fastest on CPU)")
     _add_model_options(p, relax_point=False)
     _add_progress(p)
-    p.set_defaults(max_iterations=50000)  # snap steps need up to ~25000 (reproduce.py)
-    p = sub.add_parser("phase-diagram", help="observables on a (C_s, C_b) grid -> DIR/phase.npz")
+    p.set_defaults(max_iterations=50000)  # snap steps need up to ~25000 (paper.py)
+
+    p = _command(sub, "phase-diagram", "observables on a (C_s, C_b) grid", (
+        "  DIR/phase.npz           (S, B) observables per grid point (+ positions with\n"
+        "                          --positions); read it with adhesive_shell.archive.load_phase\n"
+        "  DIR/phase.png           the shape classes on the grid\n"
+        "  DIR/phase_H_over_R.png  H/R on the grid\n"
+        "  DIR/chunks/             finished chunks of rows (a rerun resumes from them)\n"
+        "  STEM_CsX_CbY.SUFFIX     with --export STEM.SUFFIX: one shape file per grid point"))
     p.add_argument("--cs", required=True, help="C_s values: a,b,c or start:stop:step (inclusive)")
     p.add_argument("--cb", required=True, help="C_b values: a,b,c or start:stop:step (inclusive)")
-    p.add_argument("--protocol", default="down", choices=("fresh", "down", "up"))
-    p.add_argument("--eps", type=_finite_float, default=1.0)
-    p.add_argument("--sigma", type=_finite_float, default=1.0)
-    p.add_argument("--rows-per-chunk", type=int, default=1,
-                   help="C_s rows per saved chunk (a rerun resumes from finished chunks)")
+    p.add_argument("--protocol", default="down", choices=("fresh", "down", "up"),
+                   help="fresh: every point from the sphere; down/up: continuation in C_b")
+    p.add_argument("--eps", type=_finite_float, default=1.0, help="adhesion well depth")
+    p.add_argument("--sigma", type=_finite_float, default=1.0, help="adhesion length")
+    _add_chunks(p)
     p.add_argument("--positions", action="store_true", help="also store relaxed positions")
+    p.add_argument("--export", default=None, metavar="FILE",
+                   help="also write every grid point's shape, FILE's stem + _CsX_CbY + its "
+                        "suffix (.vtu, .ply or .obj; implies --positions)")
     _add_model_options(p, relax_point=False)
     _add_progress(p)
-    p = sub.add_parser("compress", help="ping-pong ball: press the shell between a repulsive "
-                       "floor and a plate; writes curve.csv, compress.json, compress.png")
+
+    p = _command(sub, "compress", "ping-pong ball: press the shell between a repulsive floor "
+                 "and a plate", (
+                     "  DIR/curve.csv      plate height, indentation, force ... per step\n"
+                     "  DIR/compress.json  the curve, buckling, cap inversion, stiffness\n"
+                     "  DIR/compress.png   force against indentation"))
     p.add_argument("--cs", type=_finite_float, required=True, help="C_s/eps")
     p.add_argument("--cb", type=_finite_float, required=True, help="C_b/eps")
     p.add_argument("--max-indentation", type=_finite_float, default=0.6,
-                   help="final plate travel / R (default 0.6)")
-    p.add_argument("--steps", type=int, default=60, help="plate heights (default 60)")
+                   help="final plate travel / R")
+    p.add_argument("--steps", type=int, default=60, help="plate heights")
     p.add_argument("--wall-sigma", type=_finite_float, default=0.1,
-                   help="range of the repulsive walls, sigma (default 0.1)")
+                   help="range of the repulsive walls, sigma")
     p.add_argument("--wall-eps", type=_finite_float, default=1.0,
-                   help="stiffness scale of the walls, eps (default 1)")
+                   help="stiffness scale of the walls, eps")
     _add_model_options(p, relax_point=False)
+
+    p = _command(sub, "export", "convert a shell.npz or phase.npz to .vtu/.ply/.obj", (
+        "  OUTPUT                 for a shell.npz (adhesive-shell relax)\n"
+        "  STEM_CsX_CbY.SUFFIX    for a phase.npz with positions: one file per grid point"),
+        description="Write the shape(s) in a shell.npz (relax) or a phase.npz with positions "
+                    "(phase-diagram --positions) for a viewer, with per-bead energies and the "
+                    "displacement as point data. Needs pip install 'adhesive_shell[export]'.")
+    p.add_argument("input", help="a shell.npz or phase.npz")
+    p.add_argument("output", help="the file to write: .vtu, .ply or .obj (format from suffix)")
     return parser
+
+
+def _export_target(path, option):
+    """Check an output path for :func:`adhesive_shell.export` before computing."""
+    from .exporting import FORMATS, require_meshio
+
+    if os.path.splitext(path)[1].lower() not in FORMATS:
+        raise BadInput(f"{option} must end in {', '.join(FORMATS)}, got {path!r}")
+    if os.path.isdir(path):
+        raise BadInput(f"{option} is a directory: {path!r}")
+    checks.writable_directory(os.path.dirname(os.path.abspath(path)), f"{option} directory")
+    try:
+        require_meshio()
+    except ImportError as err:
+        raise BadInput(f"{option}: {err}") from None
+    return path
 
 
 def _setup(args):
@@ -152,27 +291,38 @@ def _setup(args):
     from .solve import default_tol, resolve_dtype
 
     if args.max_iterations < 1:
-        raise ValueError(f"--max-iterations must be >= 1, got {args.max_iterations}")
+        raise BadInput(f"--max-iterations must be >= 1, got {args.max_iterations}")
     if args.seed < 0:
-        raise ValueError(f"--seed must be >= 0, got {args.seed}")
+        raise BadInput(f"--seed must be >= 0, got {args.seed}")
     if getattr(args, "rows_per_chunk", 1) < 1:
-        raise ValueError(f"--rows-per-chunk must be >= 1, got {args.rows_per_chunk}")
+        raise BadInput(f"--rows-per-chunk must be >= 1, got {args.rows_per_chunk}")
     dt = resolve_dtype(args.dtype)
     tol = default_tol(dt) if args.tol is None else args.tol
     SolverConfig(solver=args.solver, tol=tol, max_iterations=args.max_iterations)
     mesh = icosphere(args.nu, args.radius, args.orientation)
+    if getattr(args, "export", None):
+        _export_target(args.export, "--export")
     checks.writable_directory(args.out, "--out")  # last: it creates the directory
     options = dict(solver=args.solver, tol=tol, max_iterations=args.max_iterations,
                    dtype=args.dtype)
     return mesh, options
 
 
+def _verdict(converged, message) -> str:
+    """'converged (reason)' or 'NOT CONVERGED (reason)', the reason without the
+    "converged:"/"not converged:" its message may already start with."""
+    from .plot import failure_reason
+
+    reason = failure_reason(message)
+    return ("converged" if converged else "NOT CONVERGED") + (f" ({reason})" if reason else "")
+
+
 def _summary(obs):
     shape = obs["shape_class"] + (f" (k={obs['ridges']})" if obs["shape_class"] == "d" else "")
-    conv = "converged" if obs["converged"] else f"NOT CONVERGED ({obs['message']})"
     return (f"C_s={obs['C_s']:g} C_b={obs['C_b']:g}: class {shape}, Delta={obs['Delta']:.5f}, "
             f"H/R={obs['H_over_R']:.4f}, E_tot={obs['E_tot']:.6f} "
-            f"[E_s={obs['E_s']:.4f} E_b={obs['E_b']:.4f} W={obs['W']:.4f}]; {conv} after "
+            f"[E_s={obs['E_s']:.4f} E_b={obs['E_b']:.4f} W={obs['W']:.4f}]; "
+            f"{_verdict(obs['converged'], obs['message'])} after "
             f"{obs['iterations']} iterations, {obs['n_evals']} evaluations, "
             f"max|grad E|={obs['max_grad']:.2e}")
 
@@ -181,79 +331,78 @@ def _jsonable(obs):
     return {k: v for k, v in obs.items() if k not in ("positions", "contact_mask")}
 
 
-def _cmd_relax(args):
-    from .energy import Params
+def _write_json(path, record):
+    with open(path, "w") as f:
+        json.dump(record, f, indent=1)
 
-    params = Params.create(args.cs, args.cb, args.eps, args.sigma)
-    mesh, options = _setup(args)
 
+def _agg():
     import matplotlib
 
     matplotlib.use("Agg")
+
+
+def _cmd_relax(args):
+    with _validating():
+        from .energy import Params
+
+        params = Params.create(args.cs, args.cb, args.eps, args.sigma)
+        mesh, options = _setup(args)
+    _agg()
+    import warnings
+
+    from . import plot
     from .archive import save_shell
     from .observables import observe
-    from .plot import bead_values, draw_view, view3d
     from .solve import DEFAULT_PERTURBATION, relax
 
     r = relax(params, mesh, seed=args.seed, **options)
-    obs = observe(r, mesh)
+    with warnings.catch_warnings():  # the summary below says it
+        warnings.simplefilter("ignore", RuntimeWarning)
+        obs = observe(r, mesh)
     save_shell(os.path.join(args.out, "shell.npz"), r, mesh, obs, tol=options["tol"],
                nu=args.nu, radius=args.radius, orientation=args.orientation, seed=args.seed,
                perturbation=DEFAULT_PERTURBATION, solver=args.solver, dtype=args.dtype)
-    with open(os.path.join(args.out, "observables.json"), "w") as f:
-        json.dump(_jsonable(obs), f, indent=1)
-    import matplotlib.pyplot as plt
-
+    _write_json(os.path.join(args.out, "observables.json"), _jsonable(obs))
     color = None if args.color == "none" else args.color
-    values, label = (None, "") if color is None else bead_values(r, mesh, color)
-    norm = None if values is None else matplotlib.colors.Normalize(values.min(), values.max())
-    for view in ("side", "bottom"):
-        fig, ax = plt.subplots(figsize=(4, 4))
-        draw_view(ax, r.positions, mesh.faces, view, values=values, norm=norm,
-                  title=f"{view}: {_summary(obs)[:40]}" + (f"\ncolour: {label}" if label else ""))
-        fig.savefig(os.path.join(args.out, f"{view}.png"), dpi=120)
-        plt.close(fig)
-    ax = view3d(r, mesh, color=color)
-    ax.figure.savefig(os.path.join(args.out, "view3d.png"), dpi=120)
-    plt.close(ax.figure)
+    names = []
+    for name, fig in plot.relax_figures(r, mesh, obs, color=color).items():
+        plot.save_figure(fig, os.path.join(args.out, f"{name}.png"), dpi=120)
+        names.append(f"{name}.png")
+    written = [f"{args.out}/shell.npz", *names, "observables.json"]
+    if args.export:
+        from .exporting import export
+
+        written.append(export(args.export, r, mesh))
     print(_summary(obs))
-    print(f"wrote {args.out}/shell.npz, side.png, bottom.png, view3d.png, observables.json")
-    return 0 if obs["converged"] else 1
+    print("wrote " + ", ".join(written))
+    return EXIT_OK if obs["converged"] else EXIT_NOT_CONVERGED
 
 
 def _cmd_figure2(args):
-    _, options = _setup(args)
-    import matplotlib
+    with _validating():
+        _, options = _setup(args)
+    _agg()
+    from .paper import figure2, write_figure2
 
-    matplotlib.use("Agg")
-    from .figures import FIGURE2_CLASSES, draw_figure2, figure2
-
-    os.makedirs(args.out, exist_ok=True)
     panels, meshes = figure2(args.nu, args.radius, args.seed, args.orientation, **options)
-    fig = draw_figure2(panels, meshes)
-    fig.savefig(os.path.join(args.out, "figure2.png"), dpi=130)
-    record = []
+    write_figure2(args.out, panels, meshes)
     for p in panels:
         print(f"{p['label']} {p['orientation']}-down  {_summary(p)}")
-        rec = _jsonable(p)
-        rec["paper_class"] = FIGURE2_CLASSES.get(p["label"].replace("'", ""))
-        record.append(rec)
-    with open(os.path.join(args.out, "figure2.json"), "w") as f:
-        json.dump(record, f, indent=1)
-    print(f"wrote {args.out}/figure2.png, figure2.json")
-    return 0 if all(p["converged"] for p in panels) else 1
+    print(f"wrote {args.out}/figure2.png, figure2.json, figure2.md")
+    return EXIT_OK if all(p["converged"] for p in panels) else EXIT_NOT_CONVERGED
 
 
 def _branch_record(study, i):
     """JSON-ready row i of a study: both branches' observables and the transition."""
-    from .reproduce import _clean
+    from .paper import json_safe
 
     record = {"C_s": float(study["C_s"][i]), "C_b": study["C_b"].tolist(),
               "transition": study["transitions"][i]}
     for p in ("down", "up"):
         for k in ("E_s", "E_b", "W", "E_tot", "H_over_R", "Delta", "converged", "shape_class"):
             record[f"{p}_{k}"] = study[p][k][i].tolist()
-    return _clean(record)
+    return json_safe(record)
 
 
 def _print_transitions(study):
@@ -268,33 +417,32 @@ def _print_transitions(study):
 
 
 def _cmd_figure(args):
-    from .sweep import _grid_axes, parse_values
+    with _validating():
+        from .sweep import grid_axes, parse_values
 
-    cs = parse_values(args.cs, "--cs")
-    cb = parse_values(args.cb, "--cb")
-    _grid_axes(cs, cb, getattr(args, "eps", 1.0), getattr(args, "sigma", 1.0))
-    mesh, options = _setup(args)
-    import matplotlib
+        cs = parse_values(args.cs, "--cs")
+        cb = parse_values(args.cb, "--cb")
+        grid_axes(cs, cb, getattr(args, "eps", 1.0), getattr(args, "sigma", 1.0))
+        mesh, options = _setup(args)
+    _agg()
+    from . import paper, plot, sweep
+    from .paper import json_safe
 
-    matplotlib.use("Agg")
-    from . import figures
-
-    study = figures.branch_study(cs, cb, mesh, out_dir=args.out, seed=args.seed,
-                                 rows_per_chunk=args.rows_per_chunk, progress=args.progress,
-                                 **options)
+    study = sweep.branch_study(cs, cb, mesh, out_dir=args.out, seed=args.seed,
+                               rows_per_chunk=args.rows_per_chunk, progress=args.progress,
+                               **options)
     n = args.command[-1]
-    draw = getattr(figures, f"draw_figure{n}")
+    draw = getattr(paper, f"draw_figure{n}")
     fig = draw(study, float(cs[0])) if n == "4" else draw(study, [float(v) for v in cs])
-    fig.savefig(os.path.join(args.out, f"figure{n}.png"), dpi=130)
+    plot.save_figure(fig, os.path.join(args.out, f"figure{n}.png"), dpi=130)
     record = {"rows": [_branch_record(study, i) for i in range(len(cs))]}
-    from .reproduce import _clean
-
-    record["critical_point"] = _clean(study["critical"])
-    with open(os.path.join(args.out, f"figure{n}.json"), "w") as f:
-        json.dump(record if n != "4" else record["rows"][0], f, indent=1)
+    record["critical_point"] = json_safe(study["critical"])
+    _write_json(os.path.join(args.out, f"figure{n}.json"),
+                record if n != "4" else record["rows"][0])
     _print_transitions(study)
     print(f"wrote {args.out}/figure{n}.png, figure{n}.json")
-    return 0 if all(study[p]["converged"].all() for p in ("down", "up")) else 1
+    ok = all(study[p]["converged"].all() for p in ("down", "up"))
+    return EXIT_OK if ok else EXIT_NOT_CONVERGED
 
 
 _OBS_ALIASES = {"H_R": "H_over_R", "H/R": "H_over_R", "H_over_R": "H_over_R", "Delta": "Delta",
@@ -307,85 +455,74 @@ def _parse_observables(text):
     for item in (t.strip() for t in text.split(",") if t.strip()):
         name, sep, value = item.partition("=")
         if not sep or name.strip() not in _OBS_ALIASES:
-            raise ValueError(f"--observables: expected NAME=VALUE with NAME one of "
-                             f"{', '.join(sorted(_OBS_ALIASES))}, got {item!r}")
+            raise BadInput(f"--observables: expected NAME=VALUE with NAME one of "
+                           f"{', '.join(sorted(_OBS_ALIASES))}, got {item!r}")
         val, _, unc = value.partition("+-")
         try:
             out[_OBS_ALIASES[name.strip()]] = ((float(val), float(unc)) if unc else float(val))
         except ValueError:
-            raise ValueError(f"--observables: not a number in {item!r}") from None
+            raise BadInput(f"--observables: not a number in {item!r}") from None
     if not out:
-        raise ValueError("--observables is empty")
+        raise BadInput("--observables is empty: give NAME=VALUE,... e.g. H_R=0.2,Delta=0.01")
     return out
 
 
-def _load_cloud(path):
-    checks.readable_file(path, "shape file")
-    try:
-        if path.endswith(".npy"):
-            data = np.load(path, allow_pickle=False)
-        else:
-            data = np.loadtxt(path, delimiter="," if path.endswith(".csv") else None)
-    except (ValueError, OSError, EOFError) as err:
-        reason = " ".join(str(err).split()) or type(err).__name__
-        raise ValueError(f"cannot read {path!r} as an (M, 3) array: {reason}") from None
-    if not isinstance(data, np.ndarray):
-        raise ValueError(f"cannot read {path!r} as an (M, 3) array: it holds "
-                         f"{type(data).__name__}")
-    return data
-
-
 def _cmd_fit(args):
-    if (args.shape is None) == (args.observables is None):
-        raise ValueError("give either a shape file or --observables (not both)")
-    target = (_parse_observables(args.observables) if args.observables is not None
-              else _load_cloud(args.shape))
-    if args.max_iterations < 1:
-        raise ValueError(f"--max-iterations must be >= 1, got {args.max_iterations}")
-    if args.json:
-        checks.writable_directory(os.path.dirname(os.path.abspath(args.json)), "--json directory")
-        if os.path.isdir(args.json):
-            raise ValueError(f"--json is a directory: {args.json!r}")
-    from .energy import Params
-    from .fit import _check_target
-    from .mesh import icosphere
+    with _validating():
+        if args.shape is None and args.observables is None:
+            raise BadInput("fit needs a target: give a shape file (an .npy/.npz/.txt/.csv of "
+                           "(M, 3) surface points) or --observables NAME=VALUE,... (e.g. "
+                           "--observables H_R=0.2,Delta=0.01)")
+        if args.shape is not None and args.observables is not None:
+            raise BadInput("fit takes one target: give a shape file or --observables, not both")
+        from .archive import load_points
 
-    _check_target(target)  # every check before anything is compiled
-    icosphere(args.nu, args.radius)
-    Params.create(1.0, 1.0, args.eps, args.sigma)
+        target = (_parse_observables(args.observables) if args.observables is not None
+                  else load_points(args.shape))
+        if args.max_iterations < 1:
+            raise BadInput(f"--max-iterations must be >= 1, got {args.max_iterations}")
+        if args.json:
+            checks.writable_directory(os.path.dirname(os.path.abspath(args.json)),
+                                      "--json directory")
+            if os.path.isdir(args.json):
+                raise BadInput(f"--json is a directory: {args.json!r}")
+        from .energy import Params
+        from .fitting import check_target
+        from .mesh import icosphere
+
+        check_target(target)  # every check before anything is compiled
+        icosphere(args.nu, args.radius)
+        Params.create(1.0, 1.0, args.eps, args.sigma)
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from .fit import fit
-    from .mesh import icosphere
+    from .fitting import fit
+    from .paper import json_safe
 
     mesh = icosphere(args.nu, args.radius)
     result = fit(target, mesh, eps=args.eps, sigma=args.sigma,
                  max_iterations=args.max_iterations, progress=args.progress)
     print(f"C_s = {result.C_s:.6g} +- {result.C_s_std:.2g}, C_b = {result.C_b:.6g} +- "
           f"{result.C_b_std:.2g} (eps units); loss {result.loss:.3g}; "
-          f"{'converged' if result.converged else 'NOT CONVERGED'}: {result.message}")
+          f"{_verdict(result.converged, result.message)}")
     for s in result.starts:
         print(f"  start ({s['start_C_s']:g}, {s['start_C_b']:g}) -> ({s['C_s']:.4g}, "
               f"{s['C_b']:.4g}), loss {s['loss']:.3g}{'' if s['converged'] else ' (not converged)'}")
     if args.json:
-        from .reproduce import _clean
-
-        with open(args.json, "w") as f:
-            json.dump(_clean(result.as_dict()), f, indent=1)
+        _write_json(args.json, json_safe(result.as_dict()))
         print(f"wrote {args.json}")
-    return 0 if result.converged else 1
+    return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
 
 
 def _cmd_reproduce(args):
-    from .figures import DEFAULT_CB
-    from .reproduce import REPRODUCE_CS, reproduce
-    from .sweep import _grid_axes, parse_values
+    with _validating():
+        from .paper import REPRODUCE_CS, reproduce
+        from .sweep import DEFAULT_CB, grid_axes, parse_values
 
-    cs = REPRODUCE_CS if args.cs is None else parse_values(args.cs, "--cs")
-    cb = DEFAULT_CB if args.cb is None else parse_values(args.cb, "--cb")
-    _grid_axes(cs, cb, 1.0, 1.0)
-    _, options = _setup(args)
+        cs = REPRODUCE_CS if args.cs is None else parse_values(args.cs, "--cs")
+        cb = DEFAULT_CB if args.cb is None else parse_values(args.cb, "--cb")
+        grid_axes(cs, cb, 1.0, 1.0)
+        _, options = _setup(args)
     summary = reproduce(args.out, cs, cb, nu=args.nu, radius=args.radius,
                         orientation=args.orientation, seed=args.seed,
                         rows_per_chunk=args.rows_per_chunk, progress=args.progress, **options)
@@ -394,89 +531,80 @@ def _cmd_reproduce(args):
     print(f"wrote {args.out}/figure2.png ... figure5.png, summary.json, table.md "
           f"({summary['timings']['figure2_s'] + summary['timings']['branches_s']:.0f} s)")
     ok = summary["figure2_converged"] and all(a == b for a, b in summary["converged"].values())
-    return 0 if ok else 1
+    return EXIT_OK if ok else EXIT_NOT_CONVERGED
 
 
 def _cmd_phase_diagram(args):
-    from .sweep import _grid_axes, parse_values, phase_diagram, save_phase
+    with _validating():
+        from .sweep import grid_axes, parse_values
 
-    cs = parse_values(args.cs, "--cs")
-    cb = parse_values(args.cb, "--cb")
-    _grid_axes(cs, cb, getattr(args, "eps", 1.0), getattr(args, "sigma", 1.0))
-    mesh, options = _setup(args)
+        cs = parse_values(args.cs, "--cs")
+        cb = parse_values(args.cb, "--cb")
+        grid_axes(cs, cb, args.eps, args.sigma)
+        mesh, options = _setup(args)
+    _agg()
+    from . import plot
+    from .sweep import phase_diagram, save_phase
+
+    keep = args.positions or bool(args.export)
     diagram = phase_diagram(cs, cb, args.protocol, mesh=mesh, eps=args.eps, sigma=args.sigma,
-                            seed=args.seed, keep_positions=args.positions, out_dir=args.out,
+                            seed=args.seed, keep_positions=keep, out_dir=args.out,
                             rows_per_chunk=args.rows_per_chunk, progress=args.progress,
                             **options)
     path = os.path.join(args.out, "phase.npz")
     save_phase(path, diagram, eps=args.eps, sigma=args.sigma, seed=args.seed, nu=args.nu,
                radius=args.radius, orientation=args.orientation, **options)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .plot import phase_map
-
     for quantity, name in (("shape_class", "phase.png"), ("H_over_R", "phase_H_over_R.png")):
-        ax = phase_map(diagram, quantity)
-        ax.figure.savefig(os.path.join(args.out, name), dpi=120)
-        plt.close(ax.figure)
+        plot.save_figure(plot.phase_map(diagram, quantity), os.path.join(args.out, name),
+                         dpi=120)
     conv = diagram["converged"]
+    exported = ""
+    if args.export:
+        from .exporting import export
+
+        files = export(args.export, diagram, mesh, eps=args.eps, sigma=args.sigma)
+        exported = f", {len(files)} shape files ({files[0]} ...)"
     print(f"{args.protocol}: {conv.sum()}/{conv.size} grid points converged; wrote {path}, "
-          f"phase.png, phase_H_over_R.png")
+          f"phase.png, phase_H_over_R.png{exported}")
     if not conv.all():
         bad = np.argwhere(~conv)
         print("not converged at (C_s, C_b): " + ", ".join(
             f"({cs[i]:g}, {cb[j]:g})" for i, j in bad[:20]) + (" ..." if len(bad) > 20 else ""))
-    return 0 if conv.all() else 1
+    return EXIT_OK if conv.all() else EXIT_NOT_CONVERGED
 
 
 def _cmd_compress(args):
-    mesh, options = _setup(args)
-    if args.solver != "lbfgs":
-        raise ValueError(f"compress uses L-BFGS, got --solver={args.solver}")
+    with _validating():
+        if args.solver != "lbfgs":
+            raise BadInput(f"compress uses L-BFGS, got --solver={args.solver}")
+        from .energy import Params
+
+        Params.create(args.cs, args.cb)
+        # compress() checks the same before computing; here they are bad input.
+        checks.real(args.max_indentation, "--max-indentation", minimum=0, maximum=2)
+        checks.integer(args.steps, "--steps", minimum=2)
+        checks.real(args.wall_sigma, "--wall-sigma", minimum=0)
+        checks.real(args.wall_eps, "--wall-eps", minimum=0)
+        mesh, options = _setup(args)
+    _agg()
+    from . import plot
     from .compress import compress
 
     c = compress(args.cs, args.cb, mesh, max_indentation=args.max_indentation, steps=args.steps,
                  wall_eps=args.wall_eps, wall_sigma=args.wall_sigma, seed=args.seed,
                  tol=options["tol"], max_iterations=options["max_iterations"],
                  dtype=options["dtype"])
-    os.makedirs(args.out, exist_ok=True)
     names = ("plate_height", "travel", "indentation", "force", "Delta", "top_lift",
              "bottom_lift", "converged", "max_grad", "iterations")
     table = np.column_stack([np.asarray(getattr(c, n), dtype=float) for n in names])
     np.savetxt(os.path.join(args.out, "curve.csv"), table, delimiter=",",
                header=",".join(names), comments="", fmt="%.10g")
-    with open(os.path.join(args.out, "compress.json"), "w") as f:
-        json.dump(dict(c.to_dict(), nu=args.nu, radius_arg=args.radius, seed=args.seed,
-                       wall_sigma=args.wall_sigma, wall_eps=args.wall_eps, **options), f, indent=1)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 4))
-    ax.plot(c.indentation / c.thickness_h, c.force, "o-", ms=3, label="relaxed (continuation)")
-    lin = c.linear_stiffness
-    H = np.linspace(0, float(c.indentation.max()), 50)
-    ax.plot(H / c.thickness_h, lin["k_reissner"] * H, "k--", lw=1,
-            label="Reissner F = 4 sqrt(C_s C_b) H / (L0 R)")
-    b = c.buckling
-    if b is not None:
-        ax.axvline(b["H_over_h"], color="r", lw=1, label=f"force drop H/h = {b['H_over_h']:.2f}")
-    if c.inversion is not None:
-        ax.axvline(c.inversion["H_over_h"], color="g", lw=1,
-                   label=f"cap inversion H/h = {c.inversion['H_over_h']:.2f}")
-    bad = ~c.converged
-    ax.plot(c.indentation[bad] / c.thickness_h, c.force[bad], "rx", label="not converged")
-    ax.set(xlabel="H / h", ylabel="force on the plate (eps/sigma)",
-           title=f"C_s={args.cs:g}, C_b={args.cb:g}, N={mesh.n_beads}")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(args.out, "compress.png"), dpi=120)
-    plt.close(fig)
-    inv = c.inversion
+    _write_json(os.path.join(args.out, "compress.json"),
+                dict(c.to_dict(), nu=args.nu, radius_arg=args.radius, seed=args.seed,
+                     wall_sigma=args.wall_sigma, wall_eps=args.wall_eps, **options))
+    plot.save_figure(plot.compression_figure(c), os.path.join(args.out, "compress.png"),
+                     dpi=120)
+    inv, b, lin = c.inversion, c.buckling, c.linear_stiffness
     print(f"{int(c.converged.sum())}/{len(c.force)} steps converged; "
           f"Reissner k/k_R = {lin['ratio']:.3f} over {lin['points']} steps; " +
           ("no cap inverts; " if inv is None else
@@ -486,28 +614,62 @@ def _cmd_compress(args):
            f"buckling at H = {b['H']:.4f} (H/h = {b['H_over_h']:.2f}, per contact "
            f"{b['H_per_contact_over_h']:.2f}), force {b['force']:.4g} -> {b['force_after']:.4g}"))
     print(f"wrote {args.out}/curve.csv, compress.json, compress.png")
-    return 0 if c.converged.all() else 1
+    return EXIT_OK if c.converged.all() else EXIT_NOT_CONVERGED
+
+
+def _cmd_export(args):
+    with _validating():
+        from .archive import read_result
+
+        kind, content = read_result(args.input)
+        _export_target(args.output, "OUTPUT")
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from .archive import export_result
+
+    written = export_result(kind, content, args.output)
+    files = [written] if isinstance(written, str) else written
+    print(f"wrote {files[0]}" + (f" ... ({len(files)} files)" if len(files) > 1 else ""))
+    return EXIT_OK
+
+
+_COMMANDS = {"relax": _cmd_relax, "figure2": _cmd_figure2, "figure3": _cmd_figure,
+             "figure4": _cmd_figure, "figure5": _cmd_figure,
+             "phase-diagram": _cmd_phase_diagram, "reproduce": _cmd_reproduce,
+             "fit": _cmd_fit, "compress": _cmd_compress, "export": _cmd_export}
+
+
+def run(argv=None) -> int:
+    """Parse ``argv`` and run the command; returns the exit status (0 or 1).
+
+    Raises :class:`~adhesive_shell.checks.BadInput` for bad input, SystemExit
+    for argparse's own exits (--help, --version, a usage error), and any
+    other exception unchanged."""
+    args = _parser().parse_args(argv)
+    return _COMMANDS[args.command](args)
 
 
 def main(argv=None) -> int:
     """Run ``adhesive-shell`` with ``argv`` (default ``sys.argv[1:]``); returns
     the exit status: 0 done (and converged), 1 done but not converged, 2 bad
-    input (one line on stderr)."""
+    input or a file that cannot be read or written (one line on stderr), 3 an
+    internal error (its traceback on stderr)."""
     try:
-        args = _parser().parse_args(argv)
-    except SystemExit as stop:  # --help (0) or a usage error (2), already printed
+        return run(argv)
+    except SystemExit as stop:  # --help, --version (0) or a usage error (2), already printed
         return int(stop.code or 0)
-    commands = {"relax": _cmd_relax, "figure2": _cmd_figure2, "figure3": _cmd_figure,
-                "figure4": _cmd_figure, "figure5": _cmd_figure,
-                "phase-diagram": _cmd_phase_diagram, "reproduce": _cmd_reproduce,
-                "fit": _cmd_fit, "compress": _cmd_compress}
-    try:
-        return commands[args.command](args)
-    except (ValueError, OSError) as err:
+    except (BadInput, OSError) as err:
         # One line, whatever the message: a caller greps stderr for the reason.
         text = " ".join(str(err).split()) or type(err).__name__
         print(f"adhesive-shell: error: {text}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
+    except Exception as err:  # a bug: keep Python's traceback, and say so
+        traceback.print_exc()
+        text = " ".join(str(err).split()) or type(err).__name__
+        print(f"adhesive-shell: internal error ({type(err).__name__}: {text}); this is a bug "
+              "in adhesive_shell, not in the input", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

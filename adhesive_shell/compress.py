@@ -65,7 +65,7 @@ import numpy as np
 from .energy import WELL_HEIGHT, Bending, Floor, Params, Plate, Scene, Stretching
 from .mesh import Mesh, icosphere
 from .observables import RING_LIFT, asphericity, effective_thickness, indentation
-from .solve import (DEFAULT_PERTURBATION, _relax_one, initial_positions, resolve_dtype,
+from .solve import (DEFAULT_PERTURBATION, initial_positions, relax_one, resolve_dtype,
                     solver_config)
 
 __all__ = ["Compression", "compress", "compression_scene", "reissner_stiffness",
@@ -169,7 +169,7 @@ def _scan_heights(p: Params, heights, x_start, mesh: Mesh, scene: Scene, config)
     """Continuation: relax at each plate height in turn from the previous minimum."""
 
     def step(x, h):
-        r = _relax_one(p.with_extra(plate_height=h), x, mesh, scene, config)
+        r = relax_one(p.with_extra(plate_height=h), x, mesh, scene, config)
         plate = scene.terms[-1]
         return r.positions, (r, plate.force(r.positions, r.params))
 

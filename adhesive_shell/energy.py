@@ -29,7 +29,7 @@ mesh)`` (a hard constraint for the line search) and ``check_start``.
 
 Parameters are a :class:`Params` pytree of arrays (``C_s, C_b, eps, sigma``), so
 a grid of parameters is the same pytree with a leading axis and ``jax.vmap``
-needs no special code. Units: lengths in sigma, energies in eps (SPEC section 1).
+needs no special code. Units: lengths in sigma, energies in eps (docs/model.md).
 
 Equations (Tamura, Komura, Kato):
 
@@ -99,20 +99,34 @@ class Params:
 
         Raises ValueError naming the value when a constant is negative,
         non-finite, or of the wrong kind, before anything is compiled.
+
+        Inside ``jax.jit``, ``jax.vmap`` or ``jax.grad`` a constant may be a
+        tracer: it is kept as a JAX array (float or integer dtype; its range
+        cannot be checked there), the concrete ones are checked as usual.
         """
         values = {"C_s": C_s, "C_b": C_b, "eps": eps, "sigma": sigma, **extra}
         arrays = {}
         for name, value in values.items():
+            if isinstance(value, jax.core.Tracer):
+                if not (jnp.issubdtype(value.dtype, jnp.floating)
+                        or jnp.issubdtype(value.dtype, jnp.integer)):
+                    raise ValueError(f"{name} must be real, got a traced {value.dtype} value")
+                arrays[name] = value
+                continue
             # Refuses complex (whose imaginary part a float cast would drop),
             # bool and str before casting; ranges are checked by validate().
             arrays[name] = checks.real_array(value, name, finite=False)
         try:
-            shape = np.broadcast_shapes(*(a.shape for a in arrays.values()))
+            shape = np.broadcast_shapes(*(np.shape(a) for a in arrays.values()))
         except ValueError:
             raise ValueError("C_s, C_b, eps, sigma have shapes that do not broadcast: "
-                             + ", ".join(f"{k}{a.shape}" for k, a in arrays.items())) from None
-        out = cls(**{k: np.broadcast_to(arrays[k], shape) for k in ("C_s", "C_b", "eps", "sigma")},
-                  extra={k: np.broadcast_to(arrays[k], shape) for k in extra})
+                             + ", ".join(f"{k}{np.shape(a)}" for k, a in arrays.items())) from None
+
+        def full(a):
+            return (jnp.broadcast_to(a, shape) if isinstance(a, jax.core.Tracer)
+                    else np.broadcast_to(a, shape))
+        out = cls(**{k: full(arrays[k]) for k in ("C_s", "C_b", "eps", "sigma")},
+                  extra={k: full(arrays[k]) for k in extra})
         out.validate()
         if dtype is not None:
             try:
@@ -270,7 +284,7 @@ class Adhesion:
 
 
 # ---------------------------------------------------------------------------
-# Optional terms of scenes beyond the paper (issue 7).
+# Optional terms of scenes beyond the paper (docs/guide/scenes.md).
 #
 # How their parameters travel (decision): what a user may want to vmap over or
 # differentiate (a plate height, a force, a pressure) is an array in

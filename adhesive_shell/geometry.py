@@ -48,7 +48,7 @@ def edge_vectors(x, edges):
 
 
 def edge_lengths(x, edges):
-    """(E,) spring lengths."""
+    """(E,) spring lengths of the springs ``edges`` (E, 2) at x (N, 3), sigma."""
     return safe_norm(edge_vectors(x, edges))
 
 
@@ -75,7 +75,7 @@ def face_normals(x, faces):
 
 
 def face_areas(x, faces):
-    """(F,) triangle areas."""
+    """(F,) areas of the triangles ``faces`` (F, 3) at x (N, 3), sigma^2."""
     return 0.5 * safe_norm(face_cross(x, faces))
 
 

@@ -20,7 +20,7 @@ thetabar = -(d/dtheta grad_x E)^T w. H is never formed: conjugate gradients on
 Hessian-vector products (forward-over-gradient, ``jax.jvp`` of the
 hand-written gradient), stopped at a relative residual ``linear_tol``.
 
-Zero modes (SPEC section 1): E is invariant under translation in x and y and
+Zero modes (docs/model.md): E is invariant under translation in x and y and
 rotation about z, so H has three zero eigenvalues with eigenvectors
 t_x, t_y and r_z (the rotation about the vertical axis through the centre of
 mass). The relaxed shape is only defined up to those motions, so its
@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -58,11 +57,11 @@ import numpy as np
 from . import checks
 from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
 from .mesh import Mesh, icosphere
-from .optim import SolverConfig
-from .solve import (DEFAULT_PERTURBATION, _check_positions, _relax_one, _shape_at,
-                    initial_positions, resolve_dtype, solver_config)
+from .optim import SolverConfig, linear_cg
+from .solve import (DEFAULT_PERTURBATION, initial_positions, relax_one, resolve_dtype, shape_at,
+                    solver_config)
 
-__all__ = ["equilibrium", "sensitivity", "zero_modes", "solve_hessian", "LinearSolveResult"]
+__all__ = ["equilibrium", "sensitivity", "zero_modes", "gradient_and_hvp"]
 
 
 def zero_modes(x):
@@ -80,95 +79,49 @@ def zero_modes(x):
     return modes / jnp.sqrt(jnp.sum(modes ** 2, axis=(1, 2)))[:, None, None]
 
 
-class LinearSolveResult(NamedTuple):
-    """``solution``: (N, 3); ``converged``: residual <= tol * |rhs| reached with
-    positive curvature throughout; ``iterations``; ``residual``: relative."""
-    solution: jnp.ndarray
-    converged: jnp.ndarray
-    iterations: jnp.ndarray
-    residual: jnp.ndarray
-
-
-def solve_hessian(hvp, rhs, modes, tol: float, max_iterations: int) -> LinearSolveResult:
-    """Conjugate gradients for P H P w = P rhs on the complement of ``modes``.
+def gradient_and_hvp(scene: Scene, mesh: Mesh):
+    """The scene's gradient and Hessian-vector product, as pure JAX functions.
 
     Args:
-      hvp: v (N, 3) -> H v.
-      rhs: (N, 3).
-      modes: (k, N, 3) orthonormal directions projected out.
-      tol: relative residual to stop at; max_iterations: limit.
+      scene: the energy terms; mesh: the shell.
+
+    Returns:
+      ``(grad_x, hvp)``: ``grad_x(x, params)`` -> grad_x E (N, 3) at x (N, 3)
+      (eps/sigma), and ``hvp(v, (x, params))`` -> H v (N, 3), the Hessian at x
+      applied to v (N, 3) (forward mode over the hand-written gradient; the
+      :mod:`~adhesive_shell.optim` callback form, the point in ``args``).
     """
-    if not callable(hvp):
-        raise ValueError(f"hvp must be callable, got {hvp!r}")
-    tol = checks.real(tol, "tol", minimum=0, maximum=1)
-    max_iterations = checks.integer(max_iterations, "max_iterations", minimum=1)
-    if np.ndim(modes) != 3 or np.shape(modes)[1:] != np.shape(rhs):
-        raise ValueError(f"modes must have shape (k, *rhs.shape), got {np.shape(modes)} "
-                         f"for rhs {np.shape(rhs)}")
-
-    def project(v):
-        return v - jnp.einsum("k,kij->ij", jnp.einsum("kij,ij->k", modes, v), modes)
-
-    b = project(rhs)
-    b_norm = jnp.sqrt(jnp.sum(b * b))
-    target = tol * b_norm
-
-    def cond(s):
-        w, r, p, rr, it, ok = s
-        return (jnp.sqrt(rr) > target) & (it < max_iterations) & ok
-
-    def body(s):
-        w, r, p, rr, it, ok = s
-        Ap = project(hvp(p))
-        curv = jnp.sum(p * Ap)
-        ok = curv > 0
-        alpha = jnp.where(ok, rr / jnp.where(ok, curv, 1.0), 0.0)
-        w = w + alpha * p
-        r = r - alpha * Ap
-        rr_new = jnp.sum(r * r)
-        p = r + (rr_new / jnp.where(rr > 0, rr, 1.0)) * p
-        return w, r, p, rr_new, it + 1, ok
-
-    zero = jnp.zeros_like(b)
-    init = (zero, b, b, b_norm ** 2, jnp.asarray(0, jnp.int32), jnp.asarray(True))
-    w, r, _, rr, it, ok = jax.lax.while_loop(cond, body, init)
-    done = ok & (jnp.sqrt(rr) <= target)
-    residual = jnp.sqrt(rr) / jnp.where(b_norm > 0, b_norm, 1.0)
-    return LinearSolveResult(project(w), done, it, residual)
-
-
-def _gradient(scene: Scene, mesh: Mesh):
-    """grad_x E as a function of (x, params), and the Hessian-vector product
-    at (x, params) built on it (forward over the hand-written gradient)."""
 
     def grad_x(x, p):
         return scene.value_and_grad(x, p, mesh)[1]
 
-    def hvp_at(x, p):
-        return lambda v: jax.jvp(lambda y: grad_x(y, p), (x,), (v,))[1]
+    def hvp(v, at):
+        x, p = at
+        return jax.jvp(lambda y: grad_x(y, p), (x,), (v,))[1]
 
-    return grad_x, hvp_at
+    return grad_x, hvp
 
 
 @functools.lru_cache(maxsize=32)
 def _solution(mesh: Mesh, scene: Scene, config: SolverConfig, linear_tol: float,
               linear_max_iterations: int):
     """The custom-VJP relaxation for one (mesh, scene, solver, linear solve)."""
-    grad_x, hvp_at = _gradient(scene, mesh)
+    grad_x, hvp = gradient_and_hvp(scene, mesh)
 
     @jax.custom_vjp
     def solution(params, x0):
-        r = _relax_one(params, x0, mesh, scene, config)
+        r = relax_one(params, x0, mesh, scene, config)
         return r.positions, r.converged
 
     def fwd(params, x0):
-        r = _relax_one(params, x0, mesh, scene, config)
+        r = relax_one(params, x0, mesh, scene, config)
         return (r.positions, r.converged), (params, r.positions, r.converged)
 
     def bwd(res, cotangents):
         params, x, converged = res
         xbar = cotangents[0]
-        lin = solve_hessian(hvp_at(x, params), xbar, zero_modes(x), linear_tol, linear_max_iterations)
+        lin = linear_cg(hvp, xbar, (x, params), tol=linear_tol,
+                        max_iterations=linear_max_iterations, modes=zero_modes(x))
         _, vjp = jax.vjp(lambda p: grad_x(x, p), params)
         (pbar,) = vjp(-lin.solution)
         usable = converged & lin.converged
@@ -196,8 +149,8 @@ def equilibrium(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPE
       linear_max_iterations: its iteration limit.
       scene, seed, perturbation, solver, tol, max_iterations, dtype: as
         :func:`~adhesive_shell.solve.relax` (tol in eps/sigma). The derivative is
-      only as good as the minimum: use a tight ``tol`` (1e-9 in float64 gives
-      1e-6-relative derivatives in the tests).
+        only as good as the minimum: use a tight ``tol`` (1e-9 in float64 gives
+        1e-6-relative derivatives in the tests).
 
     Returns:
       (positions (N, 3), converged (bool array)).
@@ -207,7 +160,7 @@ def equilibrium(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPE
       >>> dH = jax.grad(lambda p: indentation(equilibrium(p, mesh)[0], R, h0))(p)  # doctest: +SKIP
       >>> dH.C_b  # d(H/R)/dC_b  # doctest: +SKIP
     """
-    _check_scalar_params(params, "equilibrium")
+    checks.single_params(params, "equilibrium")
     linear_tol, linear_max_iterations = _check_linear(linear_tol, linear_max_iterations)
     dt = resolve_dtype(dtype)
     mesh = checks.instance(icosphere(9, 0.75) if mesh is None else mesh, Mesh, "mesh")
@@ -218,22 +171,12 @@ def equilibrium(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPE
         sigma = jnp.asarray(params.sigma, dt)
         start = start.at[:, 2].add(jax.lax.stop_gradient(WELL_HEIGHT * (sigma - 1.0)))
     else:
-        start = jnp.asarray(_check_positions(x0, mesh, scene), dt)
+        start = jnp.asarray(checks.positions(x0, mesh, scene), dt)
         if start.shape != (mesh.n_beads, 3):
             raise ValueError(f"x0 must have shape ({mesh.n_beads}, 3), got {start.shape}")
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dt), params)
     solution = _solution(mesh.astype(dt), scene, config, linear_tol, linear_max_iterations)
     return solution(p, start)
-
-
-def _check_scalar_params(params, who: str) -> None:
-    """params is a Params with scalar leaves, in range where concrete (tracers,
-    under grad/vmap, pass through)."""
-    checks.instance(params, Params, "params").validate()
-    if any(np.ndim(leaf) != 0 for leaf in jax.tree_util.tree_leaves(params)):
-        raise ValueError(f"{who} takes one shell: params leaves must be scalars, got "
-                         f"shapes {[np.shape(v) for v in jax.tree_util.tree_leaves(params)]}; "
-                         "use jax.vmap for a batch")
 
 
 def _check_linear(linear_tol, linear_max_iterations):
@@ -254,46 +197,45 @@ def sensitivity(params: Params, mesh: Mesh, positions, names=("C_s", "C_b"), *,
     residual) and ``linear_max_iterations`` bound each conjugate-gradient solve.
 
     Returns ``(tangents, solves)``: tangents (len(names), N, 3) and the
-    :class:`LinearSolveResult` of each solve (check ``converged``). Cheaper
-    than ``jax.jacrev`` of :func:`equilibrium` when an observable has more
-    components than there are parameters (Gauss-Newton on a point cloud).
+    :class:`~adhesive_shell.optim.LinearSolveResult` of each solve (check
+    ``converged``). Cheaper than ``jax.jacrev`` of :func:`equilibrium` when an
+    observable has more components than there are parameters (Gauss-Newton on
+    a point cloud).
     """
     if isinstance(names, str):
         names = (names,)
     bad = [n for n in names if n not in ("C_s", "C_b", "eps", "sigma")]
     if bad or not names:
         raise ValueError(f"names must be Params fields (C_s, C_b, eps, sigma), got {names!r}")
-    _check_scalar_params(params, "sensitivity")
+    checks.single_params(params, "sensitivity")
     checks.instance(mesh, Mesh, "mesh")
     checks.instance(scene, Scene, "scene")
     linear_tol, linear_max_iterations = _check_linear(linear_tol, linear_max_iterations)
-    x = _shape_at(positions, mesh, scene)
+    x = shape_at(positions, mesh, scene)
     dt = x.dtype
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dt), params)
-    tangents, converged, iterations, residual = _sensitivity(
-        mesh.astype(dt), scene, tuple(names), linear_tol, linear_max_iterations)(p, x)
-    solves = [LinearSolveResult(tangents[k], converged[k], iterations[k], residual[k])
-              for k in range(len(names))]
-    return tangents, solves
+    solved = _sensitivity(mesh.astype(dt), scene, tuple(names), linear_tol,
+                          linear_max_iterations)(p, x)
+    solves = [jax.tree_util.tree_map(lambda a: a[k], solved) for k in range(len(names))]
+    return solved.solution, solves
 
 
 @functools.lru_cache(maxsize=32)
 def _sensitivity(mesh: Mesh, scene: Scene, names: tuple, linear_tol: float,
                  linear_max_iterations: int):
     """Jitted forward-mode tangents for :func:`sensitivity`."""
-    grad_x, hvp_at = _gradient(scene, mesh)
+    grad_x, hvp = gradient_and_hvp(scene, mesh)
 
     @jax.jit
     def run(p, x):
-        hvp = hvp_at(x, p)
         modes = zero_modes(x)
         outs = []
         for name in names:
             direction = jax.tree_util.tree_map(jnp.zeros_like, p)
             direction = dataclasses.replace(direction, **{name: jnp.ones((), x.dtype)})
             mixed = jax.jvp(lambda q: grad_x(x, q), (p,), (direction,))[1]
-            outs.append(solve_hessian(hvp, -mixed, modes, linear_tol, linear_max_iterations))
-        return (jnp.stack([o.solution for o in outs]), jnp.stack([o.converged for o in outs]),
-                jnp.stack([o.iterations for o in outs]), jnp.stack([o.residual for o in outs]))
+            outs.append(linear_cg(hvp, -mixed, (x, p), tol=linear_tol,
+                                  max_iterations=linear_max_iterations, modes=modes))
+        return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *outs)
 
     return run

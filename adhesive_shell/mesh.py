@@ -8,7 +8,7 @@ topology travels as array leaves (not static fields), a jitted function taking a
 mesh is compiled once per mesh *size*, and ``jax.vmap`` over parameters simply
 broadcasts it (``in_axes=None``).
 
-Construction (SPEC section 1): each face of an icosahedron is cut into ``nu**2``
+Construction (docs/model.md): each face of an icosahedron is cut into ``nu**2``
 triangles (every edge split in ``nu`` parts) and the new vertices are projected
 radially onto the sphere of radius ``radius``. Then
 
@@ -50,8 +50,8 @@ __all__ = ["Mesh", "icosphere", "MAX_NU", "symmetries"]
 #: Largest geodesic frequency accepted (N = 10 nu^2 + 2 = 249 642 beads). The
 #: limit keeps a mistyped nu (say 1000: N = 10^7) from starting a build that
 #: runs for many minutes and exhausts memory: building is a Python loop over
-#: the beads (nu = 158 took 24 s and 0.44 GB peak here, nu = 64 6.7 s; README,
-#: "Extremes and bad input"), and a batched relaxation holds several
+#: the beads (nu = 158 took 24 s and 0.44 GB peak here, nu = 64 6.7 s;
+#: docs/guide/extremes.md), and a batched relaxation holds several
 #: 3N-vectors per shell on top.
 MAX_NU = 158
 
@@ -171,7 +171,7 @@ class Mesh:
 
     # Hashable by content, so a mesh can be a *static* argument of jax.jit: its
     # topology then compiles in as constants, which XLA:CPU gathers from
-    # markedly faster than from traced index arrays (benchmarks/solvers.md).
+    # markedly faster than from traced index arrays (benchmarks/results/solvers.md).
     def __hash__(self) -> int:
         return hash(self.digest)
 

@@ -58,7 +58,7 @@ L-BFGS: the NEB force is not the gradient of any function, so L-BFGS can only
 be used without a line search (a capped quasi-Newton step), which needs its
 own safeguards against the stiff-soft spread of curvatures here (springs 1e5
 times stiffer than the transition's soft mode); FIRE needs none and its
-iteration count is measured in benchmarks/mep.md.
+iteration count is measured in studies/mep/report.md.
 
 Zero modes (the shell): E_tot is invariant under x/y translation and rotation
 about z. The gradient has no component along them, but the difference of two
@@ -74,7 +74,7 @@ the path, after relabelling it by the mesh's rotations and mirroring it
 end in the same shape with different beads at the bottom, and a band between
 them bead by bead rolls the shell over (measured: bead-by-bead RMS 0.69 sigma
 between two minima 0.013 sigma apart, a band barrier of 0.29 eps over an
-index-2 point; benchmarks/mep_critical.md).
+index-2 point; studies/mep_critical/report.md).
 
 Resolution: the climbing image's tangent comes from its neighbours, so the
 band must resolve the barrier. Measured at C_s = 300, C_b = 4.1978 (near the
@@ -85,10 +85,10 @@ the disc and the deep ring (a narrow barrier next to a long descent) equal
 springs leave the barrier with 2 sigma between images; energy-weighted springs
 (1 to 10) and a climbing image switched on only at climb_tol = 0.01 (not the
 default 10 tol = 0.03, which let the climbing image destabilise the band at
-C_b = 4.7) converge there (benchmarks/mep.md). At the transition itself
+C_b = 4.7) converge there (studies/mep/report.md). At the transition itself
 (C_b* = 4.97) only a band continued from a converged one at nearby C_b
 (``via=band.images[1:-1]``) and moved along the preconditioned force
-(``precondition="laplacian"``) converged (benchmarks/mep_continuation.md).
+(``precondition="laplacian"``) converged (studies/mep_continuation/report.md).
 A band that does not converge says so in ``message``: check ``converged``.
 
 Example (Mueller-Brown surface, tests/test_neb.py):
@@ -109,14 +109,12 @@ import numpy as np
 
 from . import checks
 from .energy import PAPER_SCENE, Params, Scene
-from .implicit import _check_scalar_params, zero_modes
+from .implicit import zero_modes
 from .mesh import Mesh, symmetries
-from .solve import _check_positions
+from .optim import FIRE_ALPHA0, Status, fire_refuse, fire_step
 
 __all__ = ["Band", "nudged_elastic_band", "minimum_energy_path", "match_labels"]
 
-# FIRE constants (Bitzek et al. 2006, their recommended values).
-_N_MIN, _F_INC, _F_DEC, _ALPHA0, _F_ALPHA = 5, 1.1, 0.5, 0.1, 0.99
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,6 +141,10 @@ class Band:
         else None.
       end_max_grad: (2,) max |grad E| at the two ends (they should be equilibria).
       message: why it stopped, in words.
+      status: a :class:`~adhesive_shell.optim.Status` code: CONVERGED,
+        MAX_ITERATIONS, NONFINITE (energies or forces not finite),
+        INFEASIBLE_STEPS (FIRE's step collapsed: every step refused) or
+        WRONG_STATIONARY_POINT (the climbing image rests below the highest).
     """
 
     images: np.ndarray
@@ -159,6 +161,7 @@ class Band:
     local_minima: tuple
     end_max_grad: np.ndarray
     message: str
+    status: int
     saddle_eigenvalues: np.ndarray | None = None
 
 
@@ -211,7 +214,7 @@ def _forces(x, e, g, climbing, ci, spring, project):
         # The tangent on the complement of the zero modes: images that differ
         # by a rigid motion as well would otherwise leave a perpendicular force
         # that the projected spring force balances.
-        t = jax.vmap(project)(x, t)
+        t = jax.vmap(project)(t, x)
         t = t / _bcast(jnp.sqrt(jnp.maximum(_dot(t, t), 1e-300)), t)
     gpar = _dot(g, t)
     perp = -(g - _bcast(gpar, t) * t)
@@ -224,8 +227,8 @@ def _forces(x, e, g, climbing, ci, spring, project):
     force = jnp.where(_bcast(is_ci, force), climb_force, force)
     true = jnp.where(_bcast(is_ci, perp), climb_force, perp)
     if project is not None:
-        force = jax.vmap(project)(x, force)
-        true = jax.vmap(project)(x, true)
+        force = jax.vmap(project)(force, x)
+        true = jax.vmap(project)(true, x)
     ends = (jnp.arange(x.shape[0]) == 0) | (jnp.arange(x.shape[0]) == x.shape[0] - 1)
     force = jnp.where(_bcast(ends, force), 0.0, force)
     true = jnp.where(_bcast(ends, true), 0.0, true)
@@ -302,31 +305,14 @@ def _kernels(value_and_grad: Callable, project, feasible, climb: bool, chunk: in
             if precondition is not None:
                 force = jax.vmap(precondition)(force)
                 if project is not None:
-                    force = jax.vmap(project)(x, force)
-            power = jnp.sum(force * v)
-            fnorm = jnp.sqrt(jnp.sum(force * force))
-            vnorm = jnp.sqrt(jnp.sum(v * v))
-            up = power > 0
-            v = jnp.where(up, (1 - alpha) * v + alpha * vnorm * force / jnp.maximum(fnorm, 1e-300),
-                          0.0)
-            dt = jnp.where(up, jnp.where(npos >= _N_MIN, jnp.minimum(dt * _F_INC, dt_max), dt),
-                           dt * _F_DEC)
-            alpha = jnp.where(up & (npos >= _N_MIN), alpha * _F_ALPHA,
-                              jnp.where(up, alpha, _ALPHA0))
-            npos = jnp.where(up, npos + 1, 0).astype(npos.dtype)
-            v = v + dt * force
-            dx = dt * v
-            big = jnp.max(jnp.abs(dx))
-            dx = dx * jnp.minimum(1.0, c["max_move"] / jnp.maximum(big, 1e-300))
-            x_new = x + dx
+                    force = jax.vmap(project)(force, x)
+            x_new, v, dt, alpha, npos = fire_step(x, v, force, dt, alpha, npos, dt_max,
+                                                  c["max_move"])
             e_new, g_new, ok = evaluate(x_new, args)
             x = jnp.where(ok, x_new, x)
             e = jnp.where(ok, e_new, e)
             g = jnp.where(ok, g_new, g)
-            v = jnp.where(ok, v, 0.0)
-            dt = jnp.where(ok, dt, dt * _F_DEC)
-            alpha = jnp.where(ok, alpha, _ALPHA0)
-            npos = jnp.where(ok, npos, 0)
+            v, dt, alpha, npos = fire_refuse(ok, v, dt, alpha, npos)
             _, _, worst = measures(x, e, g, climbing, ci)
             return (x, v, e, g, dt, alpha, npos, climbing, ci, it + 1,
                     rej + (~ok).astype(rej.dtype), k + 1, worst)
@@ -392,7 +378,7 @@ def _band(value_and_grad, images, args, *, spring, tol, max_iterations, climb, c
         dt_max = 1.0 / np.sqrt(lam)
     f64 = x.dtype
     state = (x, jnp.zeros_like(x), e, g, jnp.asarray(0.1 * dt_max, f64),
-             jnp.asarray(_ALPHA0, f64), jnp.asarray(0, jnp.int32), jnp.asarray(False),
+             jnp.asarray(FIRE_ALPHA0, f64), jnp.asarray(0, jnp.int32), jnp.asarray(False),
              jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32))
     settings = {"dt_max": jnp.asarray(dt_max, f64), "limit": jnp.asarray(max_iterations, jnp.int32),
                 "spring": jnp.asarray(spring, f64), "tol": jnp.asarray(tol, f64),
@@ -434,7 +420,10 @@ def _band(value_and_grad, images, args, *, spring, tol, max_iterations, climb, c
                    f"{worst:.3g} > tol={tol:g}" + ("" if climbing or not climb else
                                                    f" (climbing not yet on: climb_tol="
                                                    f"{climb_tol:g})"))
+    status = (Status.NONFINITE if not finite else Status.CONVERGED if converged else
+              Status.INFEASIBLE_STEPS if dt <= 1e-12 * dt_max else Status.MAX_ITERATIONS)
     if misplaced:
+        status = Status.WRONG_STATIONARY_POINT
         message = (f"not converged: the climbing image {ci} came to rest at a stationary point "
                    f"below the band's highest image {highest} (not a barrier top; barriers "
                    f"taken from image {highest}); " + message)
@@ -447,7 +436,7 @@ def _band(value_and_grad, images, args, *, spring, tol, max_iterations, climb, c
                 converged=converged, iterations=it, rejected=int(state[10]),
                 max_force=worst if finite else float("inf"), perpendicular=per,
                 path_length=length, local_minima=minima, end_max_grad=end_grad,
-                message=message)
+                message=message, status=int(status))
 
 
 def nudged_elastic_band(value_and_grad, images, args=None, *, spring: float = 1.0,
@@ -478,8 +467,10 @@ def nudged_elastic_band(value_and_grad, images, args=None, *, spring: float = 1.
         or 4 k_max, measured at the initial band).
       feasible: optional ``(x, args) -> bool`` hard constraint: steps that
         violate it are refused (as are non-finite energies).
-      project: optional ``(x, f) -> f``, a linear projector applied to each
-        image's tangent and force (e.g. removing zero modes: the shell's).
+      project: optional ``project(f, x) -> f``, a linear projector applied to
+        each image's tangent and force f at the image x (the callback form of
+        :mod:`~adhesive_shell.optim`, the image as ``args``), e.g. removing
+        zero modes: the shell's.
       progress: optional callable(iterations, max_force, climbing) after each chunk.
 
     Returns:
@@ -558,7 +549,7 @@ def match_labels(x, reference, mesh: Mesh, mirror: bool = True):
 
 
 #: Relative shift of the NEB's preconditioner (degree 6): the setting measured
-#: in benchmarks/mep_continuation.md. A smaller shift amplifies the smoothest
+#: in studies/mep_continuation/report.md. A smaller shift amplifies the smoothest
 #: modes more, which shortens FIRE's step through the springs' dt bound.
 _NEB_SHIFT = 0.1
 
@@ -582,7 +573,7 @@ def _shell_functions(mesh: Mesh, scene: Scene):
     def feasible(x, p):
         return scene.feasible(x, p, mesh)
 
-    def project(x, f):
+    def project(f, x):
         m = zero_modes(x)
         return f - jnp.einsum("k,kij->ij", jnp.einsum("kij,ij->k", m, f), m)
 
@@ -627,7 +618,7 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
         modes alone (:func:`~adhesive_shell.precondition.laplacian_preconditioner`,
         ``normalise=True``): the smooth modes along which the band creeps get
         larger steps. Same converged band (P F = 0 iff F = 0); measured in
-        benchmarks/mep_continuation.md.
+        studies/mep_continuation/report.md.
       check_saddle: also compute the two lowest Hessian eigenvalues at the
         climbing image (:func:`~adhesive_shell.stability.lowest_modes`; a
         first-order saddle has exactly one negative) into ``saddle_eigenvalues``.
@@ -641,14 +632,14 @@ def minimum_energy_path(params: Params, mesh: Mesh, x_a, x_b, *, via=None, n_ima
       >>> band = minimum_energy_path(Params.create(300., 4.5), mesh, disc, ring)  # doctest: +SKIP
       >>> band.barrier_forward, band.converged                         # doctest: +SKIP
     """
-    _check_scalar_params(params, "minimum_energy_path")
+    checks.single_params(params, "minimum_energy_path")
     checks.instance(mesh, Mesh, "mesh")
     checks.instance(scene, Scene, "scene")
     n_images = checks.integer(n_images, "n_images", minimum=3)
     checks.choice(precondition, ("none", "laplacian"), "precondition")
     ends = []
     for name, value in (("x_a", x_a), ("x_b", x_b)) + ((("via", via),) if via is not None else ()):
-        arr = _check_positions(value, mesh, scene, name)
+        arr = checks.positions(value, mesh, scene, name)
         if arr.shape != (mesh.n_beads, 3) and not (name == "via" and arr.ndim == 3
                                                    and len(arr) >= 1):
             raise ValueError(f"{name} must have shape ({mesh.n_beads}, 3)"

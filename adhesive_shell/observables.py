@@ -1,4 +1,4 @@
-"""Observables of a relaxed shell (SPEC section 2).
+"""Observables of a relaxed shell (docs/model.md).
 
 The array functions (``inertia_tensor``, ``asphericity``, ``indentation``) are
 pure JAX and work on (..., N, 3) batches. The shape analysis (``contact``,
@@ -312,20 +312,69 @@ def classify(x, mesh, sigma=1.0):
 
 
 def observe(relaxation, mesh):
-    """All observables of one relaxed shell, as a dict of plain Python values:
+    """All observables of a relaxed shell, as a dict of plain Python values:
     energies (eps), Delta and H/R (dimensionless), contact area (sigma^2) and
     radius (sigma), shape class, ridges, solver status; ``contact_mask`` (N,).
 
     Args:
-      relaxation: an unbatched :class:`~adhesive_shell.solve.Relaxation`.
+      relaxation: a :class:`~adhesive_shell.solve.Relaxation`, unbatched or
+        batched.
       mesh: the mesh it was relaxed on.
+
+    Returns:
+      for an unbatched relaxation, one dict; for a batch of shape (K,), a list
+      of K dicts, member i's at ``[i]``; for a batch of shape (S, B), a list
+      of S lists of B dicts (``out[i][j]`` is ``relaxation[i, j]``'s), and so
+      on: nested lists with the batch's shape.
+
+    A member that did not converge still gets its observables (of the shape
+    where the solver stopped; its ``converged`` is False and ``message``
+    says why), and a ``RuntimeWarning`` says how many did not converge.
     """
     from .solve import Relaxation
 
     r = checks.instance(relaxation, Relaxation, "relaxation")
-    if np.ndim(r.E_tot) != 0:
-        raise ValueError("observe takes one relaxed shell; index a batched Relaxation "
-                         f"first (r[i]), got batch shape {np.shape(r.E_tot)}")
+    checks.instance(mesh, Mesh, "mesh")
+    checks.float_array(r.positions, "relaxation.positions", (mesh.n_beads, 3))
+    batch = np.shape(r.E_tot)
+    converged = np.asarray(r.converged, bool)
+    if not converged.all():
+        import warnings
+
+        what = ("the relaxation did not converge" if not batch else
+                f"{int((~converged).sum())} of {converged.size} members of the batch did "
+                "not converge")
+        message = str(r.message) if not batch else ""
+        if message.startswith("not converged:"):
+            message = message[len("not converged:"):].strip()
+        reason = f" ({message})" if message else ""
+        warnings.warn(f"observe: {what}{reason}; their observables describe the shape where "
+                      "the solver stopped (see 'converged' and 'message')", RuntimeWarning,
+                      stacklevel=2)
+    if batch:
+        def nested(index):
+            if len(index) == len(batch):
+                return _observe_one(_member(r, index, batch), mesh)
+            return [nested((*index, i)) for i in range(batch[len(index)])]
+        return nested(())
+    return _observe_one(r, mesh)
+
+
+def _member(r, index, batch):
+    """Member ``index`` of a batched Relaxation whose params may have a
+    smaller (broadcastable) shape than the batch, e.g. one Params for many starts."""
+    import dataclasses
+
+    params = r.params
+    shape = tuple(np.shape(params.C_s))
+    member = dataclasses.replace(r, params=None)[index]
+    if shape:
+        tail = index[len(batch) - len(shape):]
+        params = params[tuple(0 if n == 1 else i for i, n in zip(tail, shape))]
+    return dataclasses.replace(member, params=params)
+
+
+def _observe_one(r, mesh):
     x = _one_shape(r.positions, mesh)
     p = r.params
     sigma = float(p.sigma)

@@ -5,16 +5,24 @@ algorithm), shaded by the angle between each triangle's normal and the
 viewer, or coloured by a per-bead quantity (each triangle takes the mean of
 its three beads). Only matplotlib is needed.
 
-One line each:
+Every drawing function returns the matplotlib ``Figure`` it drew on (its
+axes are ``fig.axes``); one that is given an ``ax=`` draws there and returns
+``ax.figure``. One line each:
 
 * ``shell_views(r, mesh, color="E_b")``: side view over bottom view, coloured by
   a per-bead quantity, with a colour bar; ``r`` is a
   :class:`~adhesive_shell.solve.Relaxation` or an (N, 3) array.
+* ``single_view(r, mesh, "side")``: one view, with a colour bar when coloured.
 * ``view3d(r, mesh, color="E_s")``: a perspective view.
+* ``relax_figures(r, mesh, observables)``: the three pictures
+  ``adhesive-shell relax`` writes (side, bottom, view3d), titled with the
+  observables; ``save_figure(fig, path)`` writes and closes one.
 * ``gallery(batch, mesh, labels)``: side over bottom for each member of a batch.
 * ``phase_map(diagram, "shape_class")``: a :class:`~adhesive_shell.sweep.PhaseDiagram`
   as a coloured (C_s, C_b) grid. Figures 3-5 (branches, coexistence, critical
-  point) are :func:`adhesive_shell.figures.draw_figure3` ... ``draw_figure5``.
+  point) are :func:`adhesive_shell.paper.draw_figure3` ... ``draw_figure5``.
+* ``compression_figure(c)``: the force-indentation curve of
+  :func:`adhesive_shell.compress.compress`.
 
 Colour names (``color=``): ``"E_s"``, ``"E_b"``, ``"W"``, ``"E_tot"`` (each
 bead's share of the energy, eps units, from
@@ -28,8 +36,9 @@ import numpy as np
 
 from . import checks
 
-__all__ = ["draw_view", "side_and_bottom", "shell_views", "view3d", "gallery", "phase_map",
-           "bead_values", "COLOR_NAMES"]
+__all__ = ["draw_view", "side_and_bottom", "shell_views", "single_view", "view3d",
+           "relax_figures", "observables_title", "save_figure", "gallery", "phase_map",
+           "compression_figure", "bead_values", "COLOR_NAMES"]
 
 _VIEWS = {
     # view: (horizontal axis, vertical axis, towards-viewer axis, sign)
@@ -104,7 +113,7 @@ def draw_view(ax, positions, faces, view="side", values=None, cmap="viridis",
         colour scale between views); default: the range of ``values``.
 
     Returns:
-      ``ax``.
+      the Figure of ``ax`` (``ax.figure``).
     """
     from matplotlib.collections import PolyCollection
 
@@ -140,7 +149,7 @@ def draw_view(ax, positions, faces, view="side", values=None, cmap="viridis",
     ax.set_yticks([])
     if title:
         ax.set_title(title, fontsize=9)
-    return ax
+    return ax.figure
 
 
 def _face_colors(values, faces, towards, order, cmap, norm):
@@ -234,7 +243,8 @@ def view3d(shell, mesh, color=None, params=None, ax=None, elev=-25.0, azim=-60.0
       elev, azim: view angles, degrees.
 
     Returns:
-      the 3D Axes.
+      the Figure (its 3D Axes is ``fig.axes[0]``; a colour bar, when coloured,
+      ``fig.axes[1]``).
     """
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
@@ -242,8 +252,13 @@ def view3d(shell, mesh, color=None, params=None, ax=None, elev=-25.0, azim=-60.0
     x, _ = _shape(shell)
     faces = np.asarray(mesh.faces)
     values, label = (None, "") if color is None else bead_values(shell, mesh, color, params)
+    if title is None and hasattr(shell, "params"):
+        title = _default_title(shell)
     if ax is None:
-        fig = plt.figure(figsize=(4.6 if values is not None else 4.0, 4.0))
+        lines = 0 if not title else title.count("\n") + 1
+        height = 4.0 + 0.17 * lines  # room above the axes for every line of the title
+        fig = plt.figure(figsize=(4.6 if values is not None else 4.0, height))
+        fig.subplots_adjust(bottom=0.02, top=1.0 - (0.17 * lines + 0.08) / height)
         ax = fig.add_subplot(projection="3d")
     tri = x[faces]
     normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -262,11 +277,124 @@ def view3d(shell, mesh, color=None, params=None, ax=None, elev=-25.0, azim=-60.0
     ax.set_axis_off()
     if values is not None:
         _colorbar(ax.figure, ax, norm, cmap, label)
-    if title is None and hasattr(shell, "params"):
-        title = _default_title(shell)
     if title:
         ax.set_title(title, fontsize=9)
-    return ax
+    return ax.figure
+
+
+def single_view(shell, mesh, view="side", color=None, params=None, title=None,
+                cmap="viridis"):
+    """One view ("side" or "bottom") of one shell, with a colour bar when
+    coloured; arguments as :func:`shell_views`. Returns the Figure."""
+    import matplotlib.pyplot as plt
+
+    checks.choice(view, tuple(_VIEWS), "view")
+    x, _ = _shape(shell)
+    values, label = (None, "") if color is None else bead_values(shell, mesh, color, params)
+    if title is None and hasattr(shell, "params"):
+        title = _default_title(shell)
+    fig, ax = plt.subplots(figsize=(4.8 if values is not None else 4.0, 4.4),
+                           layout="constrained")
+    norm = None if values is None else _norm(values)
+    draw_view(ax, x, mesh.faces, view, values=values, norm=norm, cmap=cmap)
+    if values is not None:
+        _colorbar(fig, ax, norm, cmap, label)
+    if title:
+        ax.set_title(title, fontsize=8)
+    return fig
+
+
+def observables_title(obs: dict, width: int = 48) -> str:
+    """A multi-line title for a relaxed shell from its
+    :func:`~adhesive_shell.observables.observe` dict: constants, shape class,
+    Delta, H/R, energies and whether it converged (with the solver's reason
+    when not), wrapped at ``width`` characters."""
+    import textwrap
+
+    shape = obs["shape_class"] + (f" (k={obs['ridges']})" if obs["shape_class"] == "d" else "")
+    status = "converged" if obs["converged"] else "NOT CONVERGED: " + failure_reason(obs["message"])
+    parts = [f"C_s={obs['C_s']:g}, C_b={obs['C_b']:g}: class {shape},",
+             f"Delta={obs['Delta']:.4f}, H/R={obs['H_over_R']:.3f},",
+             f"E_tot={obs['E_tot']:.4f} (E_s={obs['E_s']:.3f}, E_b={obs['E_b']:.3f}, "
+             f"W={obs['W']:.3f});", status]
+    return "\n".join(textwrap.wrap(" ".join(parts), width))
+
+
+def failure_reason(message) -> str:
+    """A solver message without its leading "converged:"/"not converged:"."""
+    text = str(message).strip()
+    for prefix in ("not converged:", "converged:"):
+        if text.lower().startswith(prefix):
+            return text[len(prefix):].strip()
+    return text
+
+
+def relax_figures(shell, mesh, observables=None, color=None, params=None,
+                  cmap="viridis") -> dict:
+    """The pictures ``adhesive-shell relax`` writes, as Figures.
+
+    Args:
+      shell: an unbatched :class:`~adhesive_shell.solve.Relaxation` or (N, 3)
+        positions; mesh: its mesh.
+      observables: its :func:`~adhesive_shell.observables.observe` dict, for
+        the titles (:func:`observables_title`); default: the constants only.
+      color, params, cmap: as :func:`shell_views`.
+
+    Returns:
+      ``{"side": Figure, "bottom": Figure, "view3d": Figure}``, each titled
+      in full (view name, then the observables) and with a colour bar when
+      coloured.
+    """
+    base = None if observables is None else observables_title(observables)
+    if base is None and hasattr(shell, "params"):
+        base = _default_title(shell)
+    out = {}
+    for view in ("side", "bottom"):
+        title = f"{view} view" + ("" if not base else f"\n{base}")
+        out[view] = single_view(shell, mesh, view, color, params, title, cmap)
+    title = "3D view, from below" + ("" if not base else f"\n{base}")
+    out["view3d"] = view3d(shell, mesh, color, params, title=title, cmap=cmap)
+    return out
+
+
+def save_figure(fig, path, dpi=120) -> str:
+    """Write ``fig`` to ``path`` (format from the suffix) and close it.
+    Returns ``path``."""
+    import matplotlib.pyplot as plt
+
+    try:
+        fig.savefig(path, dpi=dpi)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def compression_figure(c):
+    """The force on the plate against the indentation of
+    :func:`adhesive_shell.compress.compress` (a ``Compression``), with the
+    linear (Reissner) force, the force drop (buckling) and the cap inversion
+    marked, and unconverged steps crossed out. Returns the Figure."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 4), layout="constrained")
+    ax.plot(c.indentation / c.thickness_h, c.force, "o-", ms=3, label="relaxed (continuation)")
+    lin = c.linear_stiffness
+    H = np.linspace(0, float(np.max(c.indentation)), 50)
+    ax.plot(H / c.thickness_h, lin["k_reissner"] * H, "k--", lw=1,
+            label="Reissner F = 4 sqrt(C_s C_b) H / (L0 R)")
+    b = c.buckling
+    if b is not None:
+        ax.axvline(b["H_over_h"], color="r", lw=1, label=f"force drop H/h = {b['H_over_h']:.2f}")
+    if c.inversion is not None:
+        ax.axvline(c.inversion["H_over_h"], color="g", lw=1,
+                   label=f"cap inversion H/h = {c.inversion['H_over_h']:.2f}")
+    bad = ~np.asarray(c.converged, bool)
+    if bad.any():
+        ax.plot(c.indentation[bad] / c.thickness_h, c.force[bad], "rx", label="not converged")
+    ax.set(xlabel="H / h (h: effective thickness)", ylabel="force on the plate (eps/sigma)",
+           title=f"shell pressed by a plate: C_s={c.C_s:g}, C_b={c.C_b:g}, R={c.radius:g}")
+    ax.legend(fontsize=7)
+    return fig
 
 
 def gallery(batch, mesh, labels=None, color=None, params=None, cmap="viridis"):
@@ -321,7 +449,7 @@ def phase_map(diagram, quantity="shape_class", ax=None, cmap="viridis"):
     Grid points that did not converge are crossed out (red x).
 
     Returns:
-      the Axes.
+      the Figure (of ``ax`` when given).
     """
     import matplotlib.pyplot as plt
     from matplotlib.colors import ListedColormap
@@ -361,4 +489,4 @@ def phase_map(diagram, quantity="shape_class", ax=None, cmap="viridis"):
     ax.set_xlabel("$C_b/\\epsilon$")
     ax.set_ylabel("$C_s/\\epsilon$")
     ax.set_title(f"{quantity}, protocol \"{diagram.protocol}\"", fontsize=9)
-    return ax
+    return ax.figure

@@ -13,12 +13,12 @@ the initial inverse Hessian of L-BFGS (``SolverConfig(precondition=
 Why: the Hessian of E_tot spans ~6 decades at the paper's points (stiff
 springs against soft bending and adhesion): at (150, 9), N = 812 its non-zero
 eigenvalues run from 0.034 to 1.1e5 eps/sigma^2, at (1000, 1000) from 0.09 to
-4.8e6, and L-BFGS needs thousands of iterations (benchmarks/precondition.md).
+4.8e6, and L-BFGS needs thousands of iterations (benchmarks/results/precondition.md).
 The stiff part is the spring network, whose stiffness grows with the square of
 a deformation's wavenumber like a graph Laplacian's: preconditioning with the
 inverse of the mesh's Laplacian L (shifted) brings the spread at (150, 9)
 from 3.2e6 to 3.8e4 (the dense inverse) or 1.6e5 (the low-rank form below),
-and cuts the iterations 2-14x (benchmarks/precondition.md).
+and cuts the iterations 2-14x (benchmarks/results/precondition.md).
 
 Formula. With L the graph Laplacian of the springs (N x N: degree on the
 diagonal, -1 per spring) and u_1..u_k, lambda_1..lambda_k the Rayleigh-Ritz
@@ -34,7 +34,7 @@ like the smooth modes do). So the smooth modes are treated exactly as
 (L + c)^-1 would, and the finer ones alike (their stiffness spread, ~ the
 Laplacian's top over lambda_tail, is what is left). Cost per application:
 two (k, N) x (N, 3) products (22 us at k = 25, 54 us at k = 49, N = 812, on
-one thread here), against 48 us for an energy+gradient (benchmarks/
+one thread here), against 48 us for an energy+gradient (benchmarks/results/
 precondition.md, section 4). The exact inverse of L + c (dense N x N) cuts the
 iterations further, but its product alone costs 235 us, ~5x an energy
 evaluation at N = 812, and grows as N^2.
@@ -60,11 +60,11 @@ from .mesh import Mesh
 __all__ = ["laplacian_modes", "laplacian_preconditioner", "DEFAULT_DEGREE", "DEFAULT_SHIFT"]
 
 #: Spherical-harmonic degree of the exact part (k = 49 modes); measured in
-#: benchmarks/precondition.md.
+#: benchmarks/results/precondition.md.
 DEFAULT_DEGREE = 6
 #: c / lambda_(2): at degree 6, shifts 0.001, 0.01, 0.1, 1 took 0.60, 0.40, 0.57,
 #: 0.58x plain L-BFGS's summed time over Figure 2's four points
-#: (benchmarks/precondition.md, section 2).
+#: (benchmarks/results/precondition.md, section 2).
 DEFAULT_SHIFT = 0.01
 
 
@@ -116,7 +116,8 @@ def laplacian_preconditioner(mesh: Mesh, degree: int = DEFAULT_DEGREE,
     -> (N, 3)) in ``dtype``. ``normalise``: P (lambda_tail + c), which leaves
     the fine modes unchanged and amplifies the smooth ones (for a dynamics
     whose time step is set by the stiffest mode, e.g. the NEB's FIRE).
-    The returned function carries P's largest eigenvalue as
+    The returned function ``apply(q, args=None)`` ignores ``args`` (the
+    :mod:`~adhesive_shell.optim` callback form) and carries P's largest eigenvalue as
     ``largest_eigenvalue`` ((lambda_tail + c) / c when normalised)."""
     shift = checks.real(shift, "precondition_shift", minimum=0)
     u, lam = laplacian_modes(mesh, degree)
@@ -129,7 +130,7 @@ def laplacian_preconditioner(mesh: Mesh, degree: int = DEFAULT_DEGREE,
     u_j = jnp.asarray(u, dtype)
     w_j = jnp.asarray(weights, dtype)[:, None]
 
-    def apply(q):
+    def apply(q, args=None):
         q3 = q.reshape(n, 3)
         return (tail * q3 + u_j.T @ (w_j * (u_j @ q3))).reshape(q.shape)
 

@@ -13,7 +13,7 @@ Bad input (constants out of range, a start of the wrong shape, beads at or
 below the substrate, an unknown solver) raises ValueError naming the value
 before anything is compiled.
 
-Start (SPEC section 1): the undeformed sphere plus a seeded Gaussian
+Start (docs/model.md): the undeformed sphere plus a seeded Gaussian
 perturbation of every coordinate, standard deviation ``perturbation`` (default
 1e-3 sigma, one hundredth of a spring), then shifted so that its lowest bead
 sits at the well minimum ``z = 2^(2/9) sigma``. The same seed gives the same
@@ -24,7 +24,7 @@ gradient has no component along them, so neither solver moves along them and
 nothing needs pinning here (implicit differentiation handles them separately).
 
 Defaults: L-BFGS (m = 5), ``tol = 1e-6`` eps/sigma in float64 and ``1e-2`` in
-float32, where round-off puts a floor under max |grad E| (benchmarks/solvers.md).
+float32, where round-off puts a floor under max |grad E| (benchmarks/results/solvers.md).
 """
 
 from __future__ import annotations
@@ -40,21 +40,41 @@ import numpy as np
 
 from . import checks
 from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
-from .precondition import laplacian_preconditioner
 from .mesh import Mesh, icosphere
 from .optim import STATUS_MESSAGES, SolverConfig, Status, minimise
+from .precondition import laplacian_preconditioner
 
-__all__ = ["Relaxation", "relax", "initial_positions", "default_tol", "resolve_dtype",
-           "solver_config", "DEFAULT_PERTURBATION"]
+__all__ = ["Relaxation", "relax", "relax_one", "relax_batch", "initial_positions",
+           "default_tol", "resolve_dtype", "solver_config", "shape_at", "DEFAULT_PERTURBATION",
+           "ROUND_ITERATIONS"]
 
 DEFAULT_PERTURBATION = 1e-3
 _DEFAULT_TOL = {"float64": 1e-6, "float32": 1e-2}
 
 
+_WARNED_FLOAT32 = []
+
+
 def resolve_dtype(dtype=None) -> np.dtype:
-    """The float dtype to compute in: float64 when JAX allows it, unless asked."""
+    """The float dtype to compute in: float64 when JAX allows it, unless asked.
+
+    With ``dtype=None`` and 64-bit JAX off (JAX's default), that is float32,
+    with its looser default tolerance, while the command line computes in
+    float64: the first time that happens in a process a ``UserWarning``
+    says so and how to get float64 (``jax.config.update("jax_enable_x64",
+    True)`` before any computation); ``dtype="float32"`` asks for float32
+    without the warning."""
     x64 = bool(jax.config.read("jax_enable_x64"))
     if dtype is None:
+        if not x64 and not _WARNED_FLOAT32:
+            import warnings
+
+            _WARNED_FLOAT32.append(True)
+            warnings.warn("adhesive_shell computes in float32 because 64-bit JAX is off; for "
+                          "float64 (what the command line and the documented results use) "
+                          "call jax.config.update('jax_enable_x64', True) before any "
+                          "computation, or pass dtype='float32' to silence this warning",
+                          UserWarning, stacklevel=3)
         return np.dtype(np.float64 if x64 else np.float32)
     try:
         dt = np.dtype(dtype)
@@ -161,36 +181,26 @@ class Relaxation:
         return jax.tree_util.tree_map(lambda a: a[index], self)
 
 
-def _check_positions(x0, mesh: Mesh, scene: Scene, name: str = "x0") -> np.ndarray:
-    """Bead positions (..., N, 3) for ``mesh`` as a float64 array: a float
-    array (not int, bool or complex), finite, and above the substrate when
-    the scene has one. Raises ValueError naming the first bad entry."""
-    arr = checks.float_array(x0, name, (mesh.n_beads, 3))
-    if scene.needs_positive_z and np.any(arr[..., 2] <= 0):
-        i = tuple(int(k) for k in np.argwhere(arr[..., 2] <= 0)[0])
-        raise ValueError(f"bead {i} of {name} is at or below the substrate: "
-                         f"z={arr[i + (2,)].item()!r} (need z > 0)")
-    return arr
-
-
-def _shape_at(positions, mesh: Mesh, scene: Scene, name: str = "positions"):
-    """One shape (N, 3), checked as :func:`_check_positions`, as a JAX array in
-    its own dtype when that is float32/float64 (else the default dtype); the
-    input of the analyses at a given shape (sensitivity, lowest_modes)."""
+def shape_at(positions, mesh: Mesh, scene: Scene, name: str = "positions"):
+    """One shape (N, 3), checked as :func:`~adhesive_shell.checks.positions`,
+    as a JAX array in its own dtype when that is float32/float64 (else the
+    default dtype); the input of the analyses at a given shape (sensitivity,
+    lowest_modes)."""
     floating = getattr(positions, "dtype", None) in (np.float32, np.float64)
     dt = resolve_dtype(positions.dtype if floating else None)
-    arr = _check_positions(positions, mesh, scene, name)
+    arr = checks.positions(positions, mesh, scene, name)
     if arr.shape != (mesh.n_beads, 3):
         raise ValueError(f"{name} must have shape ({mesh.n_beads}, 3), got {arr.shape}")
     return jnp.asarray(arr, dt)
 
 
-def _flat_value_and_grad(p: Params, mesh: Mesh, scene: Scene):
-    """The function the solver minimises: flat (3N,) positions -> (E, grad E),
-    E = +inf where the scene calls the shell infeasible (or E is not finite)."""
+def _flat_value_and_grad(mesh: Mesh, scene: Scene):
+    """The function the solver minimises: (flat (3N,) positions, params) ->
+    (E, grad E), E = +inf where the scene calls the shell infeasible (or E is
+    not finite)."""
     n = mesh.n_beads
 
-    def value_and_grad(flat):
+    def value_and_grad(flat, p):
         x = flat.reshape(n, 3)
         e, g = scene.value_and_grad(x, p, mesh)
         ok = jnp.isfinite(e) & scene.feasible(x, p, mesh)
@@ -199,16 +209,25 @@ def _flat_value_and_grad(p: Params, mesh: Mesh, scene: Scene):
     return value_and_grad
 
 
-def _relax_one(p: Params, x_start, mesh: Mesh, scene: Scene, config: SolverConfig):
-    """One shell (scalar params, (N, 3) start), traceable: the body of every
-    relaxation in the package (batched by vmap, differentiated in implicit.py)."""
+def relax_one(p: Params, x_start, mesh: Mesh, scene: Scene, config: SolverConfig) -> Relaxation:
+    """One shell, traceable (no checks): the body of every relaxation in the
+    package (batched by vmap, differentiated in :mod:`~adhesive_shell.implicit`).
+
+    Args:
+      p: :class:`Params` with scalar leaves; x_start: (N, 3) start, sigma.
+      mesh, scene: the shell and its energy terms (static); config: a
+        :class:`~adhesive_shell.optim.SolverConfig` (static).
+
+    Returns:
+      :class:`Relaxation` with scalar fields.
+    """
     n = mesh.n_beads
     precondition = None
     if config.precondition == "laplacian":
         precondition = laplacian_preconditioner(mesh, config.precondition_degree,
                                                 config.precondition_shift, x_start.dtype)
-    out = minimise(_flat_value_and_grad(p, mesh, scene), x_start.reshape(-1), config,
-                   precondition)
+    out = minimise(_flat_value_and_grad(mesh, scene), x_start.reshape(-1), p, config=config,
+                   precondition=precondition)
     x = out.x.reshape(n, 3)
     energies = scene.components(x, p, mesh)
     # Only a start the solver refused (status NONFINITE) can carry non-finite
@@ -226,9 +245,11 @@ def _nan_to_inf(v):
 
 
 @functools.partial(jax.jit, static_argnames=("mesh", "scene", "config"))
-def _relax_flat(params: Params, x0, mesh: Mesh, scene: Scene, config: SolverConfig):
-    """params: batch of shape (B,); x0: (B, N, 3)."""
-    return jax.vmap(lambda p, x: _relax_one(p, x, mesh, scene, config))(params, x0)
+def relax_batch(params: Params, x0, mesh: Mesh, scene: Scene, config: SolverConfig) -> Relaxation:
+    """:func:`relax_one` vmapped and jitted (no checks): ``params`` a batch of
+    shape (B,), ``x0`` (B, N, 3) in sigma; ``mesh``, ``scene`` and ``config``
+    static. Returns a :class:`Relaxation` with batch shape (B,)."""
+    return jax.vmap(lambda p, x: relax_one(p, x, mesh, scene, config))(params, x0)
 
 
 def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCENE,
@@ -281,7 +302,7 @@ def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCEN
         starts = np.repeat(base[None], size, axis=0)
         starts[..., 2] += (WELL_HEIGHT * (sig - 1.0))[:, None]
     else:
-        arr = _check_positions(x0, mesh, scene)
+        arr = checks.positions(x0, mesh, scene)
         if arr.shape[:-2] not in ((), batch):
             raise ValueError(f"x0 batch shape {arr.shape[:-2]} does not match the "
                              f"params batch shape {batch}")
@@ -294,7 +315,7 @@ def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCEN
     if scene.rebuilds:
         out = _relax_rebuilding(flat_params, starts, mesh, scene, config, dt)
     else:
-        out = _relax_flat(flat_params, jnp.asarray(starts, dt), mesh.astype(dt), scene, config)
+        out = relax_batch(flat_params, jnp.asarray(starts, dt), mesh.astype(dt), scene, config)
     return jax.tree_util.tree_map(lambda a: a.reshape(batch + a.shape[1:]), out)
 
 
@@ -334,7 +355,7 @@ def _relax_rebuilding(flat_params, starts, mesh, scene, config, dt):
             pairs = np.stack([np.pad(p, ((0, capacity[t.name] - len(p)), (0, 0)))
                               for p, _ in built])
             extra.update(sa_pairs=jnp.asarray(pairs, jnp.int32), sa_reference=jnp.asarray(x, dt))
-        out = _relax_flat(flat_params.with_extra(**extra), jnp.asarray(x, dt), m, scene,
+        out = relax_batch(flat_params.with_extra(**extra), jnp.asarray(x, dt), m, scene,
                           round_config)
         out = dataclasses.replace(out, params=flat_params)  # lists differ in capacity
         new_x = np.asarray(out.positions, dtype=np.float64)

@@ -31,8 +31,9 @@ lower, and repeats until the state is a minimum or ``max_pushes`` is spent.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
-from typing import NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -40,59 +41,31 @@ import numpy as np
 
 from . import checks
 from .energy import PAPER_SCENE, Params, Scene
-from .implicit import _check_scalar_params, zero_modes
+from .implicit import zero_modes
 from .mesh import Mesh
-from .solve import _shape_at
+from .optim import Status, lanczos
+from .solve import shape_at
 
 __all__ = ["Minimum", "Modes", "lowest_modes", "relax_to_minimum", "screen"]
 
 
-class Modes(NamedTuple):
-    """``eigenvalues`` (k,), ascending; ``eigenvectors`` (k, N, 3), unit norm;
-    ``residuals`` (k,): |H v - lambda v| of each pair."""
-    eigenvalues: jnp.ndarray
-    eigenvectors: jnp.ndarray
-    residuals: jnp.ndarray
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Modes:
+    """The lowest Hessian eigenpairs at a shape (a pytree: it crosses jit and
+    vmap, and a batch gains a leading axis on every field).
 
+    Attributes:
+      eigenvalues: (k,) ascending, eps/sigma^2.
+      eigenvectors: (k, N, 3), unit norm.
+      residuals: (k,) |H v - lambda v| of each pair, eps/sigma^2: how far
+        each eigenvalue can be trusted (Lanczos runs a fixed number of steps,
+        so there is no converged flag; small residuals are the check).
+    """
 
-def _lanczos(matvec, project, v0, key, iterations):
-    """Lanczos with full reorthogonalisation; returns (basis (m, n), alpha (m,),
-    beta (m,)) with beta[j] the coupling of basis j and j + 1. When the Krylov
-    space closes (an invariant subspace: degenerate eigenvalues are found once
-    per start), it restarts from a fresh random vector orthogonal to the basis
-    with beta[j] = 0, so the remaining directions are still explored."""
-    n = v0.shape[0]
-    m = iterations
-    basis = jnp.zeros((m + 1, n), v0.dtype).at[0].set(v0 / jnp.linalg.norm(v0))
-
-    def orthogonalise(w, basis, mask):
-        b = basis * mask
-        for _ in range(2):  # twice is enough (Kahan-Parlett)
-            w = project(w - b.T @ (b @ w))
-        return w
-
-    def step(j, state):
-        basis, alpha, beta, scale = state
-        v = basis[j]
-        w = matvec(v)
-        a = jnp.dot(v, w)
-        w = w - a * v - jnp.where(j > 0, beta[j - 1], 0.0) * basis[jnp.maximum(j - 1, 0)]
-        mask = (jnp.arange(m + 1) <= j).astype(v0.dtype)[:, None]
-        w = orthogonalise(w, basis, mask)
-        b = jnp.linalg.norm(w)
-        scale = jnp.maximum(scale, jnp.abs(a) + b)
-        closed = b <= 1e-10 * scale
-        fresh = orthogonalise(project(jax.random.normal(jax.random.fold_in(key, j), (n,),
-                                                        v0.dtype)), basis, mask)
-        nxt = jnp.where(closed, fresh / jnp.linalg.norm(fresh), w / jnp.where(closed, 1.0, b))
-        basis = basis.at[j + 1].set(nxt)
-        return basis, alpha.at[j].set(a), beta.at[j].set(jnp.where(closed, 0.0, b)), scale
-
-    alpha = jnp.zeros(m, v0.dtype)
-    beta = jnp.zeros(m, v0.dtype)
-    init = (basis, alpha, beta, jnp.zeros((), v0.dtype))
-    basis, alpha, beta, _ = jax.lax.fori_loop(0, m, step, init)
-    return basis[:m], alpha, beta
+    eigenvalues: Any
+    eigenvectors: Any
+    residuals: Any
 
 
 @functools.partial(jax.jit, static_argnames=("mesh", "scene", "k", "iterations"))
@@ -101,22 +74,24 @@ def _modes(params, positions, key, mesh, scene, k, iterations):
     n = x.size
     modes = zero_modes(x).reshape(3, n)
 
-    def project(v):
+    def project(v, modes):
         return v - modes.T @ (modes @ v)
 
     def grad_flat(y):
         return scene.value_and_grad(y.reshape(x.shape), params, mesh)[1].reshape(-1)
 
-    def matvec(v):
-        return project(jax.jvp(grad_flat, (x.reshape(-1),), (project(v),))[1])
+    def matvec(v, modes):
+        return project(jax.jvp(grad_flat, (x.reshape(-1),), (project(v, modes),))[1], modes)
 
-    v0 = project(jax.random.normal(key, (n,), x.dtype))
-    basis, alpha, beta = _lanczos(matvec, project, v0, jax.random.fold_in(key, 1), iterations)
+    v0 = project(jax.random.normal(key, (n,), x.dtype), modes)
+    basis, alpha, beta = lanczos(matvec, v0, modes, key=jax.random.fold_in(key, 1),
+                                 iterations=iterations, project=project)
     T = jnp.diag(alpha) + jnp.diag(beta[:-1], 1) + jnp.diag(beta[:-1], -1)
     theta, S = jnp.linalg.eigh(T)
     vecs = (basis.T @ S[:, :k]).T
     vecs = vecs / jnp.linalg.norm(vecs, axis=1, keepdims=True)
-    residuals = jnp.linalg.norm(jax.vmap(matvec)(vecs) - theta[:k, None] * vecs, axis=1)
+    residuals = jnp.linalg.norm(jax.vmap(lambda v: matvec(v, modes))(vecs)
+                                - theta[:k, None] * vecs, axis=1)
     return Modes(theta[:k], vecs.reshape((k,) + x.shape), residuals)
 
 
@@ -139,10 +114,10 @@ def lowest_modes(params: Params, mesh: Mesh, positions, k: int = 6, *,
       >>> r = relax(Params.create(150.0, 9.0), mesh)               # doctest: +SKIP
       >>> lowest_modes(r.params, mesh, r.positions).eigenvalues[0] > 0  # a minimum
     """
-    _check_scalar_params(params, "lowest_modes")
+    checks.single_params(params, "lowest_modes")
     checks.instance(mesh, Mesh, "mesh")
     checks.instance(scene, Scene, "scene")
-    x = _shape_at(positions, mesh, scene)
+    x = shape_at(positions, mesh, scene)
     free = 3 * mesh.n_beads - 3
     iterations = (min(free, 1000) if iterations is None else
                   checks.integer(iterations, "iterations", minimum=1, maximum=free))
@@ -159,7 +134,7 @@ def screen(diagram, mesh: Mesh, *, k: int = 2, eps: float = 1.0, sigma: float = 
 
     A sweep's "converged" means max |grad E| <= tol: an equilibrium, which can
     be a saddle (a continuation that keeps a symmetry converges to symmetric
-    saddles; README, issue 8). This runs :func:`lowest_modes` on every
+    saddles; docs/guide/stability.md). This runs :func:`lowest_modes` on every
     converged point of ``diagram`` (a :class:`~adhesive_shell.sweep.PhaseDiagram`
     computed with ``keep_positions=True``), vmapped over chunks of ``chunk``
     points, one compilation.
@@ -216,15 +191,25 @@ def screen(diagram, mesh: Mesh, *, k: int = 2, eps: float = 1.0, sigma: float = 
             "minimum": done & (index == 0)}
 
 
-class Minimum(NamedTuple):
+@dataclasses.dataclass(frozen=True)
+class Minimum:
     """What :func:`relax_to_minimum` reached.
 
-    ``relaxation``: the last :class:`~adhesive_shell.solve.Relaxation` (its
-    positions, energies, ``converged``); ``eigenvalues``, ``residuals`` (k,)
-    there; ``index``: how many of the k are below ``-negative``; ``pushes``:
-    how many saddles were pushed off on the way; ``minimum``: converged with
-    index 0; ``message``: says which, and why not where it is not.
+    Attributes:
+      relaxation: the last :class:`~adhesive_shell.solve.Relaxation` (its
+        positions (N, 3), energies, ``converged``).
+      eigenvalues, residuals: (k,) there, eps/sigma^2 (NaN where the
+        relaxation did not converge).
+      index: how many of the k are below ``-negative`` (-1: not converged).
+      pushes: how many saddles were pushed off on the way.
+      minimum: converged with index 0.
+      message: says which, and why not where it is not.
+      status: a :class:`~adhesive_shell.optim.Status` code: CONVERGED (a
+        minimum), the relaxation's own code where it did not converge,
+        WRONG_STATIONARY_POINT where ``max_pushes`` left a saddle;
+        ``converged`` is ``minimum``.
     """
+
     relaxation: object
     eigenvalues: np.ndarray
     residuals: np.ndarray
@@ -232,6 +217,12 @@ class Minimum(NamedTuple):
     pushes: int
     minimum: bool
     message: str
+    status: int
+
+    @property
+    def converged(self) -> bool:
+        """A minimum was reached (the same as ``minimum``)."""
+        return self.minimum
 
 
 def relax_to_minimum(params: Params, mesh: Mesh, x0=None, *, k: int = 2, push: float = 0.5,
@@ -266,7 +257,7 @@ def relax_to_minimum(params: Params, mesh: Mesh, x0=None, *, k: int = 2, push: f
     """
     from .solve import relax
 
-    _check_scalar_params(params, "relax_to_minimum")
+    checks.single_params(params, "relax_to_minimum")
     checks.instance(mesh, Mesh, "mesh")
     push = checks.real(push, "push", minimum=0.0)
     max_pushes = checks.integer(max_pushes, "max_pushes", minimum=0)
@@ -284,16 +275,18 @@ def relax_to_minimum(params: Params, mesh: Mesh, x0=None, *, k: int = 2, push: f
         if not bool(r.converged):
             return Minimum(r, np.full(k, np.nan), np.full(k, np.nan), -1, pushes, False,
                            f"relaxation did not converge (max |grad E| = {float(r.max_grad):.3g}) "
-                           f"after {pushes} push(es)")
+                           f"after {pushes} push(es)", int(r.status))
         w, res, v = check(r)
         index = int(np.sum(w < -negative))
         if index == 0:
             return Minimum(r, w, res, 0, pushes, True,
-                           f"minimum (lowest eigenvalue {w[0]:.3g}) after {pushes} push(es)")
+                           f"minimum (lowest eigenvalue {w[0]:.3g}) after {pushes} push(es)",
+                           int(Status.CONVERGED))
         if pushes == max_pushes:
             return Minimum(r, w, res, index, pushes, False,
                            f"still a saddle of index >= {index} (lowest eigenvalue {w[0]:.3g}) "
-                           f"after max_pushes = {max_pushes} push(es)")
+                           f"after max_pushes = {max_pushes} push(es)",
+                           int(Status.WRONG_STATIONARY_POINT))
         x = np.asarray(r.positions)
         d = v[0] / np.linalg.norm(v[0])
         tries = [relax(params, mesh, scene=scene, x0=x + s * push * d, **relax_options)

@@ -11,7 +11,8 @@ protocols, each jitted over a chunk of C_s rows (``rows_per_chunk``):
   start): vmapped over the chunk on an accelerator, one relaxation per
   point in a Python loop on a CPU (``batched``; on a 2-core CPU the loop is
   several times faster, because a vmapped while_loop runs until its slowest
-  member has converged: README "## Speed", benchmarks/overhead.md).
+  member has converged: docs/guide/speed-accuracy.md,
+  benchmarks/results/overhead.md).
 * ``"down"``: continuation in decreasing C_b. The largest C_b starts from the
   perturbed sphere; each smaller C_b starts from the previous one's minimum
   (``lax.scan`` over C_b, ``vmap`` over C_s). Follows the spherical/disc branch.
@@ -59,14 +60,21 @@ from .archive import write_npz_atomic
 from .energy import PAPER_SCENE, Params, Scene
 from .mesh import Mesh, icosphere
 from .observables import asphericity, classify, indentation
+from .optim import STATUS_MESSAGES, Status
 from .progress import resolve_progress
-from .solve import (DEFAULT_PERTURBATION, _relax_flat, initial_positions, resolve_dtype,
+from .solve import (DEFAULT_PERTURBATION, initial_positions, relax_batch, resolve_dtype,
                     solver_config)
+from .transition import branch_transition, critical_point
 
-__all__ = ["PROTOCOLS", "PhaseDiagram", "phase_diagram", "phase_diagrams", "parse_values",
-           "save_phase"]
+__all__ = ["PROTOCOLS", "DEFAULT_CB", "PhaseDiagram", "phase_diagram", "phase_diagrams",
+           "branch_study", "branches", "row_transitions", "study_from_branches", "grid_axes",
+           "parse_values", "save_phase"]
 
 PROTOCOLS = ("fresh", "down", "up")
+#: The C_b axis of Figures 3-5 (the default of :func:`branch_study`): C_b* is
+#: located by interpolating the branches' E_tot, which are smooth, so 0.25 gives
+#: the same C_b* at C_s = 300 as 0.1.
+DEFAULT_CB = tuple(np.round(np.arange(2.0, 12.0001, 0.25), 6))
 #: Bumped whenever what a chunk holds or how it is computed changes, so that
 #: chunks written by another version are recomputed, never mixed in.
 CHUNK_FORMAT = 2
@@ -85,6 +93,9 @@ class PhaseDiagram:
         converged, status, iterations, n_evals, max_grad, shape_class (str),
         ridges.
       positions: (S, B, N, 3) relaxed positions when asked for, else None.
+
+    ``converged``, ``status`` and ``message`` read the grid's own
+    (``data["converged"]``, ``data["status"]``).
     """
 
     C_s: np.ndarray
@@ -95,6 +106,22 @@ class PhaseDiagram:
 
     def __getitem__(self, name):
         return self.data[name]
+
+    @property
+    def converged(self) -> np.ndarray:
+        """(S, B) bool: each point's relaxation converged (``data["converged"]``)."""
+        return self.data["converged"]
+
+    @property
+    def status(self) -> np.ndarray:
+        """(S, B) int: each point's :class:`~adhesive_shell.optim.Status` code."""
+        return self.data["status"]
+
+    @property
+    def message(self) -> np.ndarray:
+        """(S, B) readable status of each point (strings)."""
+        return np.vectorize(lambda c: STATUS_MESSAGES[Status(int(c))],
+                            otypes=[object])(np.asarray(self.status))
 
 
 def parse_values(text: str, name: str) -> np.ndarray:
@@ -120,7 +147,7 @@ def parse_values(text: str, name: str) -> np.ndarray:
     return values
 
 
-def _grid_axes(cs_values, cb_values, eps, sigma):
+def grid_axes(cs_values, cb_values, eps, sigma):
     """The grid axes as 1-d float arrays, validated together with eps and sigma
     by :meth:`Params.create` (one rule for every constant, one error message).
 
@@ -157,7 +184,7 @@ def _continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config):
     def step(x, cb):
         p = Params(C_s=cs, C_b=jnp.full_like(cs, cb), eps=jnp.full_like(cs, eps),
                    sigma=jnp.full_like(cs, sigma))
-        r = _relax_flat(p, x, mesh, scene, config)
+        r = relax_batch(p, x, mesh, scene, config)
         return r.positions, r
 
     return jax.lax.scan(step, x_start, cb_order)[1]
@@ -212,11 +239,11 @@ def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config,
         starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S * B,) + x0.shape)
         if batched:
             grid, starts = _shard_batch((grid, starts), S * B)
-            out = _relax_flat(grid, starts, m, scene, config)
+            out = relax_batch(grid, starts, m, scene, config)
         else:
             # One point per call: the program `relax` compiles for one shell,
             # so every point equals its single relaxation bit for bit.
-            outs = [_relax_flat(jax.tree_util.tree_map(lambda a: a[i:i + 1], grid),
+            outs = [relax_batch(jax.tree_util.tree_map(lambda a: a[i:i + 1], grid),
                                 starts[i:i + 1], m, scene, config) for i in range(S * B)]
             out = jax.tree_util.tree_map(lambda *parts: jnp.concatenate(parts), *outs)
         result["fresh"] = _unpack(jax.tree_util.tree_map(
@@ -234,7 +261,7 @@ def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config,
             end = jax.tree_util.tree_map(lambda a: a[-1], down)
             p_min = Params(C_s=cs_b, C_b=jnp.full_like(cs_b, cb[order[-1]]),
                            eps=jnp.full_like(cs_b, eps_), sigma=jnp.full_like(cs_b, sigma_))
-            fresh_start = _relax_flat(p_min, starts, m, scene, config).positions
+            fresh_start = relax_batch(p_min, starts, m, scene, config).positions
             from_down = _continuation(cs_b, increasing, end.positions, eps_, sigma_, m, scene,
                                       config)
             from_fresh = _continuation(cs_b, increasing, fresh_start, eps_, sigma_, m, scene,
@@ -348,7 +375,7 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         vmapped call; ``False``, one call per point (each point is then
         bitwise its single :func:`~adhesive_shell.solve.relax`). Default
         (``None``): vmapped where ``jax.default_backend() != "cpu"``, a loop
-        on a CPU, where it measured faster (README "## Speed": 64 points at
+        on a CPU, where it measured faster (docs/guide/speed-accuracy.md: 64 points at
         N = 812 on 2 cores, 37 s looped against 1598 s vmapped). "down" and
         "up" are vmapped over C_s either way.
       **solver_options: further :class:`~adhesive_shell.optim.SolverConfig` fields.
@@ -362,7 +389,7 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
     bad = [p for p in protocols if p not in PROTOCOLS]
     if bad or not protocols:
         raise ValueError(f"protocol must be one of {PROTOCOLS}, got protocol={bad or protocols!r}")
-    cs, cb = _grid_axes(cs_values, cb_values, eps, sigma)
+    cs, cb = grid_axes(cs_values, cb_values, eps, sigma)
     rows_per_chunk = checks.integer(rows_per_chunk, "rows_per_chunk", minimum=1)
     if batched is None:
         batched = jax.default_backend() != "cpu"
@@ -437,3 +464,49 @@ def save_phase(path, diagram: PhaseDiagram, **meta) -> None:
         arrays["positions"] = diagram.positions
     write_npz_atomic(path, C_s=diagram.C_s, C_b=diagram.C_b, protocol=np.asarray(diagram.protocol),
                  **arrays, **{k: np.asarray(v) for k, v in meta.items()})
+
+
+def branches(cs_values, cb_values, mesh, out_dir=None, **options):
+    """The "down" and "up" continuation branches on one grid (one jitted call
+    per chunk of C_s rows), with the transition analysis of every C_s row.
+    Returns ``(down, up, transitions)``."""
+    cb = np.sort(np.asarray(cb_values, dtype=float))
+    runs = phase_diagrams(cs_values, cb, ("down", "up"), mesh=mesh, out_dir=out_dir, **options)
+    down, up = runs["down"], runs["up"]
+    return down, up, row_transitions(down, up)
+
+
+def row_transitions(down, up) -> list:
+    """``transition.branch_transition`` of every C_s row of a down and an up
+    :class:`PhaseDiagram` on the same grid."""
+    return [branch_transition(down.C_b, {k: v[i] for k, v in down.data.items()},
+                              {k: v[i] for k, v in up.data.items()})
+            for i in range(len(down.C_s))]
+
+
+def study_from_branches(down, up, mesh=None, transitions=None) -> dict:
+    """The study dict of :func:`branch_study` from its two branches, e.g. the
+    ``down.npz`` and ``up.npz`` that :func:`~adhesive_shell.paper.reproduce` writes (read back as
+    :class:`PhaseDiagram`); ``transitions`` if already
+    computed (:func:`row_transitions`)."""
+    cs = np.asarray(down.C_s, dtype=float)
+    transitions = row_transitions(down, up) if transitions is None else transitions
+    return dict(C_s=cs, C_b=down.C_b, down=down, up=up, transitions=transitions,
+                critical=critical_point(cs, transitions), mesh=mesh)
+
+
+def branch_study(cs_values, cb_values=DEFAULT_CB, mesh=None, out_dir=None, **options):
+    """Both continuation branches on a (C_s, C_b) grid, the transition of every
+    row and the critical point from all rows (:mod:`adhesive_shell.transition`).
+
+    ``cs_values`` (S,) and ``cb_values`` (B,) are the grid (eps units); ``mesh``
+    defaults to the paper's; ``out_dir`` and ``options`` (``progress``,
+    solver settings...) go to :func:`phase_diagrams`.
+
+    Returns a dict: ``C_s`` (S,), ``C_b`` (B,), ``down`` and ``up``
+    (:class:`PhaseDiagram`), ``transitions`` (S dicts),
+    ``critical`` (dict), ``mesh``.
+    """
+    mesh = icosphere(9, 0.75) if mesh is None else mesh
+    down, up, transitions = branches(cs_values, cb_values, mesh, out_dir=out_dir, **options)
+    return study_from_branches(down, up, mesh, transitions)

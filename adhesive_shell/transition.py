@@ -1,4 +1,4 @@
-"""The buckling transition from two continuation branches (SPEC section 3).
+"""The buckling transition from two continuation branches (docs/guide/phase-diagrams.md).
 
 Contract
 --------
@@ -23,7 +23,7 @@ Definitions:
   converged, H/R differing by more than ``DIFFER_H``): for branches each
   followed by continuation, where a ring can flatten into a deeper class-b
   state before it rejoins the disc, or a shallow ring continuous with the
-  disc can coexist with a deeper one (``benchmarks/size_effect.py``).
+  disc can coexist with a deeper one (``studies/size_effect/run.py``).
 * The transition C_b* is where E_tot(down) - E_tot(up) changes sign inside the
   coexistence range, by linear interpolation between the neighbouring grid
   points (the crossing of the two free-energy branches). Where they cross more

@@ -1,6 +1,6 @@
-"""A batched phase-diagram grid against a Python loop of single relaxations (issue 3).
+"""A batched phase-diagram grid against a Python loop of single relaxations.
 
-    python benchmarks/batch.py            # writes benchmarks/RESULTS.md (section "Batched grid")
+    python benchmarks/batch.py            # writes benchmarks/results/RESULTS.md (section "Batched grid")
 
 Same machine, same run, same solver (L-BFGS m = 5) and tolerance (1e-6, float64),
 N = 812. Grids of 16, 64 and 256 points (4x4, 8x8, 16x16) spanning C_s in
@@ -46,7 +46,7 @@ def compile_times(mesh, side):
     import jax.numpy as jnp
 
     from adhesive_shell.optim import SolverConfig
-    from adhesive_shell.solve import _relax_flat
+    from adhesive_shell.solve import relax_batch
     from adhesive_shell.sweep import _continuation
 
     config = SolverConfig(solver="lbfgs", tol=1e-6, max_iterations=20000)
@@ -54,7 +54,7 @@ def compile_times(mesh, side):
     grid = a.Params.create(C_s=np.full(n, 300.0), C_b=np.full(n, 5.0)).astype(np.float64)
     x = jnp.zeros((n, mesh.n_beads, 3))
     t = time.perf_counter()
-    _relax_flat.lower(grid, x, mesh=mesh, scene=a.PAPER_SCENE, config=config).compile()
+    relax_batch.lower(grid, x, mesh=mesh, scene=a.PAPER_SCENE, config=config).compile()
     fresh = time.perf_counter() - t
     t = time.perf_counter()
     _continuation.lower(jnp.zeros(side), jnp.zeros(side), jnp.zeros((side, mesh.n_beads, 3)),
@@ -92,7 +92,7 @@ def main():
         rows.append(row)
         print(row, flush=True)
 
-    lines = ["## Batched grid against a loop of single relaxations (issue 3)", "",
+    lines = ["## Batched grid against a loop of single relaxations", "",
              f"Command: `python benchmarks/batch.py`. Machine: {platform.machine()}, "
              f"{os.cpu_count()} CPU cores, jax {jax.__version__}, backend "
              f"{jax.default_backend()}, float64, N = 812, L-BFGS m = 5, tol = 1e-6. Grid: "

@@ -1,6 +1,7 @@
 """Frozen copy of ``adhesive_shell/optim.py`` as of commit 207790c, before the
-per-iteration overhead was cut (issue 5): the "before" of benchmarks/overhead.py
-and the reference of tests/test_solve.py::test_minimise_same_iterates_as_before.
+per-iteration overhead was cut: the "before" of benchmarks/overhead.py, and
+what tests/data/make_optim_before_iterates.py ran to make the stored iterates
+that tests/test_solve.py::test_minimise_same_iterates_as_before compares with.
 Not used by the package. Original docstring follows.
 
 Jitted, vmappable minimizers: L-BFGS and nonlinear conjugate gradients.
@@ -19,7 +20,7 @@ arithmetic differs in the last bit with and without a batch axis), so where
 several minima lie close together they can end in different ones.
 
 Why our own loop rather than optax / optimistix / jaxopt: measured in
-``benchmarks/solvers.md``. Two properties matter here. (1) The line search
+``benchmarks/results/solvers.md``. Two properties matter here. (1) The line search
 works on the directional derivative ``phi'(a) = g(x + a p) . p``: the stiff
 springs make the energy decrease per step fall below the round-off of E near a
 minimum, where a line search that tests E alone stalls (the Hager-Zhang

@@ -1,7 +1,7 @@
-"""Where one solver iteration's time goes, before and after the issue-5 rework
+"""Where one solver iteration's time goes, before and after the rework
 of ``adhesive_shell/optim.py``, and why a vmapped grid is slow on a CPU.
 
-    python benchmarks/overhead.py          # writes benchmarks/overhead.md (~5-10 min)
+    python benchmarks/overhead.py          # writes benchmarks/results/overhead.md (~5-10 min)
     python benchmarks/overhead.py --quick  # N = 812 only, fewer repeats
 
 XLA runs on one thread (as in speed_accuracy.py). The machine is shared, so
@@ -56,7 +56,7 @@ import numpy as np  # noqa: E402
 import adhesive_shell as a  # noqa: E402
 import optim_before  # noqa: E402
 from adhesive_shell import optim  # noqa: E402
-from adhesive_shell.figures import FIGURE2_POINTS  # noqa: E402
+from adhesive_shell.paper import FIGURE2_POINTS  # noqa: E402
 from adhesive_shell.solve import _flat_value_and_grad, initial_positions  # noqa: E402
 
 
@@ -88,9 +88,23 @@ if GRAM is not None:
     SOLVERS["Gram recursion (tried)"] = GRAM
 
 
+def minimise(mod, vg, x, cfg):
+    """``mod.minimise`` in its own calling form: the package's takes
+    ``fn(x, args)`` and a keyword ``config``, the frozen copies ``vg(x)``."""
+    if mod is optim:
+        return optim.minimise(lambda y, _: vg(y), x, config=cfg)
+    return mod.minimise(vg, x, cfg)
+
+
+def flat_value_and_grad(p, mesh):
+    """The shell's flat (E, grad E) at params p, as a function of x alone."""
+    fn = _flat_value_and_grad(mesh, a.PAPER_SCENE)
+    return lambda x: fn(x, p)
+
+
 def shell(nu, cs=150.0, cb=9.0):
     mesh = a.icosphere(nu, 0.75)
-    vg = _flat_value_and_grad(a.Params.create(C_s=cs, C_b=cb), mesh, a.PAPER_SCENE)
+    vg = flat_value_and_grad(a.Params.create(C_s=cs, C_b=cb), mesh)
     x0 = jnp.asarray(initial_positions(mesh, 0)).reshape(-1)
     return mesh, vg, x0
 
@@ -161,7 +175,7 @@ def per_iteration(nus, repeats, lines, raw):
         fns = {"eval": lambda: evals(x0)}
         jitted = {}
         for name, mod in SOLVERS.items():
-            jitted[name] = jax.jit(lambda x, mod=mod: mod.minimise(vg, x, cfg))
+            jitted[name] = jax.jit(lambda x, mod=mod: minimise(mod, vg, x, cfg))
             fns[name] = lambda f=jitted[name]: f(x0)
         res = interleaved(fns, repeats)
         us = {k: (1e6 * c / K, 1e6 * w / K) for k, (c, w, _) in res.items()}
@@ -235,7 +249,7 @@ def batched(repeats, lines, raw):
 
     def vg_of(c_s, c_b):
         p = a.Params(C_s=c_s, C_b=c_b, eps=jnp.ones_like(c_s), sigma=jnp.ones_like(c_s))
-        return _flat_value_and_grad(p, mesh, a.PAPER_SCENE)
+        return flat_value_and_grad(p, mesh)
 
     def evals_one(x, c_s, c_b):
         f_g = vg_of(c_s, c_b)
@@ -246,7 +260,7 @@ def batched(repeats, lines, raw):
             return x - 1e-9 * g, acc + f
         return jax.lax.fori_loop(0, K, body, (x, jnp.zeros((), x.dtype)))
 
-    solve_one = lambda x, c_s, c_b: optim.minimise(vg_of(c_s, c_b), x, cfg)
+    solve_one = lambda x, c_s, c_b: minimise(optim, vg_of(c_s, c_b), x, cfg)
     xs = jnp.broadcast_to(x0, (B,) + x0.shape)
     ev1, evB = jax.jit(evals_one), jax.jit(jax.vmap(evals_one))
     so1, soB = jax.jit(solve_one), jax.jit(jax.vmap(solve_one))
@@ -284,7 +298,7 @@ def same_minima(lines, raw):
         _, vg, _ = shell(9, c_s, c_b)
         out = {}
         for name, mod in SOLVERS.items():
-            f = jax.jit(lambda x, mod=mod: mod.minimise(vg, x, cfg))
+            f = jax.jit(lambda x, mod=mod: minimise(mod, vg, x, cfg))
             jax.block_until_ready(f(x0))
             t = time.perf_counter()
             out[name] = (jax.block_until_ready(f(x0)), time.perf_counter() - t)
@@ -364,9 +378,9 @@ def main():
     if set(only) - set(SECTIONS):
         raise SystemExit(f"unknown section(s) {sorted(set(only) - set(SECTIONS))}")
     repeats = 5 if args.quick else 9
-    if set(only) == set(SECTIONS) or not os.path.exists(os.path.join(_report.HERE, "overhead.md")):
+    if set(only) == set(SECTIONS) or not os.path.exists(os.path.join(_report.RESULTS_DIR, "overhead.md")):
         _report.write_markdown("overhead.md", [
-            "# Solver overhead (issue 5)", "",
+            "# Solver overhead", "",
             f"Command: `python benchmarks/overhead.py{' --quick' if args.quick else ''}` "
             "(a section rerun alone: `--only SECTION`). Machine: x86_64, "
             f"{os.cpu_count()} CPU cores (shared), jax {jax.__version__} "

@@ -1,6 +1,6 @@
-"""The spring-network preconditioner of L-BFGS, measured (issue 5).
+"""The spring-network preconditioner of L-BFGS, measured.
 
-    python benchmarks/precondition.py          # writes benchmarks/precondition.md
+    python benchmarks/precondition.py          # writes benchmarks/results/precondition.md
 
 1. **Spectrum** at Figure 2's points (b) (150, 9) and (a) (1000, 1000), N =
    812, at the relaxed minimum (tol 1e-8): the non-zero eigenvalues of the
@@ -44,7 +44,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import adhesive_shell as a  # noqa: E402
-from adhesive_shell.figures import FIGURE2_POINTS  # noqa: E402
+from adhesive_shell.paper import FIGURE2_POINTS  # noqa: E402
 from adhesive_shell.precondition import graph_laplacian, laplacian_modes  # noqa: E402
 
 OUT = "precondition.md"
@@ -124,7 +124,7 @@ def knob_lines(mesh, repeats=3):
             same = diff <= 1e-8
             totals[name] += w
             same_all[name] += same
-            lines.append(f"| {label} ({cs:g}, {cb:g}) | {name} | {a.Status(int(r.status)).name} | "
+            lines.append(f"| {label} ({cs:g}, {cb:g}) | {name} | {a.optim.Status(int(r.status)).name} | "
                          f"{int(r.iterations)} | {int(r.n_evals)} | {w:.3f} | {w / w0:.2f} | "
                          f"{diff:.1e} | {'yes' if same else 'no'} |")
             print(lines[-1], flush=True)
@@ -206,7 +206,7 @@ def mesh_lines():
                 out[name] = (r, time.perf_counter() - t)
             r0, w0 = out["plain"]
             for name, (r, w) in out.items():
-                lines.append(f"| {n} | {label} | {name} | {a.Status(int(r.status)).name} | "
+                lines.append(f"| {n} | {label} | {name} | {a.optim.Status(int(r.status)).name} | "
                              f"{int(r.iterations)} | {w:.2f} | {w / w0:.2f} | "
                              f"{abs(float(r.E_tot) / float(r0.E_tot) - 1):.1e} |")
                 print(lines[-1], flush=True)
@@ -218,7 +218,7 @@ def main():
     mesh = a.icosphere(9, 0.75)
     sections = sys.argv[1:] or ["spectrum", "knobs", "mesh", "cost"]
     command = " ".join(["python benchmarks/precondition.py"] + sys.argv[1:])
-    head = ["# L-BFGS with the spring-network preconditioner (issue 5)", "",
+    head = ["# L-BFGS with the spring-network preconditioner", "",
             f"Command: `{command}`. Machine: {platform.machine()}, {os.cpu_count()} CPU cores "
             f"(shared), jax {jax.__version__} ({jax.default_backend()}), one XLA thread; run at "
             f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average "

@@ -1,6 +1,6 @@
-"""Speed of one relaxation and of one energy+gradient evaluation (issue 2 target).
+"""Speed of one relaxation and of one energy+gradient evaluation.
 
-    python benchmarks/speed.py            # writes benchmarks/speed.md
+    python benchmarks/speed.py            # writes benchmarks/results/speed.md
 
 Measures, on this machine, after compilation, median of repeats:
 * one N = 812 float64 relaxation of (C_s, C_b) = (150, 9) to the default tolerance
@@ -20,7 +20,7 @@ import jax
 
 
 import adhesive_shell as a
-from adhesive_shell.figures import FIGURE2_POINTS
+from adhesive_shell.paper import FIGURE2_POINTS
 
 
 def median_time(fn, repeats=5):
@@ -34,7 +34,7 @@ def median_time(fn, repeats=5):
 
 def main():
     mesh = a.icosphere(9, 0.75)
-    lines = ["# Speed of one relaxation (issue 2)", "",
+    lines = ["# Speed of one relaxation", "",
              f"Command: `python benchmarks/speed.py`. Machine: {platform.machine()}, "
              f"{os.cpu_count()} CPU cores, jax {jax.__version__}, float64, "
              "N = 812, L-BFGS m = 5, tol = 1e-6. Median of 5 runs after compilation.", "",
@@ -86,7 +86,7 @@ def main():
               "|---|---|---|---|---|---|---|"]
     for i, (label, cs, cb) in enumerate(FIGURE2_POINTS):
         o, o_ref = a.observe(r32[i], mesh), a.observe(ref[i], mesh)
-        lines.append(f"| {label} ({cs:g}, {cb:g}) | {a.Status(o['status']).name} | {o['iterations']} | "
+        lines.append(f"| {label} ({cs:g}, {cb:g}) | {a.optim.Status(o['status']).name} | {o['iterations']} | "
                      f"{o['max_grad']:.1e} | {abs(o['E_tot'] / o_ref['E_tot'] - 1):.1e} | "
                      f"{abs(o['H_over_R'] - o_ref['H_over_R']):.1e} | {abs(o['Delta'] - o_ref['Delta']):.1e} |")
         print(lines[-1], flush=True)

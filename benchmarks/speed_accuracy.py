@@ -1,14 +1,14 @@
 #!/usr/bin/env python
-"""Speed against accuracy, measured; SciPy and LAMMPS baselines (issue 5, parts 1-2).
+"""Speed against accuracy, measured; SciPy and LAMMPS baselines.
 
     make bench                                   # = python benchmarks/speed_accuracy.py
     python benchmarks/speed_accuracy.py --quick  # smoke run, a few minutes
     python benchmarks/speed_accuracy.py --only mesh,baselines
 
 Writes, section by section as each finishes (a killed run keeps what it had):
-benchmarks/RESULTS.md (sections "Speed against accuracy", "Mesh resolution",
+benchmarks/results/RESULTS.md (sections "Speed against accuracy", "Mesh resolution",
 "Baselines", "Where the time goes"), the raw rows in
-benchmarks/speed_accuracy.json and the Pareto plot benchmarks/pareto.png.
+benchmarks/results/speed_accuracy.json and the Pareto plot benchmarks/results/pareto.png.
 
 Sections:
 
@@ -25,8 +25,8 @@ Sections:
    reported). Wall time: median of 3 calls after the first (1 call when the
    first took over 2 s); compile: the first call minus that median.
 2. **Mesh resolution** (``mesh``): nu = 4, 8, 9, 16, 32 (N = 162, 642, 812,
-   2562, 10242), R = 0.75 sigma fixed, with the continuum quantities of SPEC
-   section 4 held at their N = 812 values: 2D Young's modulus ~ C_s / L0^2, so
+   2562, 10242), R = 0.75 sigma fixed, with the continuum quantities of the
+   model (docs/model.md) held at their N = 812 values: 2D Young's modulus ~ C_s / L0^2, so
    C_s(N) = C_s * (L0(N) / L0(812))^2; bending rigidity ~ C_b, unchanged;
    adhesion energy per area ~ eps N / (4 pi R^2), so eps(N) = 812 / N. The
    force on a bead then scales like its area, so the tolerance is scaled the
@@ -43,8 +43,8 @@ Sections:
    after importing jax and building the mesh (XLA's buffers are allocated
    outside Python, so tracemalloc would not see them).
 3. **Baselines at N = 812** (``baselines``): the plain-NumPy model
-   (numpy_model.py) through scipy.optimize.minimize L-BFGS-B (m = 5) and CG,
-   and LAMMPS (lammps_model.py, skipped with a message where it does not load),
+   (tests/numpy_model.py) through scipy.optimize.minimize L-BFGS-B (m = 5) and CG,
+   and LAMMPS (tests/lammps_model.py, skipped with a message where it does not load),
    min_style cg with the forcezero and the quadratic line search. Before any
    timing: their energies (and the NumPy gradient) against the package's on 3
    random configurations, required to 1e-10 relative. Then one relaxation at
@@ -55,7 +55,7 @@ Sections:
    4035 s run): package batched (one vmapped call, after compiling it), package
    loop (plain, and with precondition="laplacian"), LAMMPS loop, SciPy L-BFGS-B loop, all on the same 16 points. Same minimum: E_tot to 1e-8 relative
    against the package. ``--only baselines --grid-side 8 --no-vmapped-grid``:
-   the issue's 64-point grid, loops only, into a section of its own
+   the original 64-point grid, loops only, into a section of its own
    ("Baselines on the 64-point grid"; ~10 min).
 4. **Where the time goes** (``profile``): energy+gradient alone against the
    cost per evaluation inside relax, evaluations per iteration, the idle share
@@ -101,12 +101,12 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import adhesive_shell as a  # noqa: E402
-from adhesive_shell.figures import FIGURE2_POINTS  # noqa: E402
+from adhesive_shell.paper import FIGURE2_POINTS  # noqa: E402
 from adhesive_shell.observables import asphericity, indentation  # noqa: E402
-from adhesive_shell.solve import _relax_flat, solver_config  # noqa: E402
+from adhesive_shell.solve import relax_batch, solver_config  # noqa: E402
 
 RESULTS = "RESULTS.md"
-RAW = os.path.join(_report.HERE, "speed_accuracy.json")
+RAW = os.path.join(_report.RESULTS_DIR, "speed_accuracy.json")
 PAPER_NU, RADIUS = 9, 0.75
 TOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
 REF_TOL = 1e-9
@@ -125,7 +125,7 @@ FLOAT32_TOLS = (1e-3, 1e-6)
 #: 1e-8 rows repeated 1e-6's verdict (MAX_ITERATIONS at (a), the other
 #: minimum at (d)) at 10% of the whole run's time.
 CG_TOLS = (1e-3, 1e-4, 1e-5, 1e-6)
-#: Side of the grid of the baselines section (issue 5's 64-point grid took
+#: Side of the grid of the baselines section (the original 64-point grid took
 #: 1598 s batched, 40% of the whole run; 16 points keep the ratios).
 GRID_SIDE = 4
 BASE_TOL = 1e-6
@@ -169,7 +169,7 @@ def shape_numbers(x, mesh):
 
 
 def scaled_params(mesh, C_s, C_b, ref_mesh):
-    """Params with the continuum quantities of (C_s, C_b, eps = 1) at ref_mesh (SPEC 4)."""
+    """Params with the continuum quantities of (C_s, C_b, eps = 1) at ref_mesh (docs/model.md)."""
     s = (mesh.mean_spring_length / ref_mesh.mean_spring_length) ** 2
     return a.Params.create(np.asarray(C_s) * s, C_b, eps=np.full(np.shape(C_s), ref_mesh.n_beads / mesh.n_beads))
 
@@ -211,7 +211,7 @@ def accuracy(quick, raw):
     points = [q for q in FIGURE2_POINTS if q[0] == "(b)"] if quick else FIGURE2_POINTS
     tols = (1e-3, 1e-6) if quick else TOLS
     rows = []
-    lines = ["## Speed against accuracy at N = 812 (issue 5)", "", header(quick), "",
+    lines = ["## Speed against accuracy at N = 812", "", header(quick), "",
              f"Reference per point: float64 L-BFGS at tol = {REF_TOL:g}. Errors: |H/R - ref|, "
              "|Delta - ref|, |E_tot / ref - 1|. Wall: median of 3 calls after the first "
              "(1 call when the first took over 2 s); compile = first call - wall. 'status' is the solver's.", ""]
@@ -220,7 +220,7 @@ def accuracy(quick, raw):
         ref = relax_blocked(p, mesh, tol=REF_TOL, max_iterations=200000)
         ref_o = a.observe(ref, mesh)
         ref_h, ref_d, ref_e = ref_o["H_over_R"], ref_o["Delta"], ref_o["E_tot"]
-        lines += [f"**{label} ({cs:g}, {cb:g})**: reference {a.Status(ref_o['status']).name}, "
+        lines += [f"**{label} ({cs:g}, {cb:g})**: reference {a.optim.Status(ref_o['status']).name}, "
                   f"max |grad E| = {ref_o['max_grad']:.1e}, {ref_o['iterations']} iterations, "
                   f"class {ref_o['shape_class']}, H/R = {ref_h:.6f}, Delta = {ref_d:.6f}, "
                   f"E_tot = {ref_e:.8f}.", "",
@@ -237,7 +237,7 @@ def accuracy(quick, raw):
                                                                  **options))
                     h, d = shape_numbers(r.positions, mesh)
                     row = dict(point=label, C_s=cs, C_b=cb, dtype=dtype, solver=solver, tol=tol,
-                               status=a.Status(int(r.status)).name, iterations=int(r.iterations),
+                               status=a.optim.Status(int(r.status)).name, iterations=int(r.iterations),
                                evals=int(r.n_evals), max_grad=float(r.max_grad), wall=wall,
                                compile=max(first - wall, 0.0), err_H=abs(h - ref_h),
                                err_Delta=abs(d - ref_d),
@@ -321,7 +321,7 @@ def compile_seconds(mesh, config, batch):
     grid = a.Params.create(C_s=np.full(batch, 150.0), C_b=np.full(batch, 9.0))
     x = jnp.zeros((batch, mesh.n_beads, 3))
     t = time.perf_counter()
-    _relax_flat.lower(grid, x, mesh=mesh, scene=a.PAPER_SCENE, config=config).compile()
+    relax_batch.lower(grid, x, mesh=mesh, scene=a.PAPER_SCENE, config=config).compile()
     return time.perf_counter() - t
 
 
@@ -351,7 +351,7 @@ def mesh_study(quick, raw):
             h, d = shape_numbers(r.positions, mesh)
             row["points"][label] = dict(C_s=float(p.C_s), eps=float(p.eps), H=h, Delta=d,
                                         E=float(r.E_tot), wall=wall,
-                                        status=a.Status(int(r.status)).name,
+                                        status=a.optim.Status(int(r.status)).name,
                                         iterations=int(r.iterations), evals=int(r.n_evals),
                                         max_grad=float(r.max_grad))
             print(nu, n, label, row["points"][label], flush=True)
@@ -380,9 +380,9 @@ def finest_of(rows, label):
 
 def mesh_lines(rows, points, quick):
     finest = rows[-1]
-    lines = ["## Mesh resolution at fixed continuum constants (issue 5)", "", header(quick), "",
+    lines = ["## Mesh resolution at fixed continuum constants", "", header(quick), "",
              "R = 0.75 sigma; C_s(N) = C_s (L0(N)/L0(812))^2, C_b fixed, eps(N) = 812/N "
-             "(SPEC section 4); float64 L-BFGS, tol(N) = "
+             "(docs/model.md); float64 L-BFGS, tol(N) = "
              f"{MESH_TOL:g} * 812/N, max_iterations 200000. Differences are against the finest "
              f"mesh that ran the point (N = {finest['N']} for (b)). Wall: median of 3 calls after "
              "compiling (1 when the first call took over 2 s); at N = 10242 one call, less the "
@@ -465,9 +465,9 @@ def baselines(quick, raw):
     big = GRID["side"] is not None
     title = ("Baselines on the 64-point grid" if big else "Baselines: SciPy and LAMMPS")
     tag = "_grid64" if big else ""
-    lines = [("## Baselines on the 64-point grid: loops only (issue 5, "
-              "`--only baselines --grid-side 8 --no-vmapped-grid`)" if big else
-              "## Baselines: SciPy and LAMMPS against the package (issue 5)"), "",
+    lines = [("## Baselines on the 64-point grid: loops only "
+              "(`--only baselines --grid-side 8 --no-vmapped-grid`)" if big else
+              "## Baselines: SciPy and LAMMPS against the package"), "",
              header(quick), ""]
     ok, why = lammps_model.available()
     if not ok:
@@ -674,7 +674,7 @@ def profile(quick, raw):
     mesh = a.icosphere(PAPER_NU, RADIUS)
     p = a.Params.create(150.0, 9.0)
     x = jnp.asarray(a.initial_positions(mesh, 0))
-    lines = ["## Where the time goes (issue 5)", "", header(quick), ""]
+    lines = ["## Where the time goes", "", header(quick), ""]
     rows = []
     for dtype in ("float64", "float32"):
         pd, md, xd = p.astype(dtype), mesh.astype(dtype), x.astype(dtype)
@@ -776,7 +776,7 @@ def pareto(raw):
     fig.suptitle("Speed against accuracy (benchmarks/speed_accuracy.py); errors against a "
                  f"float64 tol={REF_TOL:g} reference, floored at {floor:g}", fontsize=10)
     fig.tight_layout()
-    path = os.path.join(_report.HERE, "pareto.png")
+    path = os.path.join(_report.RESULTS_DIR, "pareto.png")
     fig.savefig(path, dpi=120)
     plt.close(fig)
     print("wrote", path, flush=True)

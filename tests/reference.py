@@ -1,6 +1,6 @@
 """Independent plain-NumPy reference for the paper's three energies.
 
-Written from the equations of SPEC section 1 (Tamura, Komura, Kato eqs. 1-3),
+Written from the equations of docs/model.md (Tamura, Komura, Kato eqs. 1-3),
 not from the package: nothing here calls ``adhesive_shell.geometry`` or uses the
 mesh's derived tables (``edges``, ``rest_lengths``, ``hinges``,
 ``face_neighbours``, incidence slots). The only mesh data used are the triangle
@@ -96,7 +96,7 @@ def energies(x, mesh, C_s, C_b, eps=1.0, sigma=1.0) -> dict[str, float]:
     }
 
 
-# --- Terms of scenes beyond the paper (issue 7), from their docstrings' formulas.
+# --- Terms of scenes beyond the paper (docs/guide/scenes.md), from their docstrings' formulas.
 
 def wall_energy(s, eps, sigma) -> float:
     """Repulsive wall: A eps [(sigma/s)^12 - (sigma/s)^3] + eps for s < 2^(2/9) sigma, else 0."""

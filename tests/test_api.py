@@ -1,6 +1,9 @@
 """The public API is documented: every name in ``adhesive_shell.__all__`` has
 its own docstring, every parameter of a public function is named in it, and
-it says what the units or shapes are; ``help(adhesive_shell)`` lists them."""
+it says what the units or shapes are; ``help(adhesive_shell)`` lists them.
+Every name in a public submodule's ``__all__`` exists and every class or
+function there has a docstring of its own; ``adhesive_shell.optim`` meets the
+top level's full standard."""
 
 import inspect
 import re
@@ -57,7 +60,8 @@ def test_constants_are_documented():
 
     sources = {m.name: inspect.getsource(importlib.import_module(f"adhesive_shell.{m.name}"))
                for m in pkgutil.iter_modules(a.__path__)}
-    constants = [n for n, o in PUBLIC if not (inspect.isfunction(o) or inspect.isclass(o))]
+    constants = [n for n, o in PUBLIC if not (inspect.isfunction(o) or inspect.isclass(o))
+                 and not n.startswith("__")]
     assert constants
     for name in constants:
         ok = False
@@ -68,3 +72,48 @@ def test_constants_are_documented():
                     doc = importlib.import_module(f"adhesive_shell.{module}").__doc__ or ""
                     ok = ok or lines[i - 1].lstrip().startswith("#:") or name in doc
         assert ok, f"constant {name} is not documented where it is defined"
+
+
+def test_version_comes_from_the_package_metadata():
+    """``__version__`` is defined once, in pyproject.toml."""
+    from importlib.metadata import version
+
+    assert a.__version__ == version("adhesive_shell")
+
+
+#: The submodules reached as ``adhesive_shell.<name>`` (the second tier).
+SUBMODULES = ("optim", "energy", "mesh", "solve", "observables", "sweep", "transition",
+              "paper", "fitting", "implicit", "stability", "arclength", "neb", "compress",
+              "progress", "checks", "precondition", "geometry", "selfcontact", "archive",
+              "exporting")
+
+
+def _submodule_public():
+    import importlib
+
+    out = []
+    for module in SUBMODULES:
+        mod = importlib.import_module(f"adhesive_shell.{module}")
+        out += [(module, name, getattr(mod, name, None)) for name in mod.__all__]
+    return out
+
+
+SUB_PUBLIC = _submodule_public()
+
+
+@pytest.mark.parametrize("module, name, obj", SUB_PUBLIC,
+                         ids=[f"{m}.{n}" for m, n, _ in SUB_PUBLIC])
+def test_submodule_names_exist_and_are_documented(module, name, obj):
+    assert obj is not None, f"adhesive_shell.{module}.__all__ names {name}, which it lacks"
+    if inspect.isfunction(obj) or inspect.isclass(obj):
+        doc = _own_doc(obj)
+        assert doc and len(doc) > 40, f"adhesive_shell.{module}.{name} has no docstring of its own"
+
+
+OPTIM = [(n, o) for m, n, o in SUB_PUBLIC if m == "optim" and (inspect.isfunction(o)
+                                                                or inspect.isclass(o))]
+
+
+@pytest.mark.parametrize("name, obj", OPTIM, ids=[n for n, _ in OPTIM])
+def test_optim_callable_is_documented(name, obj):
+    test_public_callable_is_documented(name, obj)

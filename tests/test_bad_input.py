@@ -1,4 +1,4 @@
-"""Bad input through every public entry point and the CLI (issue 5, part 5).
+"""Bad input through every public entry point and the CLI (docs/guide/extremes.md).
 
 Each case must raise ValueError naming the offending value *before anything
 is traced or compiled*. That is proved, not timed: JAX's caches are cleared
@@ -11,7 +11,6 @@ check the exit status 2 and a single stderr line "adhesive-shell: error: ...";
 two subprocess runs check that the real program prints no traceback.
 """
 
-import importlib
 import os
 import subprocess
 import sys
@@ -23,14 +22,12 @@ import pytest
 
 import adhesive_shell as a
 from adhesive_shell import archive, cli, implicit, observables, plot, solve
+from adhesive_shell import fitting as fit
 from adhesive_shell import neb, stability, sweep, transition
-from adhesive_shell.figures import (branch_study, branches, draw_figure3, draw_figure4,
-                                    draw_figure5, figure2, figure4)
 from adhesive_shell.mesh import MAX_NU
-from adhesive_shell.reproduce import reproduce
-
-# adhesive_shell.fit is the function; the module by its full name.
-fit = importlib.import_module("adhesive_shell.fit")
+from adhesive_shell.paper import draw_figure3, draw_figure4, draw_figure5, figure2, figure4
+from adhesive_shell.paper import reproduce
+from adhesive_shell.sweep import branch_study, branches
 
 matplotlib.use("Agg")
 
@@ -173,12 +170,16 @@ def test_initial_positions(kwargs, match):
     (lambda: solve.resolve_dtype("complex64"), "dtype='complex64'"),
     (lambda: solve.solver_config(np.float64, solver="bfgs"), "solver='bfgs'"),
     (lambda: solve.solver_config(np.float64, tol=-1.0), "tol=-1.0"),
-    (lambda: a.SolverConfig(stall_iterations=0), "stall_iterations=0"),
-    (lambda: a.SolverConfig(max_linesearch=1), "max_linesearch=1"),
-    (lambda: a.minimise("f", np.zeros(3)), "value_and_grad must be callable"),
-    (lambda: a.minimise(lambda x: (x @ x, 2 * x), np.zeros((2, 2))), r"1-d float.*\(2, 2\)"),
-    (lambda: a.minimise(lambda x: (x @ x, 2 * x), np.zeros(3, int)), "1-d float"),
-    (lambda: a.minimise(lambda x: (x @ x, 2 * x), np.zeros(3), {"tol": 1}), "SolverConfig"),
+    (lambda: a.optim.SolverConfig(stall_iterations=0), "stall_iterations=0"),
+    (lambda: a.optim.SolverConfig(max_linesearch=1), "max_linesearch=1"),
+    (lambda: a.optim.minimise("f", np.zeros(3)), "fn must be callable"),
+    (lambda: a.optim.minimise(lambda x, _: (x @ x, 2 * x), np.zeros((2, 2))),
+     r"1-d float.*\(2, 2\)"),
+    (lambda: a.optim.minimise(lambda x, _: (x @ x, 2 * x), np.zeros(3, int)), "1-d float"),
+    (lambda: a.optim.minimise(lambda x, _: (x @ x, 2 * x), np.zeros(3), config={"tol": 1}),
+     "SolverConfig"),
+    (lambda: a.optim.minimise(lambda x, _: (x @ x, 2 * x), np.zeros(3), a.optim.SolverConfig()),
+     "config is keyword-only"),
 ])
 def test_solver_helpers(call, match):
     raises_before_compiling(call, match)
@@ -328,10 +329,12 @@ def test_sensitivity_bad_positions(x, match):
 
 @pytest.mark.parametrize("call, match", [
     (lambda: implicit.zero_modes(np.ones(3)), r"\(N, 3\)"),
-    (lambda: implicit.solve_hessian(lambda v: v, X, np.zeros((3, 42, 3)), 0.0, 10), "tol"),
-    (lambda: implicit.solve_hessian(lambda v: v, X, np.zeros((3, 42, 3)), 1e-8, 0),
-     "max_iterations=0"),
-    (lambda: implicit.solve_hessian(lambda v: v, X, np.zeros((3, 5, 3)), 1e-8, 10), "modes"),
+    (lambda: a.optim.linear_cg(lambda v, _: v, X, tol=0.0, max_iterations=10,
+                               modes=np.zeros((3, 42, 3))), "tol"),
+    (lambda: a.optim.linear_cg(lambda v, _: v, X, tol=1e-8, max_iterations=0,
+                               modes=np.zeros((3, 42, 3))), "max_iterations=0"),
+    (lambda: a.optim.linear_cg(lambda v, _: v, X, tol=1e-8, max_iterations=10,
+                               modes=np.zeros((3, 5, 3))), "modes"),
 ])
 def test_implicit_helpers(call, match):
     raises_before_compiling(call, match)
@@ -443,20 +446,20 @@ def _fake_relaxation(batch=()):
 
 @pytest.mark.parametrize("call, match", [
     (lambda: a.observe({"positions": X}, M), "relaxation must be"),
-    (lambda: a.observe(_fake_relaxation((2,)), M), r"batch shape \(2,\)"),
+    (lambda: a.observe(_fake_relaxation((2,)), a.icosphere(3, 0.75)), r"\(\.\.\., 92, 3\)"),
     (lambda: a.observe(_fake_relaxation(), "mesh"), "mesh must be"),
-    (lambda: a.classify(X[:10], M), r"shape \(\.\.\., 42, 3\)"),
-    (lambda: a.classify(np.stack([X, X]), M), "one shape"),
-    (lambda: a.classify(_set(X, 2, 0, np.nan), M), "non-finite"),
-    (lambda: a.classify(X.astype(int), M), "floating-point"),
-    (lambda: a.contact(X, M, sigma=0.0), "sigma=0.0"),
+    (lambda: a.observables.classify(X[:10], M), r"shape \(\.\.\., 42, 3\)"),
+    (lambda: a.observables.classify(np.stack([X, X]), M), "one shape"),
+    (lambda: a.observables.classify(_set(X, 2, 0, np.nan), M), "non-finite"),
+    (lambda: a.observables.classify(X.astype(int), M), "floating-point"),
+    (lambda: a.observables.contact(X, M, sigma=0.0), "sigma=0.0"),
     (lambda: observables.ridge_spectrum(X[:, :2], M), "shape"),
-    (lambda: a.effective_thickness(-1.0, 1.0, 0.1), "C_s=-1.0"),
-    (lambda: a.effective_thickness(1.0, 1.0, 0.0), "mean_spring_length=0.0"),
-    (lambda: a.inertia_tensor(np.ones((5, 2))), r"\(\.\.\., N, 3\)"),
-    (lambda: a.asphericity(np.ones(3)), r"\(\.\.\., N, 3\)"),
-    (lambda: a.asphericity(np.ones((5, 3), int)), "float array"),
-    (lambda: a.indentation(X, -0.75), "radius"), (lambda: a.indentation(X, 0.75, 0.0), "rest_height"),
+    (lambda: a.observables.effective_thickness(-1.0, 1.0, 0.1), "C_s=-1.0"),
+    (lambda: a.observables.effective_thickness(1.0, 1.0, 0.0), "mean_spring_length=0.0"),
+    (lambda: a.observables.inertia_tensor(np.ones((5, 2))), r"\(\.\.\., N, 3\)"),
+    (lambda: a.observables.asphericity(np.ones(3)), r"\(\.\.\., N, 3\)"),
+    (lambda: a.observables.asphericity(np.ones((5, 3), int)), "float array"),
+    (lambda: a.observables.indentation(X, -0.75), "radius"), (lambda: a.observables.indentation(X, 0.75, 0.0), "rest_height"),
 ])
 def test_observables(call, match):
     raises_before_compiling(call, match)
@@ -547,6 +550,14 @@ def files(tmp_path):
     np.savetxt(paths["nan_csv"], data, delimiter=",")
     paths["text_txt"] = tmp_path / "text.txt"
     paths["text_txt"].write_text("x y z\n1 2 3\n")
+    paths["pickle_npz"] = tmp_path / "pickle.npz"
+    np.savez(paths["pickle_npz"], format_version=1, points=np.array([{"a": 1}], dtype=object))
+    paths["cut_npz"] = tmp_path / "cut.npz"
+    np.savez(tmp_path / "whole.npz", points=np.ones((50, 3)))
+    paths["cut_npz"].write_bytes((tmp_path / "whole.npz").read_bytes()[:300])
+    paths["shell_npz"] = tmp_path / "shell.npz"
+    np.savez(paths["shell_npz"], format_version=1, positions=X, rest_positions=X,
+             faces=np.asarray(M.faces))
     paths["file"] = tmp_path / "a_file"
     paths["file"].write_text("")
     paths["dir"] = tmp_path
@@ -594,7 +605,7 @@ CLI_CASES = [
     (["reproduce", "--cb", "3,3"], "repeated"),
     (["reproduce", "--nu", "0"], "nu=0"),
     (["reproduce", "--out", "{file}"], "--out is not a directory"),
-    (["fit"], "either a shape file or --observables"),
+    (["fit"], "fit needs a target: give a shape file .* or --observables NAME=VALUE"),
     (["fit", "{file}", "--observables", "H_R=0.2"], "not both"),
     (["fit", "{dir}/missing.npy"], "not found.*missing.npy"),
     (["fit", "{dir}"], "not found"),
@@ -612,6 +623,22 @@ CLI_CASES = [
     (["fit", "--observables", "H_R=0.2", "--nu", "0"], "nu=0"),
     (["fit", "--observables", "H_R=0.2", "--eps", "-1"], "eps=-1.0"),
     (["fit", "--observables", "H_R=0.2", "--json", "{dir}"], "--json is a directory"),
+    (["fit", "{pickle_npz}"], "cannot read.*pickle.npz.*Python objects"),
+    (["fit", "{cut_npz}"], "cannot read.*cut.npz.*not a complete .npz"),
+    (["relax", "--cs", "150", "--cb", "2", "--export", "{dir}/s.stl"], "--export must end in"),
+    (["relax", "--cs", "150", "--cb", "2", "--export", "{dir}"], "--export must end in"),
+    (["phase-diagram", "--cs", "100", "--cb", "2", "--export", "{dir}/s.xyz"],
+     "--export must end in"),
+    (["compress", "--cs", "150", "--cb", "2", "--steps", "1"], "--steps"),
+    (["compress", "--cs", "150", "--cb", "2", "--max-indentation", "2"], "--max-indentation"),
+    (["compress", "--cs", "150", "--cb", "2", "--wall-eps", "0"], "--wall-eps"),
+    (["compress", "--cs", "0", "--cb", "2"], "C_s=0.0"),
+    (["export", "{dir}/missing.npz", "{dir}/o.vtu"], "not found.*missing.npz"),
+    (["export", "{pickle_npz}", "{dir}/o.vtu"], "pickle.npz.*Python objects"),
+    (["export", "{cut_npz}", "{dir}/o.vtu"], "cut.npz.*not a complete .npz"),
+    (["export", "{empty_npy}", "{dir}/o.vtu"], "cannot read.*empty.npy"),
+    (["export", "{shell_npz}", "{dir}/o.stl"], "OUTPUT must end in"),
+    (["export", "{shell_npz}", "{dir}"], "OUTPUT must end in"),
 ]
 
 
@@ -620,7 +647,8 @@ CLI_CASES = [
 def test_cli_refuses_with_one_line(argv, match, files, capsys):
     argv = [arg.format(**files) for arg in argv]
     needs_out = argv and argv[0] in ("relax", "figure2", "figure3", "figure4", "figure5",
-                                     "phase-diagram", "reproduce") and "--out" not in argv
+                                     "phase-diagram", "reproduce", "compress") \
+        and "--out" not in argv
     if needs_out:
         argv = argv + ["--out", _OUT.format(**files)]
     rc, err = _cli(argv, capsys)

@@ -1,23 +1,21 @@
-"""The benchmark baselines of issue 5 compute the package's model: the plain-NumPy
-energy with hand-written gradients (benchmarks/numpy_model.py) against the
-package, the independent reference and central finite differences; the LAMMPS
-model (benchmarks/lammps_model.py) against the package, where LAMMPS loads."""
+"""The benchmark baselines compute the package's model: the plain-NumPy energy
+with hand-written gradients (tests/numpy_model.py) against the package, the
+independent reference and central finite differences; the LAMMPS model
+(tests/lammps_model.py) against the package, where LAMMPS loads. Both models
+live in tests/ (on sys.path under pytest's rootdir-relative import of test
+modules, like reference.py) and benchmarks/speed_accuracy.py imports them
+from there."""
 
 from __future__ import annotations
-
-import os
-import sys
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import adhesive_shell as a
+import lammps_model
 import reference as ref
-
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
-import lammps_model  # noqa: E402
-from numpy_model import NumpyShell, minimize  # noqa: E402
+from numpy_model import NumpyShell, minimize
 
 CONSTANTS = dict(C_s=300.0, C_b=5.0, eps=1.3, sigma=1.1)
 

@@ -1,4 +1,4 @@
-"""Energies (SPEC section 1, eqs. 1-3): values against an independent NumPy reference,
+"""Energies (docs/model.md, eqs. 1-3): values against an independent NumPy reference,
 hand-written gradients against autodiff and finite differences, symmetries, the
 adhesion well, degenerate and near-substrate configurations, parameter
 validation, batching, and scenes that leave terms out."""
@@ -238,15 +238,15 @@ def test_total_energy_symmetries(request, mesh_name, seed):
 
 
 def test_well_constants():
-    assert a.WELL_HEIGHT == pytest.approx(2.0 ** (2.0 / 9.0), rel=1e-15)
-    assert a.ADHESION_PREFACTOR == pytest.approx(2.0 ** (8.0 / 3.0) / 3.0, rel=1e-15)
+    assert a.energy.WELL_HEIGHT == pytest.approx(2.0 ** (2.0 / 9.0), rel=1e-15)
+    assert a.energy.ADHESION_PREFACTOR == pytest.approx(2.0 ** (8.0 / 3.0) / 3.0, rel=1e-15)
 
 
 @pytest.mark.parametrize("sigma", [1.0, 1.3])
 @pytest.mark.parametrize("eps", [1.0, 2.5])
 def test_adhesion_well_minimum_and_depth(eps, sigma):
     z_star = 2.0 ** (2.0 / 9.0) * sigma
-    phi = jax.jit(lambda z: a.adhesion_potential(z, jnp.float64(eps), jnp.float64(sigma)))
+    phi = jax.jit(lambda z: a.energy.adhesion_potential(z, jnp.float64(eps), jnp.float64(sigma)))
     # Fine scan.
     z = np.linspace(0.8 * sigma, 3.0 * sigma, 220_001)
     values = np.asarray(phi(jnp.asarray(z)))
@@ -260,8 +260,8 @@ def test_adhesion_well_minimum_and_depth(eps, sigma):
     assert res.x == pytest.approx(z_star, rel=1e-6)
     assert res.fun == pytest.approx(-eps, rel=1e-13)
     # Exactly at the documented height: depth eps, zero slope, positive curvature.
-    assert float(phi(jnp.float64(a.WELL_HEIGHT * sigma))) == pytest.approx(-eps, rel=1e-14)
-    slope = jax.grad(phi)(jnp.float64(a.WELL_HEIGHT * sigma))
+    assert float(phi(jnp.float64(a.energy.WELL_HEIGHT * sigma))) == pytest.approx(-eps, rel=1e-14)
+    slope = jax.grad(phi)(jnp.float64(a.energy.WELL_HEIGHT * sigma))
     assert abs(float(slope)) <= 1e-12 * eps / sigma
     assert float(jax.grad(jax.grad(phi))(jnp.float64(z_star))) > 0
     # The package's potential is eq. (3) itself.
@@ -274,7 +274,7 @@ def test_adhesion_well_minimum_and_depth(eps, sigma):
 def test_adhesion_term_on_beads_in_the_well(small_mesh):
     p = params(eps=2.5, sigma=1.3)
     x = np.asarray(small_mesh.rest_positions).copy()
-    x[:, 2] = a.WELL_HEIGHT * 1.3
+    x[:, 2] = a.energy.WELL_HEIGHT * 1.3
     value, grad = Adhesion().value_and_grad(jnp.asarray(x), p, small_mesh)
     assert float(value) == pytest.approx(-2.5 * small_mesh.n_beads, rel=1e-13)
     assert _grad_scale(grad) <= 1e-11
@@ -518,3 +518,24 @@ def test_scene_rejects_empty_and_duplicate_terms():
         Scene(())
     with pytest.raises(ValueError, match="E_s"):
         Scene((Stretching(), Stretching()))
+
+
+def test_params_create_inside_jit_vmap_and_grad(small_mesh):
+    x = a.initial_positions(small_mesh, 0, 0.02)
+    scene = a.PAPER_SCENE
+
+    def energy(cs, cb):
+        return scene.energy(x, Params.create(cs, cb), small_mesh)
+
+    cb = jnp.array([2.0, 9.0])
+    got = jax.jit(jax.vmap(lambda c: energy(150.0, c)))(cb)
+    want = [float(energy(150.0, float(c))) for c in cb]
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    # E is linear in C_s: dE/dC_s = E_s / C_s
+    e_s = float(a.bead_energies(x, Params.create(150.0, 9.0), small_mesh)["E_s"].sum())
+    np.testing.assert_allclose(jax.grad(energy)(150.0, 9.0), e_s / 150.0, rtol=1e-10)
+    # a traced batch broadcasts with concrete constants, and still refuses non-real tracers
+    shapes = jax.jit(lambda c: Params.create(c, 9.0, eps=[1.0, 2.0]).C_b)(jnp.ones(2))
+    assert shapes.shape == (2,)
+    with pytest.raises(ValueError, match="C_s must be real"):
+        jax.jit(lambda c: Params.create(c, 9.0).C_s)(jnp.array(True))

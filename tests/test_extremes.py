@@ -1,14 +1,14 @@
-"""Numerical stability at the extremes (SPEC section 6; issue 5, part 4).
+"""Numerical stability at the extremes (docs/guide/extremes.md).
 
 In every case: the energy and gradient are finite (or the call says why not),
 the solver never accepts a step to z <= 0 or to a non-finite energy (checked
 on the whole trajectory, every accepted line-search step, through a recording
-wrapper around ``optim._line_search``), and the result is either converged
+wrapper around ``optim._minimise._line_search``), and the result is either converged
 (max |grad E| <= tol) or flagged as not converged with a reason; its numbers
 are finite and equal an independent NumPy evaluation of the energies.
 
 Run as a script, ``PYTHONPATH=. python tests/test_extremes.py [--long]``, it
-prints the table of README "Extremes and bad input" (``--long``: each case
+prints the table of docs/guide/extremes.md (``--long``: each case
 that hit its iteration limit again with relax's default 20000; minutes;
 ``--precondition``: the cases with precondition="laplacian").
 """
@@ -56,7 +56,7 @@ def _record(ok, zmin, f_new, g_finite, f0, eps):
 def recording_line_search():
     """Every line search of a relaxation traced in this module reports its
     outcome to the host: the accepted point's lowest z, energy and gradient."""
-    original = optim._line_search
+    original = optim._minimise._line_search  # the private module of the L-BFGS/CG loop
 
     def line_search(fg, x, f0, g0, p, a0, cfg):
         out = original(fg, x, f0, g0, p, a0, cfg)
@@ -66,7 +66,7 @@ def recording_line_search():
         return out
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(optim, "_line_search", line_search)
+        mp.setattr(optim._minimise, "_line_search", line_search)
         yield
 
 
@@ -80,7 +80,7 @@ def _relaxer(mesh, config):
     # Our own jit (not relax's cached one), so that it is traced here, with
     # the recording line search; params and start are traced arguments, so
     # the cases on one mesh share one compilation.
-    return jax.jit(lambda p, x: solve._relax_one(p, x, mesh, a.PAPER_SCENE, config))
+    return jax.jit(lambda p, x: solve.relax_one(p, x, mesh, a.PAPER_SCENE, config))
 
 
 @functools.lru_cache(maxsize=None)
@@ -93,7 +93,7 @@ def traced_relax(params, mesh, x0, dtype="float64", max_iterations=MAX_ITERATION
     (Relaxation, steps). ``options``: further solver options."""
     dt = solve.resolve_dtype(dtype)
     config = solve.solver_config(dt, max_iterations=max_iterations, **options)
-    x0 = solve._check_positions(x0, mesh, a.PAPER_SCENE)
+    x0 = a.checks.positions(x0, mesh, a.PAPER_SCENE)
     del _STEPS[:]
     r = _relaxer(mesh.astype(dt), config)(params.astype(dt), jnp.asarray(x0, dt))
     jax.block_until_ready(r)
@@ -192,7 +192,7 @@ def test_without_adhesion_the_shell_stays_a_sphere(results, name):
     mesh, r, _, _ = _case(results, name)
     assert bool(r.converged)
     x = np.asarray(r.positions)
-    assert float(a.asphericity(x)) < 1e-12
+    assert float(a.observables.asphericity(x)) < 1e-12
     # Every bead within 0.5% of R from the centre: the free discrete shell is
     # slightly faceted (bending pulls its 12 five-fold beads in by 0.4% of R),
     # adhesion adds nothing to that.
@@ -211,7 +211,7 @@ def test_strong_adhesion_cannot_beat_the_well_depth(results):
     # A shell this soft is pressed flat onto the substrate (H/R near 2: both
     # layers in the well, passing through each other, which the paper's scene
     # does not forbid); whether or not it converges, it says which.
-    assert float(a.indentation(r.positions, 0.75, mesh.rest_height)) > 1.5
+    assert float(a.observables.indentation(r.positions, 0.75, mesh.rest_height)) > 1.5
 
 
 def test_close_start_relaxes_away_from_the_wall(results):
@@ -302,11 +302,11 @@ def test_start_that_rounds_onto_the_substrate_in_float32():
 def test_every_trial_step_infeasible_has_its_own_status():
     # Feasible only at the start itself: every trial point of every line
     # search is infeasible, so the solver stops and says that, not "no decrease".
-    def vg(x):
+    def vg(x, args):
         f = jnp.sum((x - 3.0) ** 2)
         return jnp.where(jnp.all(x == 0.0), f, jnp.inf), 2 * (x - 3.0)
 
-    out = minimise(vg, jnp.zeros(2), SolverConfig(tol=1e-8, max_iterations=50))
+    out = minimise(vg, jnp.zeros(2), config=SolverConfig(tol=1e-8, max_iterations=50))
     assert int(out.status) == Status.INFEASIBLE_STEPS == 5
     assert "every trial step" in STATUS_MESSAGES[Status.INFEASIBLE_STEPS]
     np.testing.assert_array_equal(np.asarray(out.x), 0.0)
@@ -316,7 +316,8 @@ def test_every_trial_step_infeasible_has_its_own_status():
 def test_status_codes_are_stable():
     assert [(s.name, int(s)) for s in Status] == [
         ("CONVERGED", 0), ("MAX_ITERATIONS", 1), ("LINESEARCH_FAILED", 2), ("NONFINITE", 3),
-        ("STALLED", 4), ("INFEASIBLE_STEPS", 5)]
+        ("STALLED", 4), ("INFEASIBLE_STEPS", 5), ("NEGATIVE_CURVATURE", 6),
+        ("SUBSOLVE_FAILED", 7), ("WRONG_STATIONARY_POINT", 8)]
     assert set(STATUS_MESSAGES) == set(Status)
     assert all(m.startswith("not converged") for s, m in STATUS_MESSAGES.items() if s)
 
@@ -337,7 +338,7 @@ if __name__ == "__main__":
         print(f"| {name} | {mesh.n_beads} | {CASES[name][1]} | {bool(r.converged)} | "
               f"{Status(int(r.status)).name} | {int(r.iterations)} | "
               f"{float(r.max_grad):.2e} | {float(r.E_tot):.6g} | "
-              f"{float(a.indentation(x, 0.75, mesh.rest_height)):.3f} | "
+              f"{float(a.observables.indentation(x, 0.75, mesh.rest_height)):.3f} | "
               f"{float(x[:, 2].min()):.4f} |", flush=True)
         if long and int(r.status) == Status.MAX_ITERATIONS:
             ITERATIONS[name] = 20000

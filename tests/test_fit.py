@@ -8,7 +8,7 @@ import pytest
 
 import adhesive_shell as a
 from adhesive_shell import cli
-from adhesive_shell.fit import contact_radius, fit, observable_values, sample_cloud
+from adhesive_shell.fitting import contact_radius, fit, observable_values, sample_cloud
 from adhesive_shell.implicit import equilibrium
 
 MESH_NU = 5
@@ -31,7 +31,7 @@ def test_fit_recovers_constants_from_a_point_cloud(mesh, cs, cb, expected_class)
     rng = np.random.default_rng(int(cs * cb))
     x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9)
     assert bool(ok)
-    assert a.classify(np.asarray(x), mesh)[0] == expected_class
+    assert a.observables.classify(np.asarray(x), mesh)[0] == expected_class
     cloud = _measured(np.asarray(x), np.asarray(mesh.faces), rng)
     result = fit(cloud, mesh, starts=[(cs * 1.3, cb / 1.2)])
     assert result.converged, result.message
@@ -65,7 +65,7 @@ def test_one_observable_cannot_pin_two_constants(mesh):
 
 def test_contact_radius_is_close_to_the_contact_analysis(mesh):
     x, _ = equilibrium(a.Params.create(100.0, 4.0), mesh, tol=1e-8)
-    hard = a.contact(np.asarray(x), mesh)["radius"]
+    hard = a.observables.contact(np.asarray(x), mesh)["radius"]
     assert abs(float(contact_radius(x)) - hard) < 0.1 * hard
 
 
@@ -101,7 +101,7 @@ def test_loss_landscape_is_lowest_at_the_true_constants_whatever_the_pose():
     (recomputed here with NumPy) and not below the noise, and moving the
     measured points (rotation about z, shift) leaves the landscape unchanged,
     since the pose is minimised over."""
-    from adhesive_shell.fit import loss_landscape
+    from adhesive_shell.fitting import loss_landscape
 
     mesh = a.icosphere(2, 0.75)
     cs, cb, noise = 100.0, 3.0, 1e-3

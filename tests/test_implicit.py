@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import adhesive_shell as a
-from adhesive_shell.implicit import equilibrium, solve_hessian, zero_modes
+from adhesive_shell.implicit import equilibrium, zero_modes
+from adhesive_shell.optim import Status, linear_cg
 
 TOL = 1e-10  # forward relaxations this tight so finite differences resolve 1e-4
 
@@ -19,7 +20,7 @@ def shell():
 
 def _observables(x, mesh, params):
     R = float(np.asarray(mesh.radius))
-    return jnp.stack([a.indentation(x, R, mesh.rest_height), a.asphericity(x),
+    return jnp.stack([a.observables.indentation(x, R, mesh.rest_height), a.observables.asphericity(x),
                       a.PAPER_SCENE.energy(x, params, mesh)])
 
 
@@ -73,10 +74,12 @@ def test_linear_solve_reports_negative_curvature():
     """A matrix that is not positive definite is reported, not solved."""
     diag = jnp.array([1.0, 2.0, -1.0, 3.0, 4.0, 5.0]).reshape(2, 3)
     rhs = jnp.ones((2, 3))
-    out = solve_hessian(lambda v: diag * v, rhs, jnp.zeros((0, 2, 3)), 1e-12, 100)
-    assert not bool(out.converged)
-    good = solve_hessian(lambda v: jnp.abs(diag) * v, rhs, jnp.zeros((0, 2, 3)), 1e-12, 100)
-    assert bool(good.converged)
+    out = linear_cg(lambda v, d: d * v, rhs, diag, tol=1e-12, max_iterations=100,
+                    modes=jnp.zeros((0, 2, 3)))
+    assert not bool(out.converged) and int(out.status) == Status.NEGATIVE_CURVATURE
+    assert "non-positive curvature" in out.message
+    good = linear_cg(lambda v, d: d * v, rhs, jnp.abs(diag), tol=1e-12, max_iterations=100)
+    assert bool(good.converged) and int(good.status) == Status.CONVERGED
     np.testing.assert_allclose(good.solution, 1.0 / jnp.abs(diag), rtol=1e-10)
 
 
@@ -84,13 +87,13 @@ def test_unconverged_relaxation_gives_nan_gradient_not_a_number(shell):
     p0 = a.Params.create(150.0, 2.0)
     x, ok = equilibrium(p0, shell, max_iterations=3)
     assert not bool(ok)
-    g = jax.grad(lambda p: a.asphericity(equilibrium(p, shell, max_iterations=3)[0]))(p0)
+    g = jax.grad(lambda p: a.observables.asphericity(equilibrium(p, shell, max_iterations=3)[0]))(p0)
     assert np.isnan(float(g.C_b)) and np.isnan(float(g.C_s))
 
 
 def test_vmap_over_params(shell):
     grid = a.Params.create(C_s=[150.0, 300.0], C_b=[9.0, 20.0])
-    f = lambda p: a.asphericity(equilibrium(p, shell, tol=1e-8)[0])  # noqa: E731
+    f = lambda p: a.observables.asphericity(equilibrium(p, shell, tol=1e-8)[0])  # noqa: E731
     batched = jax.vmap(jax.grad(f))(grid)
     single = jax.grad(f)(grid[1])
     np.testing.assert_allclose(batched.C_b[1], single.C_b, rtol=1e-6)

@@ -1,4 +1,4 @@
-"""The geodesic sphere (SPEC section 1, Mesh): counts, topology, geometry, orientation, bad input."""
+"""The geodesic sphere (docs/model.md, Mesh): counts, topology, geometry, orientation, bad input."""
 
 from __future__ import annotations
 

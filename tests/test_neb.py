@@ -228,7 +228,7 @@ def paper_band(small_mesh):
 def test_paper_scene_transition_state_is_a_first_order_saddle(small_mesh, paper_band):
     p, ra, rb, band = paper_band
     xa, xb = np.asarray(ra.positions), np.asarray(rb.positions)
-    hr = [a.indentation(x, small_mesh.radius, small_mesh.rest_height) for x in (xa, xb)]
+    hr = [a.observables.indentation(x, small_mesh.radius, small_mesh.rest_height) for x in (xa, xb)]
     assert float(hr[1]) - float(hr[0]) > 0.03  # two different shapes
     assert band.converged, band.message
     assert np.all(band.images[:, :, 2] > 0)

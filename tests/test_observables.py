@@ -51,7 +51,7 @@ def test_indentation_of_a_squashed_sphere(mesh):
 
 
 def test_contact_of_a_flattened_and_an_inverted_bottom(mesh):
-    R, plane, well = 0.75, 1.0, a.WELL_HEIGHT
+    R, plane, well = 0.75, 1.0, a.energy.WELL_HEIGHT
     rest = np.asarray(mesh.rest_positions)
     # Flatten the cap of a sphere whose bottom is 0.15 below the plane z = 1:
     # a flat disc of radius sqrt(R^2 - (R - 0.15)^2) = 0.45 at z = 1, and beads
@@ -103,3 +103,24 @@ def test_bead_energies_match_reference_and_sum_to_the_terms(small_mesh, rng):
         np.testing.assert_allclose(got[name].sum(), totals[name], rtol=1e-12)
     # shares of sums of squares are never negative
     assert np.all(got["E_s"] >= 0) and np.all(got["E_b"] >= 0)
+
+
+def test_observe_takes_a_batch_and_warns_when_not_converged(small_mesh):
+    params = a.Params.create([150.0, 150.0], [9.0, 3.0])
+    batch = a.relax(params, small_mesh, max_iterations=3000)
+    rows = a.observe(batch, small_mesh)
+    assert isinstance(rows, list) and len(rows) == 2
+    for i in range(2):
+        one = a.observe(batch[i], small_mesh)
+        assert rows[i]["C_b"] == [9.0, 3.0][i]
+        for k in ("E_tot", "Delta", "H_over_R", "shape_class", "converged", "iterations"):
+            assert rows[i][k] == one[k], k
+    grid = a.relax(a.Params.create([[150.0], [300.0]], [[9.0, 3.0]]), small_mesh,
+                   max_iterations=3)
+    with pytest.warns(RuntimeWarning, match="4 of 4 members of the batch did not converge"):
+        nested = a.observe(grid, small_mesh)
+    assert [len(row) for row in nested] == [2, 2]
+    assert nested[1][0]["C_s"] == 300.0 and nested[1][0]["C_b"] == 9.0
+    assert not nested[1][0]["converged"]
+    with pytest.warns(RuntimeWarning, match=r"did not converge \(iteration limit reached\)"):
+        a.observe(grid[0, 1], small_mesh)

@@ -109,11 +109,12 @@ def test_degree_too_high_for_the_mesh():
 
 
 def test_minimise_needs_an_operator_with_the_setting():
-    f = lambda x: (jnp.sum(x ** 2), 2 * x)  # noqa: E731
+    f = lambda x, args: (jnp.sum(x ** 2), 2 * x)  # noqa: E731
     x0 = jnp.ones(3)
     with pytest.raises(ValueError, match="needs a precondition operator"):
-        minimise(f, x0, SolverConfig(precondition="laplacian"))
+        minimise(f, x0, config=SolverConfig(precondition="laplacian"))
     with pytest.raises(ValueError, match="needs a precondition operator"):
-        minimise(f, x0, SolverConfig(), precondition=lambda v: v)
-    out = minimise(f, x0, SolverConfig(precondition="laplacian"), precondition=lambda v: 2 * v)
+        minimise(f, x0, config=SolverConfig(), precondition=lambda v, args: v)
+    out = minimise(f, x0, config=SolverConfig(precondition="laplacian"),
+                   precondition=lambda v, args: 2 * v)
     assert int(out.status) == 0 and float(out.max_grad) <= 1e-6

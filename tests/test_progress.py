@@ -60,13 +60,13 @@ def test_fit_reports_each_start(monkeypatch):
     replaced: its numbers are tested in test_fit.py)."""
     import importlib
 
-    fit_module = importlib.import_module("adhesive_shell.fit")  # a.fit is the function
+    fit_module = importlib.import_module("adhesive_shell.fitting")
 
-    def fake_lm(q0, *args):
+    def fake_start(q0, *args):
         return dict(q=np.asarray(q0) + np.log(2.0), x=None, loss=np.inf, history=[],
-                    converged=False, message="fake", n_res=0)
+                    converged=False, status=1, message="fake", n_res=0)
 
-    monkeypatch.setattr(fit_module, "_lm", fake_lm)
+    monkeypatch.setattr(fit_module, "_fit_start", fake_start)
     seen = []
     fit_module.fit({"H_over_R": 0.1}, a.icosphere(2, 0.75), starts=[(100.0, 2.0), (300.0, 5.0)],
                    progress=lambda d, t, m: seen.append((d, t, m)))

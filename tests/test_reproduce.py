@@ -9,8 +9,8 @@ import pytest
 
 import adhesive_shell as a
 from adhesive_shell import cli
-from adhesive_shell.figures import branch_study
-from adhesive_shell.reproduce import PAPER, markdown_table, reproduce, summarize
+from adhesive_shell.paper import PAPER, markdown_table, reproduce, summarize
+from adhesive_shell.sweep import branch_study
 from adhesive_shell.transition import branch_transition, critical_point
 
 
@@ -42,7 +42,7 @@ def test_summary_and_table(small_study):
 
 
 def test_figure5_draws_the_spinodal_lines_in_the_plane(small_study):
-    from adhesive_shell.figures import draw_figure5
+    from adhesive_shell.paper import draw_figure5
     spin = [{"C_s": 300.0, "disc": 4.1, "ring": 5.2}, {"C_s": 200.0, "disc": 5.0, "ring": 5.6},
             {"C_s": 500.0, "disc": None, "ring": 4.4}]  # no disc limit found: not on its line
     fig = draw_figure5(small_study, cs_values=(200.0, 300.0), spinodals=spin)

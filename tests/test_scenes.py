@@ -1,4 +1,4 @@
-"""Scenes beyond the paper (issue 7): the optional terms (floor, plate, point
+"""Scenes beyond the paper (docs/guide/scenes.md): the optional terms (floor, plate, point
 force, pressure, self-avoidance) against an independent NumPy evaluation and
 central finite differences; a term not in a scene is not traced; scene
 validation and feasibility; neighbour lists and their rebuilds; the
@@ -149,7 +149,7 @@ def test_absent_terms_are_not_traced(shell):
     import dataclasses
 
     from adhesive_shell.optim import SolverConfig
-    from adhesive_shell.solve import _relax_one
+    from adhesive_shell.solve import relax_one
 
     @dataclasses.dataclass(frozen=True)
     class Marker:
@@ -163,7 +163,7 @@ def test_absent_terms_are_not_traced(shell):
     p = Params.create(C_S, C_B).astype(jnp.float64)
 
     def relax_jaxpr(scene):
-        return jax.make_jaxpr(lambda p, x: _relax_one(p, x, shell, scene, config).E_tot)(p, x0)
+        return jax.make_jaxpr(lambda p, x: relax_one(p, x, shell, scene, config).E_tot)(p, x0)
 
     with_marker = Scene(PAPER_SCENE.terms + (Marker(),))
     assert "cbrt" in str(relax_jaxpr(with_marker))

@@ -8,7 +8,7 @@ import pytest
 
 import adhesive_shell as a
 from adhesive_shell import solve
-from adhesive_shell.figures import FIGURE2_POINTS
+from adhesive_shell.paper import FIGURE2_POINTS
 from adhesive_shell.optim import SolverConfig, Status, minimise
 
 
@@ -31,10 +31,10 @@ def _rosenbrock(x):
 
 @pytest.mark.parametrize("solver", ["lbfgs", "cg"])
 def test_minimise_rosenbrock(solver):
-    vg = jax.value_and_grad(_rosenbrock)
+    vg = jax.value_and_grad(lambda x, args: _rosenbrock(x))
     x0 = jnp.array([-1.2, 1.0, -0.5, 0.8, 1.5])
-    out = jax.jit(lambda x: minimise(vg, x, SolverConfig(solver=solver, tol=1e-9,
-                                                         max_step=1.0)))(x0)
+    out = jax.jit(lambda x: minimise(vg, x, config=SolverConfig(solver=solver, tol=1e-9,
+                                                                max_step=1.0)))(x0)
     assert int(out.status) == Status.CONVERGED
     np.testing.assert_allclose(np.asarray(out.x), 1.0, atol=1e-7)
     assert float(out.max_grad) <= 1e-9
@@ -44,41 +44,46 @@ def test_minimise_rosenbrock(solver):
 @pytest.mark.parametrize("solver", ["lbfgs", "cg"])
 def test_minimise_same_iterates_as_before(solver):
     """The solver with the line search's first trial step outside its loop
-    (benchmarks/overhead.md) against a frozen copy of the one before
-    (benchmarks/optim_before.py): the same iterates (to round-off, should
-    XLA fuse the two differently) over 60 iterations of a small shell, and
-    the same minimum when both run to convergence."""
+    (benchmarks/results/overhead.md) against the one before: the same
+    iterates (to round-off, should XLA fuse the two differently) over 60
+    iterations of a small shell, and the same minimum when both run to
+    convergence. The solver before is the frozen copy benchmarks/optim_before.py;
+    its results on these problems are stored in tests/data/optim_before_iterates.npz
+    (made by tests/data/make_optim_before_iterates.py)."""
     import os
-    import sys
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
-    import optim_before
 
+    path = os.path.join(os.path.dirname(__file__), "data", "optim_before_iterates.npz")
+    with np.load(path, allow_pickle=False) as f:
+        stored = dict(f)
     mesh = a.icosphere(3, 0.75)
-    vg = solve._flat_value_and_grad(a.Params.create(C_s=150.0, C_b=2.0), mesh, a.PAPER_SCENE)
+    vg = solve._flat_value_and_grad(mesh, a.PAPER_SCENE)
+    p = a.Params.create(C_s=150.0, C_b=2.0)
     x0 = jnp.asarray(solve.initial_positions(mesh, 0)).reshape(-1)
+    np.testing.assert_allclose(np.asarray(x0), stored["x0"], rtol=0, atol=1e-12)
     for iterations, tol in ((60, 1e-300), (20000, 1e-8)):
         config = SolverConfig(solver=solver, tol=tol, max_iterations=iterations)
-        new = jax.jit(lambda x: minimise(vg, x, config))(x0)
-        old = jax.jit(lambda x: optim_before.minimise(vg, x, config))(x0)
+        new = jax.jit(lambda x: minimise(vg, x, p, config=config))(x0)
+        old = {k: stored[f"{solver}_{iterations}_{k}"]
+               for k in ("x", "value", "status", "iterations", "n_evals")}
         if iterations == 60:
-            assert int(new.iterations) == int(old.iterations) == 60
-            assert int(new.n_evals) == int(old.n_evals)
-            scale = float(jnp.max(jnp.abs(old.x - x0)))
-            assert float(jnp.max(jnp.abs(new.x - old.x))) <= 1e-9 * scale
+            assert int(new.iterations) == int(old["iterations"]) == 60
+            assert int(new.n_evals) == int(old["n_evals"])
+            scale = float(np.max(np.abs(old["x"] - stored["x0"])))
+            assert float(np.max(np.abs(np.asarray(new.x) - old["x"]))) <= 1e-9 * scale
         else:
-            assert int(new.status) == int(old.status) == Status.CONVERGED
-            np.testing.assert_allclose(float(new.value), float(old.value), rtol=1e-12)
-            np.testing.assert_allclose(np.asarray(new.x), np.asarray(old.x), atol=1e-6)
+            assert int(new.status) == int(old["status"]) == Status.CONVERGED
+            np.testing.assert_allclose(float(new.value), float(old["value"]), rtol=1e-12)
+            np.testing.assert_allclose(np.asarray(new.x), old["x"], atol=1e-6)
 
 
 def test_minimise_never_accepts_infeasible_point():
     # f = (x - 3)^2 but x > 1 is "infeasible" (inf): the minimum over the
     # feasible set is at the boundary, which the solver approaches but never passes.
-    def vg(x):
+    def vg(x, args):
         f = jnp.sum((x - 3.0) ** 2)
         return jnp.where(jnp.all(x < 1.0), f, jnp.inf), 2 * (x - 3.0)
 
-    out = minimise(vg, jnp.array([0.0]), SolverConfig(tol=1e-8, max_iterations=200))
+    out = minimise(vg, jnp.array([0.0]), config=SolverConfig(tol=1e-8, max_iterations=200))
     assert float(out.x[0]) < 1.0
     assert np.isfinite(float(out.value))
     assert int(out.status) in (Status.LINESEARCH_FAILED, Status.STALLED, Status.MAX_ITERATIONS)
@@ -106,7 +111,7 @@ def test_polygon_ridge_count_follows_lattice_orientation():
     mesh = a.icosphere(9, 0.75, orientation="edge")
     r = a.relax(a.Params.create(100.0, 1.1), mesh)
     assert bool(r.converged)
-    letter, ridges, _ = a.classify(r.positions, mesh)
+    letter, ridges, _ = a.observables.classify(r.positions, mesh)
     assert (letter, ridges) == ("d", 4)
 
 
@@ -121,7 +126,7 @@ def test_vmap_equals_loop(figure2_batch, paper_mesh):
         if label == "(d)":
             # Buckled polygons have several minima a fraction of a percent apart;
             # last-bit differences between batched and single arithmetic can pick
-            # another one (README, "Batched and single runs").
+            # another one (docs/guide/speed-accuracy.md).
             np.testing.assert_allclose(obs_s["E_tot"], obs_b["E_tot"], rtol=1e-2)
             continue
         np.testing.assert_allclose(obs_s["E_tot"], obs_b["E_tot"], rtol=1e-10)
@@ -166,7 +171,7 @@ def test_start_is_seeded_and_sits_in_the_well(paper_mesh):
     x0 = a.initial_positions(paper_mesh, seed=3)
     np.testing.assert_array_equal(x0, a.initial_positions(paper_mesh, seed=3))
     assert not np.array_equal(x0, a.initial_positions(paper_mesh, seed=4))
-    np.testing.assert_allclose(x0[:, 2].min(), a.WELL_HEIGHT, rtol=1e-14)
+    np.testing.assert_allclose(x0[:, 2].min(), a.energy.WELL_HEIGHT, rtol=1e-14)
     dev = x0 - x0.mean(axis=0) - np.asarray(paper_mesh.rest_positions)
     assert 0 < np.std(dev) < 3 * solve.DEFAULT_PERTURBATION
 
@@ -191,10 +196,10 @@ def test_strong_adhesion_stays_above_substrate(paper_mesh):
     (dict(x0=np.zeros((812, 3))), "substrate"),
 ])
 def test_bad_input_raises_before_compiling(paper_mesh, kwargs, match):
-    before = solve._relax_flat._cache_size()
+    before = solve.relax_batch._cache_size()
     with pytest.raises(ValueError, match=match):
         a.relax(a.Params.create(150.0, 9.0), paper_mesh, **kwargs)
-    assert solve._relax_flat._cache_size() == before
+    assert solve.relax_batch._cache_size() == before
 
 
 def test_bad_params_object():
@@ -203,3 +208,21 @@ def test_bad_params_object():
     with pytest.raises(ValueError, match="C_b"):
         a.relax(a.Params(C_s=np.asarray(1.0), C_b=np.asarray(-3.0), eps=np.asarray(1.0),
                          sigma=np.asarray(1.0)))
+
+
+def test_float32_default_warns_once_without_x64():
+    # A fresh process: JAX's default (x64 off), as a Python user gets it.
+    import os
+    import subprocess
+    import sys
+
+    code = ("import warnings; warnings.simplefilter('always')\n"
+            "from adhesive_shell.solve import resolve_dtype\n"
+            "print(resolve_dtype(), resolve_dtype(), resolve_dtype('float32'))\n")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=dict(os.environ, PYTHONPATH=root, JAX_ENABLE_X64="0"), timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["float32", "float32", "float32"]
+    assert proc.stderr.count("UserWarning") == 1, proc.stderr
+    assert "jax.config.update('jax_enable_x64', True)" in proc.stderr

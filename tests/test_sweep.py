@@ -37,7 +37,7 @@ def test_grid_point_equals_single_relaxation(diagrams, tiny):
     pd = diagrams["fresh"]
     r = a.relax(a.Params.create(CS[1], CB[2]), tiny)
     np.testing.assert_allclose(pd["E_tot"][1, 2], float(r.E_tot), rtol=1e-10)
-    np.testing.assert_allclose(pd["Delta"][1, 2], float(a.asphericity(r.positions)), atol=1e-8)
+    np.testing.assert_allclose(pd["Delta"][1, 2], float(a.observables.asphericity(r.positions)), atol=1e-8)
 
 
 def test_fresh_batched_equals_looped(diagrams, tiny):

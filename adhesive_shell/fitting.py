@@ -1,0 +1,550 @@
+"""Fit the elastic constants (C_s, C_b) to a measured shape, by gradients
+through the minimizer.
+
+Contract
+--------
+``fit(target, mesh, ...)`` returns a :class:`FitResult`: the fitted C_s and
+C_b (in units of eps) with standard errors, the loss, the loss history,
+whether the fit converged, and the result of every start. ``target`` is
+either
+
+* a point cloud: an (M, 3) array of measured surface points in sigma units,
+  z measured from the substrate, with any M, any translation in x and y, any
+  rotation about z, and noise; or
+* a dict of observables, any subset of ``H_over_R``, ``Delta`` and
+  ``contact_radius`` (each a value, or a ``(value, uncertainty)`` pair).
+
+Method. The model shape for log-parameters theta = (log C_s, log C_b) is the
+relaxed shell :func:`~adhesive_shell.implicit.equilibrium`; each trial step
+relaxes from the previous accepted minimum (the same branch) and, since a
+buckled shell has several minima, also from the seeded fresh start, which may
+reach the target's; the better fit is kept. The loss is a
+sum of squared residuals, minimised by Levenberg-Marquardt (damped
+Gauss-Newton) in theta: two parameters and a least-squares loss make
+Gauss-Newton steps far cheaper in relaxations than a first-order optax loop
+(each relaxation is the cost), and its curvature J^T J gives the
+uncertainties. The Jacobian J comes from implicit differentiation
+(:func:`~adhesive_shell.implicit.sensitivity`: two Hessian solves per
+iteration), never from back-propagating through the solver.
+
+* Point cloud residuals: the signed distance of each measured point to the
+  plane of its nearest model triangle (point-to-plane, as in ICP), over
+  sqrt(M), after moving the points by a pose: a rotation phi about z and a
+  translation (tx, ty). The pose is fitted together with the constants (q =
+  (log C_s, log C_b, phi, tx, ty)), starting from matched x/y centroids and
+  the best of 72 angles; nearest triangles are recomputed at every
+  iteration. Only measured-to-model distances enter, so a cloud that covers
+  part of the shell (the top surface an AFM sees) is fitted as it is. The
+  substrate is z = 0 in both, so there is no z translation.
+* Observable residuals: (model - target) / uncertainty; default uncertainty
+  1e-3 for H/R, 1e-2 Delta (relative) and 1e-2 sigma for the contact radius.
+
+Uncertainties: cov(q) = s^2 (J^T J)^-1 at the optimum (the pose included, so
+the constants' errors account for it), with s^2 the residual variance per
+degree of freedom for a point cloud, s^2 = 1 for observables with given
+uncertainties; C_std = C * std(log C). Where J^T J is
+singular (fewer informative observables than parameters; a class (a) sphere
+that barely deforms) the standard errors are infinite and the result says so.
+
+Starts: the loss is not convex across the buckling transition, so the fit
+starts from one point in each shape class (Figure 2's four points by
+default) and reports the best, with every start's final loss.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import checks
+from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
+from .implicit import equilibrium, sensitivity
+from .mesh import Mesh, icosphere
+from .observables import asphericity, indentation
+from .optim import Status, levenberg_marquardt
+from .paper import FIGURE2_POINTS
+from .progress import resolve_progress
+
+__all__ = ["FitResult", "fit", "check_target", "contact_radius", "OBSERVABLES",
+           "DEFAULT_UNCERTAINTY", "observable_values", "sample_cloud", "loss_landscape"]
+
+OBSERVABLES = ("H_over_R", "Delta", "contact_radius")
+#: Default uncertainty of each observable target: absolute for H/R and the
+#: contact radius (sigma), relative for Delta.
+DEFAULT_UNCERTAINTY = {"H_over_R": 1e-3, "Delta": 1e-2, "contact_radius": 1e-2}
+_RANGES = {"H_over_R": (0.0, 2.0), "Delta": (0.0, 1.0), "contact_radius": (0.0, np.inf)}
+_CONTACT_WIDTH = 0.01  # sigma: softness of "in the well" for the contact radius
+_CONTACT_POWER = 16.0
+
+
+def contact_radius(x, sigma=1.0):
+    """Differentiable contact radius (sigma): a power mean (p = 16) of the
+    beads' distances from the vertical axis through the centroid, weighted by
+    how far each bead is inside the well (sigmoid((2^(2/9) sigma - z) / 0.01
+    sigma)). Close to the largest distance of a bead in contact (the
+    ``radius`` of :func:`~adhesive_shell.observables.contact`), but smooth."""
+    x = jnp.asarray(x)
+    rho = jnp.sqrt(jnp.sum((x[:, :2] - jnp.mean(x[:, :2], axis=0)) ** 2, axis=1) + 1e-30)
+    w = jax.nn.sigmoid((WELL_HEIGHT * sigma - x[:, 2]) / (_CONTACT_WIDTH * sigma))
+    return (jnp.sum(w * rho ** _CONTACT_POWER) / (jnp.sum(w) + 1e-30)) ** (1 / _CONTACT_POWER)
+
+
+def observable_values(x, mesh: Mesh, sigma=1.0) -> dict:
+    """The fit's observables of a shape (N, 3): H/R, Delta, contact radius."""
+    R = float(np.asarray(mesh.radius))
+    return {"H_over_R": indentation(x, R, mesh.rest_height), "Delta": asphericity(x),
+            "contact_radius": contact_radius(x, sigma)}
+
+
+@dataclasses.dataclass
+class FitResult:
+    """C_s, C_b (eps units) and their standard errors; ``loss`` (sum of squared
+    residuals) and ``history`` (loss per accepted iteration) of the best start;
+    ``converged``; ``message``; ``status``: a
+    :class:`~adhesive_shell.optim.Status` code (CONVERGED, MAX_ITERATIONS, or
+    SUBSOLVE_FAILED: a relaxation or Hessian solve failed); ``starts``: per
+    start its initial and final constants, loss, convergence and status;
+    ``positions``: the fitted shape (N, 3),
+    sigma; ``cov_log``: the (2, 2) covariance of (log C_s, log C_b), pose
+    marginalised (None where J^T J is singular); ``pose``: for a point cloud,
+    (phi, tx, ty) (radians, sigma) that moves the measured points onto the
+    model (:func:`loss_landscape` takes it), else an empty array."""
+
+    C_s: float
+    C_b: float
+    C_s_std: float
+    C_b_std: float
+    loss: float
+    converged: bool
+    message: str
+    status: int
+    history: list
+    starts: list
+    positions: np.ndarray | None = None
+    cov_log: np.ndarray | None = None
+    pose: np.ndarray | None = None
+
+    def as_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        out.pop("positions")
+        return out
+
+
+def check_target(target):
+    """Validate a fit target (:func:`fit`'s ``target``) before anything is
+    compiled: returns ("cloud", (M, 3) float64 array, sigma) or
+    ("observables", dict name -> (value, uncertainty)); raises ValueError
+    naming what is wrong."""
+    if isinstance(target, dict):
+        if not target:
+            raise ValueError("observable target is empty; give any of " + ", ".join(OBSERVABLES))
+        parsed = {}
+        for name, value in target.items():
+            if name not in OBSERVABLES:
+                raise ValueError(f"unknown observable {name!r}; known: {', '.join(OBSERVABLES)}")
+            if isinstance(value, (tuple, list)):
+                if len(value) != 2:
+                    raise ValueError(f"{name} must be a value or a (value, uncertainty) pair, "
+                                     f"got {name}={value!r}")
+                val, unc = value
+            else:
+                val, unc = value, None
+            val = checks.real(val, name)
+            lo, hi = _RANGES[name]
+            if not lo <= val <= hi:
+                raise ValueError(f"{name}={val!r} is outside its possible range [{lo}, {hi}]")
+            if unc is None:
+                unc = DEFAULT_UNCERTAINTY[name] * (max(val, 1e-6) if name == "Delta" else 1.0)
+            unc = checks.real(unc, f"uncertainty of {name}", minimum=0)
+            parsed[name] = (val, unc)
+        return "observables", parsed
+    cloud = checks.real_array(target, "point-cloud target", finite=False)
+    if cloud.ndim != 2 or cloud.shape[1] != 3 or cloud.shape[0] < 3:
+        raise ValueError(f"a point-cloud target must have shape (M, 3) with M >= 3, "
+                         f"got {cloud.shape}")
+    if not np.isfinite(cloud).all():
+        i = int(np.argmax(~np.isfinite(cloud).all(axis=1)))
+        raise ValueError(f"point-cloud target has a non-finite point: row {i} = {cloud[i].tolist()}")
+    if np.any(cloud[:, 2] < 0):
+        i = int(np.argmax(cloud[:, 2] < 0))
+        raise ValueError(f"point-cloud target has a point below the substrate (z is measured "
+                         f"from it): row {i} = {cloud[i].tolist()}")
+    return "cloud", cloud
+
+
+def sample_cloud(x, faces, rng, m: int = 400, noise: float = 1e-3, move: bool = True):
+    """A synthetic measurement of a shape: ``m`` points uniform on its triangles
+    (not at the beads), rotated by a random angle about z and shifted by
+    N(0, 2 sigma) in x and y (unless ``move`` is False), plus Gaussian noise of
+    standard deviation ``noise`` (sigma) on every coordinate.
+
+    Args:
+      x: (N, 3) bead positions (sigma); faces: (F, 3) triangles.
+      rng: a ``numpy.random.Generator``.
+
+    Returns:
+      (m, 3) float64 array of points, sigma units, z from the substrate.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    faces = np.asarray(faces)
+    tri = x[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    pick = rng.choice(len(faces), size=m, p=area / area.sum())
+    u, v = rng.random(m), rng.random(m)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tri[pick]
+    pts = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+    if not move:
+        return pts + rng.normal(0, noise, pts.shape)
+    angle = rng.uniform(0, 2 * np.pi)
+    rot = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0],
+                    [0, 0, 1]])
+    pts = pts @ rot.T + np.array([rng.normal(0, 2), rng.normal(0, 2), 0.0])
+    return pts + rng.normal(0, noise, pts.shape)
+
+
+def loss_landscape(target, mesh: Mesh, cs_values, cb_values, *, pose=None,
+                   optimise_pose: bool = True, tol: float = 1e-8, progress=None,
+                   **options) -> dict:
+    """The point-cloud loss of :func:`fit` on a (C_s, C_b) grid.
+
+    Every grid point is relaxed from the seeded start (``phase_diagram``
+    "fresh", one vmapped call per C_s row) and compared with the measured
+    points: ``loss`` is the mean squared point-to-plane distance (sigma^2) to
+    the nearest model triangles, the quantity ``fit`` minimises, minimised
+    over the pose (rotation about z, x/y translation) at each grid point by
+    Gauss-Newton steps. Minimising over the pose, not holding it fixed, is
+    what makes the landscape a function of the constants alone: relaxed
+    shapes are free to turn about z and slide (zero modes), and two grid
+    points' shapes differ by such a motion as well as by the constants.
+
+    Args:
+      target: (M, 3) measured points, sigma units.
+      mesh: the model shell.
+      cs_values: (S,), cb_values: (B,) constants, eps units.
+      pose: start of the pose search, (phi, tx, ty) in radians and sigma,
+        e.g. ``FitResult.pose``; default: at every grid point the start pose
+        of ``fit`` (centroids matched, the best of 72 angles).
+      optimise_pose: False holds the pose at ``pose`` (which must then be
+        given): for a cloud whose pose is known, with the caveat above.
+      tol, progress, **options: as :func:`~adhesive_shell.sweep.phase_diagrams`.
+
+    Returns:
+      dict: ``C_s`` (S,), ``C_b`` (B,), ``loss`` (S, B) (NaN where the
+      relaxation did not converge), ``converged`` (S, B), ``shape_class`` (S, B).
+    """
+    from .sweep import phase_diagram
+
+    kind, cloud = check_target(target)
+    if kind != "cloud":
+        raise ValueError("loss_landscape needs a point-cloud target, (M, 3)")
+    if not optimise_pose and pose is None:
+        raise ValueError("optimise_pose=False needs the pose: pass pose=(phi, tx, ty)")
+    if pose is not None:
+        pose = np.asarray(pose, dtype=np.float64)
+        if pose.shape != (3,) or not np.isfinite(pose).all():
+            raise ValueError(f"pose must be three finite numbers (phi, tx, ty), got {pose!r}")
+    problem = _Cloud(cloud, mesh)
+    pd = phase_diagram(cs_values, cb_values, "fresh", mesh=mesh, keep_positions=True, tol=tol,
+                       progress=progress, **options)
+    res = jax.jit(problem.residuals)
+    pose_jac = jax.jit(jax.jacfwd(problem.residuals, argnums=1))
+    loss = np.full(pd["converged"].shape, np.nan)
+    for i, j in np.argwhere(pd["converged"]):
+        y = jnp.asarray(pd.positions[i, j])
+        q = problem.pose0(y) if pose is None else pose
+        loss[i, j] = _best_pose(problem, res, pose_jac, y, q, 20 if optimise_pose else 0)[1]
+    return dict(C_s=pd.C_s, C_b=pd.C_b, loss=loss, converged=pd["converged"],
+                shape_class=pd["shape_class"])
+
+
+def _best_pose(problem, res, pose_jac, x, pose, iterations: int = 20):
+    """Gauss-Newton in the pose alone (shape x fixed), correspondences renewed
+    at every step; a step is kept only if it lowers the loss. Returns
+    ``(pose, loss)``."""
+    pose = np.asarray(pose, dtype=np.float64)
+    corr = problem.correspond(x, pose)
+    r = np.asarray(res(x, jnp.asarray(pose), corr))
+    loss = float(r @ r)
+    for _ in range(iterations):
+        J = np.asarray(pose_jac(x, jnp.asarray(pose), corr))
+        step = -np.linalg.lstsq(J, r, rcond=None)[0]
+        trial = pose + step
+        corr_t = problem.correspond(x, trial)
+        r_t = np.asarray(res(x, jnp.asarray(trial), corr_t))
+        if float(r_t @ r_t) >= loss * (1 - 1e-12):
+            break
+        pose, corr, r, loss = trial, corr_t, r_t, float(r_t @ r_t)
+    return pose, loss
+
+
+class _Problem:
+    """A least-squares problem in q = (log C_s, log C_b, *pose).
+
+    ``residuals(x, pose, corr)``: the residual vector for shape x (N, 3);
+    ``correspond(x, pose)``: the correspondences held fixed for one step;
+    ``pose0(x)``: the initial pose; ``n_pose``: its length."""
+
+    n_pose = 0
+
+    def pose0(self, x):
+        return np.zeros(0)
+
+    def correspond(self, x, pose):
+        return None
+
+
+class _Observables(_Problem):
+    def __init__(self, data, mesh, sigma):
+        self.names = sorted(data)
+        self.values = jnp.asarray([data[n][0] for n in self.names])
+        self.scales = jnp.asarray([data[n][1] for n in self.names])
+        self.mesh, self.sigma = mesh, sigma
+
+    def residuals(self, x, pose, corr):
+        obs = observable_values(x, self.mesh, self.sigma)
+        return (jnp.stack([obs[n] for n in self.names]) - self.values) / self.scales
+
+
+class _Cloud(_Problem):
+    """Point-to-plane distances of the measured points, moved by a pose
+    (rotation phi about z, translation tx, ty), to the model's triangles."""
+
+    n_pose = 3
+
+    def __init__(self, cloud, mesh):
+        self.cloud = jnp.asarray(cloud)
+        self.faces = np.asarray(mesh.faces)
+        self.scale = 1.0 / np.sqrt(len(cloud))
+
+    def moved(self, pose):
+        c, s = jnp.cos(pose[0]), jnp.sin(pose[0])
+        p = self.cloud
+        return jnp.stack([c * p[:, 0] - s * p[:, 1] + pose[1],
+                          s * p[:, 0] + c * p[:, 1] + pose[2], p[:, 2]], axis=1)
+
+    def residuals(self, x, pose, corr):
+        tri = x[jnp.asarray(self.faces)[corr]]
+        normal = jnp.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        normal = normal / jnp.sqrt(jnp.sum(normal ** 2, axis=1, keepdims=True) + 1e-300)
+        return jnp.sum(normal * (self.moved(pose) - jnp.mean(tri, axis=1)), axis=1) * self.scale
+
+    def correspond(self, x, pose):
+        centres = np.asarray(jnp.mean(x[self.faces], axis=1))
+        pts = np.asarray(self.moved(jnp.asarray(pose)))
+        d2 = np.sum((pts[:, None, :] - centres[None, :, :]) ** 2, axis=-1)
+        return np.argmin(d2, axis=1)
+
+    def shape_start(self, x, pose):
+        """A start in the measured shape's basin: each bead of the model shape
+        x moved along its normal onto the plane through its nearest measured
+        point (moved by pose), when that point is within two springs; other
+        beads stay (a cloud may cover only part of the shell)."""
+        x = np.asarray(x, dtype=np.float64)
+        tri = x[self.faces]
+        fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        vn = np.zeros_like(x)
+        for k in range(3):
+            np.add.at(vn, self.faces[:, k], fn)
+        vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+        pts = np.asarray(self.moved(jnp.asarray(pose)))
+        d2 = np.sum((x[:, None, :] - pts[None, :, :]) ** 2, axis=-1)
+        nn = np.argmin(d2, axis=1)
+        reach = 2 * np.mean(np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1))
+        near = np.sqrt(d2[np.arange(len(x)), nn]) < reach
+        offset = np.sum(vn * (pts[nn] - x), axis=1) * near
+        start = x + offset[:, None] * vn
+        return start if np.all(start[:, 2] > 0) else x
+
+    def pose0(self, x):
+        """Centroids matched in x and y; the angle from a scan of 72 angles
+        (by mean squared distance to the nearest face centre)."""
+        centres = np.asarray(jnp.mean(x[self.faces], axis=1))
+        cloud = np.asarray(self.cloud)
+        best = None
+        for phi in np.linspace(0, 2 * np.pi, 72, endpoint=False):
+            c, s = np.cos(phi), np.sin(phi)
+            rot = cloud[:, :2] @ np.array([[c, s], [-s, c]])
+            t = centres[:, :2].mean(axis=0) - rot.mean(axis=0)
+            pts = np.concatenate([rot + t, cloud[:, 2:]], axis=1)
+            d2 = np.min(np.sum((pts[:, None, :] - centres[None, :, :]) ** 2, axis=-1), axis=1)
+            score = float(d2.mean())
+            if best is None or score < best[0]:
+                best = (score, np.array([phi, t[0], t[1]]))
+        return best[1]
+
+
+def _fit_start(q0, problem, res, relax_at, jacobian, max_iterations, rtol):
+    """One start of the fit: relax at q0 = (log C_s, log C_b), add the initial
+    pose, then Levenberg-Marquardt in q = (log C_s, log C_b, *pose)
+    (:func:`~adhesive_shell.optim.levenberg_marquardt`); ``res`` is the jitted
+    ``problem.residuals``, ``jacobian(q, x, corr)`` the Jacobian or None.
+    Returns a dict."""
+    q = np.asarray(q0, float)
+    x, ok = relax_at(q[:2], None, None)[0]
+    if not ok:
+        return dict(q=q, x=x, loss=np.inf, history=[], converged=False, n_res=0,
+                    status=int(Status.SUBSOLVE_FAILED),
+                    message="the relaxation at the start did not converge")
+    if problem.n_pose and q.size == 2:
+        q = np.concatenate([q, problem.pose0(np.asarray(x))])
+
+    def evaluate(candidates, pose):
+        best = None
+        for x_try, ok_try in candidates:
+            if ok_try:
+                corr_try = problem.correspond(x_try, pose)
+                r_try = np.asarray(res(x_try, jnp.asarray(pose), corr_try))
+                if best is None or float(r_try @ r_try) < best[3]:
+                    best = (x_try, corr_try, r_try, float(r_try @ r_try))
+        return best
+
+    def residuals(y, args):
+        """The best fitting candidate at q, warm-started from the accepted
+        shape: ``((r, (x, corr)) or None, failed relaxations)``."""
+        q, (x_prev, _) = y
+        candidates = relax_at(q[:2], x_prev, q[2:])
+        best = evaluate(candidates, q[2:])
+        failed = sum(not ok_try for _, ok_try in candidates)
+        return (None if best is None else (best[2], (best[0], best[1]))), failed
+
+    def jacobian_at(y, args):
+        q, (x, corr) = y
+        return jacobian(q, x, corr)
+
+    x, corr, r, _ = evaluate([(x, ok)], q[2:])
+    out = levenberg_marquardt(residuals, jacobian_at, q, (x, corr), r,
+                              max_iterations=max_iterations, rtol=rtol, max_step=1.0,
+                              n_bounded=2, step_tol=1e-5)
+    x, corr = out.aux
+    return dict(q=out.q, x=x, loss=out.loss, history=out.history, converged=out.converged,
+                status=out.status, message=out.message, n_res=len(out.residuals), corr=corr)
+
+
+def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigma: float = 1.0,
+        scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_iterations: int = 30,
+        rtol: float = 1e-6, seed: int = 0, progress=None) -> FitResult:
+    """Fit (C_s, C_b) to a point cloud or to observables (module docstring).
+
+    Args:
+      target: (M, 3) points, or a dict with any of "H_over_R", "Delta",
+        "contact_radius" (value or (value, uncertainty)).
+      mesh: the model shell; default ``icosphere(9, 0.75)``.
+      starts: initial (C_s, C_b) pairs; default Figure 2's four points.
+      eps, sigma: the adhesion constants, held fixed.
+      scene: the energy terms (default the paper's).
+      tol: max |grad E| of each relaxation, eps/sigma (tight: the Jacobian
+        assumes a minimum).
+      max_iterations: Levenberg-Marquardt iterations per start.
+      rtol: stop when the loss falls by less than this fraction and the step
+        in log C is below 1e-5.
+      seed: of the fresh start each trial step also relaxes from.
+      progress: ``True``/``False``/a callable ``progress(done, total, message)``;
+        default: a bar on stderr, one step per start, when there are several
+        starts (:mod:`adhesive_shell.progress`).
+
+    Returns:
+      :class:`FitResult`. Units: C_s, C_b and their standard errors in eps;
+      ``loss`` in sigma^2 for a point cloud (mean squared distance),
+      dimensionless for observables.
+    """
+    kind, data = check_target(target)
+    mesh = checks.instance(icosphere(9, 0.75) if mesh is None else mesh, Mesh, "mesh")
+    checks.instance(scene, Scene, "scene")
+    tol = checks.real(tol, "tol", minimum=0)
+    max_iterations = checks.integer(max_iterations, "max_iterations", minimum=1)
+    rtol = checks.real(rtol, "rtol", minimum=0)
+    seed = checks.integer(seed, "seed", minimum=0)
+    if starts is None:
+        starts = [(p[1], p[2]) for p in FIGURE2_POINTS]
+    else:
+        starts = checks.real_array(starts, "starts", finite=False)
+        if starts.ndim != 2 or starts.shape[1] != 2 or len(starts) == 0:
+            raise ValueError("starts must be a non-empty sequence of (C_s, C_b) pairs, got "
+                             f"shape {starts.shape}")
+        starts = [tuple(float(v) for v in row) for row in starts]
+    for cs, cb in starts:
+        Params.create(cs, cb, eps, sigma)  # validates
+    report = resolve_progress(progress, len(starts), "fit")
+    problem = _Observables(data, mesh, sigma) if kind == "observables" else _Cloud(data, mesh)
+
+    def params_at(theta):
+        return Params.create(float(np.exp(theta[0])), float(np.exp(theta[1])), eps, sigma)
+
+    def relax_at(theta, x_prev, pose):
+        """Candidate minima at theta; the LM keeps the one that fits best. A
+        buckled shell has several minima, and the one a fit starts on need not
+        be the target's, so besides the continuation from the previous
+        minimum (same branch), a relaxation from the seeded start.
+        (Starting from the measured shape itself, the model's beads moved onto
+        it, was tried and made the class (d) fits worse: the best-fitting
+        candidate at the start led the fit onto another branch.)"""
+        p = params_at(theta)
+        starts = [None] if x_prev is None else [x_prev, None]
+        out = []
+        for x0 in starts:
+            x, ok = equilibrium(p, mesh, scene=scene, x0=x0, seed=seed, tol=tol)
+            out.append((x, bool(ok)))
+        return out
+
+    # Jitted once per fit (every start and iteration reuses them): run eagerly,
+    # the JVP and the pose Jacobian compile op by op on their first call.
+    res = jax.jit(problem.residuals)
+    res_jvp = jax.jit(lambda y, t, pose, corr: jax.jvp(
+        lambda z: problem.residuals(z, pose, corr), (y,), (t,))[1])
+    pose_jac = jax.jit(jax.jacfwd(problem.residuals, argnums=1))
+
+    def jacobian(q, x, corr):
+        tangents, solves = sensitivity(params_at(q[:2]), mesh, x, ("C_s", "C_b"), scene=scene)
+        if not all(bool(s.converged) for s in solves):
+            return None
+        pose = jnp.asarray(q[2:])
+        cols = [np.asarray(res_jvp(x, t, pose, corr)) * np.exp(q[k])
+                for k, t in enumerate(tangents)]  # d/dlog C = C d/dC
+        J = np.stack(cols, axis=1)
+        if problem.n_pose:
+            J = np.concatenate([J, np.asarray(pose_jac(x, pose, corr))], axis=1)
+        return J
+
+    runs = []
+    for k, (cs, cb) in enumerate(starts):
+        report(k, len(starts), f"start ({cs:g}, {cb:g})")
+        out = _fit_start(np.log([cs, cb]), problem, res, relax_at, jacobian, max_iterations,
+                         rtol)
+        out["start"] = (float(cs), float(cb))
+        runs.append(out)
+        C = np.exp(out["q"][:2])
+        report(k + 1, len(starts), f"start ({cs:g}, {cb:g}) -> ({C[0]:.4g}, {C[1]:.4g}), "
+               f"loss {out['loss']:.3g}")
+    best = min(runs, key=lambda o: o["loss"])
+    C_s, C_b = (float(v) for v in np.exp(best["q"][:2]))
+    std = (float("inf"), float("inf"))
+    cov_log = None
+    if np.isfinite(best["loss"]):
+        J = jacobian(best["q"], best["x"], best["corr"])  # at the optimum itself
+        if J is not None:
+            JTJ = J.T @ J
+            n_q = JTJ.shape[0]
+            s2 = best["loss"] / max(best["n_res"] - n_q, 1) if kind == "cloud" else 1.0
+            if np.linalg.cond(JTJ) < 1e12:
+                cov = s2 * np.linalg.inv(JTJ)
+                cov_log = cov[:2, :2]
+                std = (C_s * float(np.sqrt(cov[0, 0])), C_b * float(np.sqrt(cov[1, 1])))
+    message = best["message"]
+    if not np.isfinite(std[0]):
+        message += "; C_s and C_b are not both determined by this target (J^T J singular)"
+    return FitResult(C_s=C_s, C_b=C_b, C_s_std=std[0], C_b_std=std[1], loss=best["loss"],
+                     converged=bool(best["converged"]), message=message,
+                     status=int(best["status"]),
+                     history=best["history"],
+                     starts=[dict(start_C_s=o["start"][0], start_C_b=o["start"][1],
+                                  C_s=float(np.exp(o["q"][0])), C_b=float(np.exp(o["q"][1])),
+                                  loss=o["loss"], converged=bool(o["converged"]),
+                                  status=int(o["status"]), message=o["message"])
+                             for o in runs],
+                     positions=np.asarray(best["x"]), cov_log=cov_log,
+                     pose=np.asarray(best["q"][2:], dtype=float))

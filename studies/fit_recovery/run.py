@@ -1,0 +1,61 @@
+"""How well does ``fit`` recover known constants from a measured point cloud?
+
+    python studies/fit_recovery/run.py      # writes studies/fit_recovery/report.md
+
+Run time: the six fits took 320 s together (report.md, 2 shared cores), plus
+the target relaxations.
+
+For one point in each of the classes (b), (c), (d), on a coarse mesh (nu = 5,
+N = 252, where the classes sit at other constants) and on the paper's mesh
+(nu = 9, N = 812, Figure 2's points): relax at known (C_s, C_b), sample M = 400
+points uniformly on the triangles, rotate them about z by a random angle,
+shift them in x and y, add Gaussian noise (1e-3 sigma), and fit from a start
+off by factors (1.3, 1/1.2). Reports the fitted constants, their standard
+errors, the errors in units of those, the loss and the wall time.
+"""
+
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+import common  # noqa: E402  (float64, the package on sys.path, shared helpers)
+import numpy as np
+
+import adhesive_shell as a
+from adhesive_shell.fitting import fit, sample_cloud
+from adhesive_shell.implicit import equilibrium
+
+CASES = {5: [(100.0, 4.0), (50.0, 2.0), (150.0, 0.6)], 9: [(150.0, 9.0), (150.0, 2.0), (100.0, 1.1)]}
+
+
+def main():
+    lines = ["# Fit recovery from a point cloud", "",
+             "Question: how well does `fit` recover known constants from a measured point cloud?",
+             "", "Command: `python studies/fit_recovery/run.py`. M = 400 points sampled on the "
+             "triangles, random rotation about z and x/y shift, noise 1e-3 sigma; start at "
+             "(1.3 C_s, C_b / 1.2); float64.", "",
+             "| mesh | class | true (C_s, C_b) | fitted C_s | fitted C_b | error / std (C_s, C_b) "
+             "| loss | converged | wall s |", "|---|---|---|---|---|---|---|---|---|"]
+    for nu, cases in CASES.items():
+        mesh = a.icosphere(nu, 0.75)
+        for cs, cb in cases:
+            rng = np.random.default_rng(int(cs * cb))
+            x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9)
+            cls = a.observables.classify(np.asarray(x), mesh)
+            cloud = sample_cloud(np.asarray(x), np.asarray(mesh.faces), rng)
+            t = time.perf_counter()
+            r = fit(cloud, mesh, starts=[(cs * 1.3, cb / 1.2)])
+            wall = time.perf_counter() - t
+            lines.append(
+                f"| nu={nu} N={mesh.n_beads} | {cls[0]}{'' if cls[0] != 'd' else f' k={cls[1]}'} | "
+                f"({cs:g}, {cb:g}) | {r.C_s:.4g} ± {r.C_s_std:.2g} | {r.C_b:.4g} ± {r.C_b_std:.2g} | "
+                f"{(r.C_s - cs) / r.C_s_std:+.2f}, {(r.C_b - cb) / r.C_b_std:+.2f} | {r.loss:.3g} | "
+                f"{r.converged} | {wall:.1f} |")
+            print(lines[-1], flush=True)
+    common.write_markdown(os.path.join(os.path.dirname(os.path.abspath(__file__)), "report.md"),
+                          lines)
+
+
+if __name__ == "__main__":
+    main()
