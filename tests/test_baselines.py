@@ -1,12 +1,15 @@
 """The benchmark baselines compute the package's model: the plain-NumPy energy
 with hand-written gradients (tests/numpy_model.py) against the package, the
 independent reference and central finite differences; the LAMMPS model
-(tests/lammps_model.py) against the package, where LAMMPS loads. Both models
+(tests/lammps_model.py) against the package, where LAMMPS is installed (the
+test extra brings it; skipped with a message without it). Both models
 live in tests/ (on sys.path under pytest's rootdir-relative import of test
 modules, like reference.py) and benchmarks/speed_accuracy.py imports them
 from there."""
 
 from __future__ import annotations
+
+import importlib.util
 
 import jax.numpy as jnp
 import numpy as np
@@ -75,17 +78,30 @@ def test_scipy_baseline_reaches_the_package_minimum(small_mesh):
         minimize(NumpyShell(small_mesh, 150.0, 9.0), x0, "BFGS")
 
 
-@pytest.mark.skipif(not lammps_model.available()[0], reason=lammps_model.available()[1])
-def test_lammps_model_equals_package(small_mesh):
-    shell = lammps_model.LammpsShell(small_mesh, 300.0, 5.0, eps=1.3)
+@pytest.mark.skipif(importlib.util.find_spec("lammps") is None,
+                    reason="LAMMPS is not installed (the PyPI package lammps[mpi] of the test "
+                           "extra: pip install '.[test]')")
+@pytest.mark.parametrize("cs, cb, eps", [(300.0, 5.0, 1.3), (37.0, 0.7, 0.4)])
+def test_lammps_model_equals_package(small_mesh, cs, cb, eps):
+    """LAMMPS's E_s, E_b, W and E_tot equal the package's to 1e-12 relative on
+    eight random shapes, mildly and strongly perturbed (measured: at most
+    2e-15; the LAMMPS model is written in sigma = 1). Installed but not
+    loading is a failure, not a skip: the test extra brings LAMMPS."""
+    ok, why = lammps_model.available()
+    assert ok, why
+    shell = lammps_model.LammpsShell(small_mesh, cs, cb, eps=eps)
     try:
-        p = a.Params.create(300.0, 5.0, eps=1.3)
-        for seed in (0, 1):
-            x = random_config(small_mesh, seed)
-            got = shell.energies(x)
-            want = {k: float(v) for k, v in
-                    a.PAPER_SCENE.components(jnp.asarray(x), p, small_mesh).items()}
-            for k in want:
-                assert abs(got[k] - want[k]) <= 1e-10 * abs(want[k]), (k, got[k], want[k])
+        p = a.Params.create(cs, cb, eps=eps)
+        for seed in range(4):
+            for noise in (0.02, 0.1):
+                x = random_config(small_mesh, seed, noise=noise, z_min=0.9)
+                got = shell.energies(x)
+                parts = a.PAPER_SCENE.components(jnp.asarray(x), p, small_mesh)
+                want = {k: float(v) for k, v in parts.items()}
+                want["E_tot"] = sum(want.values())
+                assert set(got) == set(want)
+                for k in want:
+                    assert np.isfinite(got[k]) and abs(got[k] - want[k]) <= 1e-12 * abs(want[k]), (
+                        k, seed, noise, got[k], want[k])
     finally:
         shell.close()

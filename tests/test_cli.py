@@ -36,7 +36,7 @@ def relaxed(tmp_path_factory):
 
 def test_relax_writes_documented_files(relaxed):
     out, proc = relaxed
-    assert proc.returncode in (0, 1), proc.stderr
+    assert proc.returncode == 0, proc.stderr  # converges (452 iterations, max|grad E| 8.5e-7)
     for name in ("shell.npz", "side.png", "bottom.png", "view3d.png", "observables.json",
                  "shape.vtu"):
         assert (out / name).stat().st_size > 0
@@ -49,7 +49,7 @@ def test_relax_writes_documented_files(relaxed):
     assert data["C_s"] == 150.0 and data["C_b"] == 9.0 and data["nu"] == 3
     assert data["converged"] == (proc.returncode == 0)
     np.testing.assert_allclose(data["E_tot"], data["E_s"] + data["E_b"] + data["W"], rtol=1e-12)
-    assert data["shape_class"] in "abcd"
+    assert data["shape_class"] == "a"  # C_s = 150, C_b = 9 at nu = 3: a sphere (H = 0.11 L0)
     # the summary says "converged (reason)" once, not "converged: converged: ..."
     summary = proc.stdout.splitlines()[0]
     assert ("converged (max |grad E| <= tol)" in summary) == (proc.returncode == 0), summary
@@ -89,7 +89,7 @@ def test_phase_diagram_export_writes_one_file_per_point(tmp_path, capsys):
     rc = cli.main(["phase-diagram", "--cs", "100", "--cb", "3,6", "--nu", "2",
                    "--protocol", "fresh", "--out", str(out), "--export",
                    str(out / "vtk" / "s.vtu"), "--no-progress"])
-    assert rc in (0, 1)
+    assert rc == 0  # both points converge
     diagram, meta = archive.load_phase(out / "phase.npz")
     assert diagram.positions.shape == (1, 2, 42, 3) and meta["nu"] == 2
     m = meshio.read(out / "vtk" / "s_Cs100_Cb6.vtu")
@@ -252,5 +252,6 @@ def test_figure4_writes_branches_and_transition(tmp_path):
         assert len(record[f"{branch}_E_tot"]) == 3
     t = record["transition"]
     assert set(t) >= {"discontinuous", "coexistence", "cb_star", "jumps", "reason"}
-    assert (t["cb_star"] is None) == (t["reason"] is not None)
-    assert rc == (0 if all(record["down_converged"] + record["up_converged"]) else 1)
+    # nu = 2 (42 beads) on 2:6:2 has no coexistence: no C_b*, and the reason why.
+    assert t["cb_star"] is None and "no coexistence" in t["reason"]
+    assert all(record["down_converged"] + record["up_converged"]) and rc == 0

@@ -44,6 +44,23 @@ CASES = {
 }
 #: float32 at N = 2562 is kept cheap: a limited run, which must say so.
 ITERATIONS = {"float32, N = 2562": 100}
+#: The status each case ends with (docs/guide/extremes.md), plain L-BFGS and
+#: with precondition="laplacian": C_s = 1e5 needs more than 3000 plain
+#: iterations (1e5 / 0.1 converges at 2780, near that limit); strong
+#: adhesion's round-off floor stops plain L-BFGS's line search and leaves the
+#: preconditioned run short at its limit.
+_C, _M, _L = Status.CONVERGED, Status.MAX_ITERATIONS, Status.LINESEARCH_FAILED
+EXPECTED = {
+    "C_b = 1e-3": (_C, _C),
+    "C_s = 1e5": (_M, _C),
+    "C_s/C_b = 1e6 (1e3 / 1e-3)": (_C, _C),
+    "C_s/C_b = 1e6 (1e5 / 0.1)": (_C, _C),
+    "eps = 0": (_C, _C),
+    "eps = 1e-8": (_C, _C),
+    "strong adhesion eps = 1e3, C_s = 10, C_b = 0.1": (_L, _M),
+    "start with lowest bead at z = 0.3": (_C, _C),
+    "float32, N = 2562": (_M, _M),
+}
 
 _STEPS = []  # (ok, min z, f_new, g finite, f0, dtype eps) of every line search
 
@@ -113,16 +130,18 @@ def assert_trajectory_feasible(steps, r):
         assert f_new <= f0 + 200 * eps * (abs(f0) + 1), (f_new, f0)
 
 
-def assert_honest(r, mesh, tol, max_iterations):
-    """A result is converged (max |grad E| <= tol) or says why not; its numbers
-    are finite and are what an independent evaluation gives."""
+def assert_honest(r, mesh, tol, max_iterations, expected):
+    """A result ends with the ``expected`` status: converged (max |grad E| <=
+    tol), or not and says why; its numbers are finite and are what an
+    independent evaluation gives."""
     x = np.asarray(r.positions, dtype=np.float64)
     status = Status(int(r.status))
+    assert status == expected, (status, r.message, float(r.max_grad))
     assert bool(r.converged) == (status == Status.CONVERGED)
     for v in [r.E_tot, r.max_grad, *r.energies.values()]:
         assert np.isfinite(float(v))
     assert np.all(np.isfinite(x)) and x[:, 2].min() > 0
-    if r.converged:
+    if expected == Status.CONVERGED:
         assert float(r.max_grad) <= tol
     else:
         assert r.message == STATUS_MESSAGES[status]
@@ -167,7 +186,7 @@ def test_extreme_case_is_finite_feasible_and_honest(results, name):
     mesh, r, steps, iterations = _case(results, name)
     assert_trajectory_feasible(steps, r)
     tol = solve.default_tol(np.asarray(r.positions).dtype)
-    assert_honest(r, mesh, tol, iterations)
+    assert_honest(r, mesh, tol, iterations, EXPECTED[name][0])
 
 
 @pytest.mark.parametrize("name", list(CASES))
@@ -176,7 +195,7 @@ def test_extreme_case_with_the_preconditioner(name):
     mesh, r, steps, iterations = run_case(name, precondition="laplacian")
     assert_trajectory_feasible(steps, r)
     tol = solve.default_tol(np.asarray(r.positions).dtype)
-    assert_honest(r, mesh, tol, iterations)
+    assert_honest(r, mesh, tol, iterations, EXPECTED[name][1])
 
 
 def test_float32_large_mesh_is_float32_and_flagged(results):
@@ -276,8 +295,7 @@ def test_relax_from_a_degenerate_triangle(kind):
     _, starts = _degenerate_starts(mesh)
     r, steps = traced_relax(a.Params.create(100.0, 1.0), mesh, starts[kind])
     assert_trajectory_feasible(steps, r)
-    assert_honest(r, mesh, 1e-6, MAX_ITERATIONS)
-    assert bool(r.converged)
+    assert_honest(r, mesh, 1e-6, MAX_ITERATIONS, Status.CONVERGED)
     # The collapsed face opens up again.
     assert float(a.geometry.face_areas(jnp.asarray(r.positions), mesh.faces)[0]) > 1e-3
 

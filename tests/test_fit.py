@@ -87,7 +87,8 @@ def test_cli_fit_json_and_errors(tmp_path, mesh):
                    "--max-iterations", "20"])
     record = json.loads(out.read_text())
     assert {"C_s", "C_b", "C_s_std", "C_b_std", "converged", "loss"} <= set(record)
-    assert rc == (0 if record["converged"] else 1)
+    # 20 iterations are too few: the fit stops at its limit, says so, exits 1.
+    assert not record["converged"] and "iteration limit" in record["message"] and rc == 1
     bad = tmp_path / "bad.npy"
     np.save(bad, np.zeros((4, 2)))
     assert cli.main(["fit", str(bad)]) == 2

@@ -10,8 +10,13 @@ import pathlib
 
 import pytest
 
-nbformat = pytest.importorskip("nbformat")
-nbclient = pytest.importorskip("nbclient")
+if os.environ.get("CI"):
+    # In CI the runner is part of the test extra: a missing one is a failure, not a skip.
+    import nbclient
+    import nbformat
+else:
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
@@ -38,6 +43,12 @@ def test_notebook_runs_in_its_small_setting(path, tmp_path):
                                      resources={"metadata": {"path": str(tmp_path)}})
     client.execute(env=env)  # raises CellExecutionError naming the cell that failed
     assert not _outputs(book, "error")
+    # Each notebook ends in a visible "Checks" cell asserting numbers it shows.
+    assert "checks passed" in _stdout(book.cells[-1]), "the last cell must be the notebook's checks"
+
+
+def _stdout(cell):
+    return "".join(o.get("text", "") for o in cell.get("outputs", []) if o.get("output_type") == "stream")
 
 
 def _outputs(book, kind):
@@ -57,3 +68,5 @@ def test_committed_notebook_carries_the_outputs_of_a_run(path):
     assert counts == sorted(counts), f"{path.name} was not run top to bottom"
     assert not _outputs(book, "error")
     assert _outputs(book, "image/png"), f"{path.name} embeds no figure"
+    assert "assert" in book.cells[-1].source and "checks passed" in _stdout(book.cells[-1]), \
+        f"{path.name}: the committed full run must end in its passing checks cell"

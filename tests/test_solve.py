@@ -161,10 +161,11 @@ def test_float32_runs_and_reports(paper_mesh):
     r = a.relax(a.Params.create(150.0, 9.0), paper_mesh, dtype="float32")
     assert r.positions.dtype == np.float32
     assert np.all(np.isfinite(np.asarray(r.positions)))
-    assert bool(r.converged) == (float(r.max_grad) <= solve.default_tol(np.float32))
+    # Converges at float32's default tol 1e-2 (322 iterations; the run reaches
+    # 5e-3 when asked, so the default is above the round-off floor here).
+    assert bool(r.converged) and float(r.max_grad) <= solve.default_tol(np.float32)
     ref = a.relax(a.Params.create(150.0, 9.0), paper_mesh)
-    if bool(r.converged):
-        np.testing.assert_allclose(float(r.E_tot), float(ref.E_tot), rtol=1e-4)
+    np.testing.assert_allclose(float(r.E_tot), float(ref.E_tot), rtol=1e-4)
 
 
 def test_start_is_seeded_and_sits_in_the_well(paper_mesh):

@@ -161,7 +161,7 @@ def test_cli_phase_diagram_writes_grid(tmp_path):
         np.testing.assert_array_equal(d["C_b"], [2.0, 4.0, 6.0])
         for name in ("E_s", "E_b", "W", "E_tot", "Delta", "H_over_R", "converged"):
             assert d[name].shape == (2, 3)
-        assert rc == (0 if d["converged"].all() else 1)
+        assert d["converged"].all() and rc == 0
         assert str(d["protocol"]) == "fresh"
     for name in ("phase.png", "phase_H_over_R.png"):
         assert (out / name).stat().st_size > 0, name

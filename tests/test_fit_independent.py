@@ -1,0 +1,180 @@
+"""Fits to data from another forward model: the target shell is relaxed with
+the plain-NumPy model and SciPy (tests/scipy_reference.py), not with the
+package's solver, on a finer mesh (icosphere(7), N = 492) than the one the fit
+uses (icosphere(5), N = 252, as tests/test_fit.py), and measured as a point
+cloud sampled here (not with fitting.sample_cloud): points uniform on the
+target's triangles, in random order, turned about z, shifted in x and y, with
+Gaussian noise.
+
+The two meshes describe the same continuum shell when the constants per area
+are the same (docs/model.md; benchmarks/speed_accuracy.py's mesh section): the
+2D Young's modulus ~ C_s / L0^2, so C_s scales with L0^2; the bending
+rigidity ~ C_b is the same; the adhesion per area ~ eps N / (4 pi R^2), so
+eps scales like 1/N. The fit runs at eps = 1 on icosphere(5); the target is
+relaxed at C_s (L0_7 / L0_5)^2, the same C_b and eps = N_5 / N_7, and the
+truth the fit should recover is (C_s, C_b).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import adhesive_shell as a
+import reference as ref
+import scipy_reference
+from adhesive_shell.fitting import fit
+from adhesive_shell.observables import classify
+
+FIT_NU, TARGET_NU = 5, 7
+NOISE = 1e-3  # sigma, on every coordinate
+POINTS = 400
+
+
+@pytest.fixture(scope="module")
+def meshes():
+    return a.icosphere(FIT_NU, 0.75), a.icosphere(TARGET_NU, 0.75)
+
+
+def target_constants(C_s, fit_mesh, target_mesh):
+    """(C_s, eps) on the target mesh for the continuum shell that (C_s, eps = 1)
+    is on the fit mesh (module docstring); L0 from the reference's springs."""
+    l_fit = ref.mean_spring_length(fit_mesh.faces, fit_mesh.rest_positions)
+    l_target = ref.mean_spring_length(target_mesh.faces, target_mesh.rest_positions)
+    return C_s * (l_target / l_fit) ** 2, fit_mesh.n_beads / target_mesh.n_beads
+
+
+def scipy_target(C_s, C_b, fit_mesh, target_mesh, tol=1e-6):
+    cs_t, eps_t = target_constants(C_s, fit_mesh, target_mesh)
+    return scipy_reference.relax(target_mesh, cs_t, C_b, a.initial_positions(target_mesh, seed=0),
+                                 eps=eps_t, tol=tol)
+
+
+def measure(x, faces, rng, m=POINTS, noise=NOISE):
+    """``m`` points uniform on the triangles of shape ``x`` (area-weighted
+    triangle, uniform barycentric point), shuffled, turned by a random angle
+    about z, shifted by N(0, 1) sigma in x and y, plus N(0, noise) on every
+    coordinate."""
+    x = np.asarray(x, dtype=np.float64)
+    tri = x[np.asarray(faces)]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    pick = rng.choice(len(tri), size=m, p=area / area.sum())
+    u, v = rng.random(m), rng.random(m)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tri[pick]
+    pts = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+    pts = pts[rng.permutation(m)]
+    phi = rng.uniform(0, 2 * np.pi)
+    rot = np.array([[math.cos(phi), -math.sin(phi), 0.0], [math.sin(phi), math.cos(phi), 0.0],
+                    [0.0, 0.0, 1.0]])
+    pts = pts @ rot.T + np.array([rng.normal(0, 1), rng.normal(0, 1), 0.0])
+    return pts + rng.normal(0, noise, pts.shape)
+
+
+def h_over_R(x, mesh):
+    z = np.asarray(x, dtype=np.float64)[:, 2]
+    z0 = np.asarray(mesh.rest_positions, dtype=np.float64)[:, 2]
+    return ((z0.max() - z0.min()) - (z.max() - z.min())) / 0.75
+
+
+# The classes are those of tests/test_fit.py's points on icosphere(5): a disc
+# and a ring, away from the transition.
+@pytest.mark.parametrize("C_s, C_b, shape_class", [(100.0, 4.0, "b"), (50.0, 2.0, "c")])
+def test_fit_recovers_constants_of_a_finer_independent_shell(meshes, C_s, C_b, shape_class):
+    """fit() on icosphere(5) recovers (C_s, C_b) from a point cloud of the
+    SciPy-relaxed icosphere(7) shell.
+
+    Band 10% on each constant: the fit mesh is a coarser discretisation of the
+    target's continuum shell; at the same continuum constants the two meshes'
+    H/R differ by less than 5% (asserted here, both relaxed with SciPy;
+    measured 2.7% for the disc, 3.7% for the ring), and H/R moves at least
+    half as fast as the constants (d log(H/R) / d log C_b = -0.7 and
+    d log(H/R) / d log C_s = -1.3 between neighbouring disc states of the
+    committed scaling study at C_s = 200, and -0.64 in C_b between its ring
+    states at C_s = 100), so a constant absorbs at most twice that gap.
+
+    Reported error: the truth within 3 of fit()'s standard errors. They come
+    from the residual variance, which here is the faceting misfit between the
+    meshes (RMS 3.3e-3 sigma, three times the noise) more than noise, and
+    treat the residuals as independent. Measured: disc C_s +2.1% (1.3 std),
+    C_b -2.2% (0.4 std); ring C_s -1.9% (2.8 std), C_b +0.8% (1.9 std): the
+    ring's error bars (0.7% and 0.4%) are tighter than its bias, close to
+    the 3-std limit.
+    """
+    fit_mesh, target_mesh = meshes
+    target = scipy_target(C_s, C_b, fit_mesh, target_mesh)
+    assert target["converged"], target["max_grad"]
+    assert classify(target["x"], target_mesh)[0] == shape_class
+    same = scipy_reference.relax(fit_mesh, C_s, C_b, a.initial_positions(fit_mesh, seed=0))
+    assert same["converged"] and classify(same["x"], fit_mesh)[0] == shape_class
+    gap = abs(h_over_R(same["x"], fit_mesh) / h_over_R(target["x"], target_mesh) - 1)
+    assert gap < 0.05, gap
+
+    cloud = measure(target["x"], target_mesh.faces, np.random.default_rng(20240613))
+    result = fit(cloud, fit_mesh, starts=[(C_s * 1.3, C_b / 1.2)], progress=False)
+    assert result.converged, result.message
+    for name, true in (("C_s", C_s), ("C_b", C_b)):
+        got, std = getattr(result, name), getattr(result, f"{name}_std")
+        assert math.isfinite(std) and std > 0, (name, std)
+        assert abs(got / true - 1) <= 0.10, (name, got, true)
+        assert abs(got - true) <= 3 * std, (name, got, true, std)
+
+
+#: A stiff, thick shell: h = (8 C_b L0^2 / C_s)^(1/2) = 2.8 L0 on icosphere(5),
+#: H/R = 0.003: it barely deforms.
+STIFF = (1000.0, 1000.0)
+
+
+def test_stiff_sphere_shape_barely_depends_on_cb(meshes):
+    """The premise of the next test, with SciPy on the fit mesh: at C_s = 1000,
+    dividing C_b = 1000 by 4 moves the beads by less, in RMS, than the
+    measurement noise moves each point (sqrt(3) x 1e-3 sigma in 3D), and no
+    bead by more than half the fit mesh's chord sag L0^2 / (8 R) (5.4e-3
+    sigma: how far its flat triangles lie from a finer surface, a misfit no
+    constant can remove). Measured: RMS 1.1e-3, largest 1.3e-3 sigma."""
+    fit_mesh, _ = meshes
+    start = a.initial_positions(fit_mesh, seed=0)
+    shapes = []
+    for C_b in (STIFF[1], STIFF[1] / 4):
+        s = scipy_reference.relax(fit_mesh, STIFF[0], C_b, start)
+        assert s["converged"], s["max_grad"]
+        assert classify(s["x"], fit_mesh)[0] == "a"
+        shapes.append(s["x"])
+    sag = fit_mesh.mean_spring_length ** 2 / (8 * 0.75)
+    moved = np.linalg.norm(shapes[1] - shapes[0], axis=1)
+    assert np.sqrt(np.mean(moved ** 2)) < math.sqrt(3) * NOISE, moved
+    assert moved.max() < 0.5 * sag, (moved.max(), sag)
+
+
+@pytest.mark.xfail(strict=True, reason="the fit does not yet flag a constant the data do not "
+                   "determine: on a stiff, nearly spherical shell it reports finite error bars "
+                   "that exclude the truth (measured: C_s = 4131 +- 918 for 1000, 6.4 standard "
+                   "errors off in log C_s; C_b = 6.3 +- 8.0 for 1000, 4.0 off in log C_b; "
+                   "message 'iteration limit reached', nothing about identifiability)")
+def test_fit_flags_constants_the_data_do_not_determine(meshes):
+    """Target: the stiff shell (C_s, C_b) = (1000, 1000) (on the fit mesh's
+    scale) relaxed with SciPy on icosphere(7), measured like the other fits,
+    fitted from the usual nearby start (1.3 C_s, C_b / 1.2) with 10
+    Levenberg-Marquardt iterations. Its shape barely depends on C_b (previous
+    test), so what an honest fit reports here is either that the constants
+    are not determined (infinite standard errors, or the message saying so),
+    or error bars that cover the truth: each true constant within 3 standard
+    errors of log C (the fit's own parameters, ``cov_log``)."""
+    fit_mesh, target_mesh = meshes
+    target = scipy_target(*STIFF, fit_mesh, target_mesh)
+    assert target["converged"], target["max_grad"]
+    cloud = measure(target["x"], target_mesh.faces, np.random.default_rng(1))
+    result = fit(cloud, fit_mesh, starts=[(STIFF[0] * 1.3, STIFF[1] / 1.2)], progress=False,
+                 max_iterations=10)
+    flagged = (not (math.isfinite(result.C_s_std) and math.isfinite(result.C_b_std))
+               or "not both determined" in result.message)
+    covered = False
+    if result.cov_log is not None:
+        std_log = np.sqrt(np.diag(result.cov_log))
+        off = np.abs(np.log([result.C_s / STIFF[0], result.C_b / STIFF[1]]))
+        covered = bool(np.all(np.isfinite(std_log)) and np.all(off <= 3 * std_log))
+    assert flagged or covered, (result.C_s, result.C_s_std, result.C_b, result.C_b_std,
+                                result.message)
