@@ -7,6 +7,8 @@ computed without it.
 * Figure 2's points (b) and (c): the package's minimum against an independent
   relaxation, the plain-NumPy energy and gradient (tests/numpy_model.py)
   minimised by SciPy (tests/scipy_reference.py), from the same start.
+* The coexistence range at C_s = 300 from "down" and "up" branches relaxed
+  by SciPy, point by point, against the package's branch_study.
 * Reissner's stiffness: the package's formula against the textbook one written
   out here with the triangulated-network mapping (Seung and Nelson), and the
   stiffness the package's compression fits against it, with the forces
@@ -409,3 +411,127 @@ def test_paper_exponent_within_committed_fit(name):
     slope, _, stderr = SCALING["fits"][name]
     assert math.isfinite(slope) and math.isfinite(stderr) and stderr > 0
     assert abs(slope - 1.0) <= 3 * stderr, (slope, stderr)
+
+
+# ------------------------------------------------------------------ coexistence from SciPy's branches
+
+def _reference_branch(mesh, C_s, cb_order, x_start):
+    """A continuation computed with SciPy (tests/scipy_reference.py): each C_b
+    of ``cb_order`` relaxed from the previous one's minimum, the first from
+    ``x_start``. Returns one dict per C_b (in ``cb_order``): x, E_tot, grad,
+    converged, shape_class (adhesive_shell.observables.classify, the
+    observable's definition) and H/R (indentation_over_R, written out)."""
+    states, x = [], x_start
+    for c in cb_order:
+        r = scipy_reference.relax(mesh, C_s, float(c), x, tol=TOL)
+        r["shape_class"] = classify(r["x"], mesh)[0]
+        r["H_over_R"] = indentation_over_R(r["x"], mesh)
+        states.append(r)
+        x = r["x"]
+    return states
+
+
+def test_coexistence_at_cs300_from_scipy_branches(branches_cs300, paper_mesh):
+    """The coexistence range of the row C_s = 300 on CB_LOCAL (4.0:5.25:0.25,
+    the paper's mesh) from branches computed by SciPy, not by the package's
+    solver, against branch_study's ``transitions[0]["coexistence"]``.
+
+    The reference follows the protocols of adhesive_shell.sweep
+    (docs/guide/phase-diagrams.md) with scipy_reference.relax at every point,
+    from the package's documented start ``initial_positions(mesh, seed=0)``
+    (an initial condition, not a result):
+
+    * "down": that start at the largest C_b, then down the grid, each
+      relaxation from the previous minimum;
+    * "up": two continuations up the grid, one from the reference "down"'s
+      state at the smallest C_b and one from a fresh relaxation there (from
+      the same start); at each C_b the branch is the converged buckled one
+      (class c/d) of the two, the lower E_tot if both or neither are
+      (the rule written out here, as the protocol documents it).
+
+    Coexistence (written out, the definition of adhesive_shell.transition):
+    both converged, one class a/b and the other c/d, H/R differing by more
+    than 1e-3; the range is [min, max] of those C_b. Asserted: the same grid
+    points (not only the same ends) for both solvers, non-empty, the same
+    shape class on each branch at every C_b, and the same winner of the two
+    "up" continuations (``data["start"]``).
+
+    E_tot band at each grid point where both solvers are in the same class
+    (test_figure2_point_is_scipys_minimum's): two points near one minimum
+    differ by |dE| <= (|g_a| + |g_b|) |x_a - x_b| / 2 to second order, times
+    2 for the third-order term, plus 1e-12 |E| for round-off, with the
+    gradients (NumPy's, for both) and the distance measured after turning
+    SciPy's shape about z onto the package's (zero modes).
+
+    Measured (2 cores: 27-31 s for the 19 SciPy relaxations, 14 s for the
+    shared branch_study fixture): coexistence (4.25, 5.25) for both, at
+    4.25, 4.5, 4.75, 5.0, 5.25 (the full grid's is (4.25, 5.5); this grid
+    stops at 5.25); classes down c b b b b b (the disc snaps into the
+    shallow ring at 4.0), up c c c c c c, every "up" point from the fresh
+    start (the deep ring) for both; |E_pkg - E_scipy| <= 5.3e-11 eps on
+    "down" (bands 8e-10 to 1.3e-9) and <= 9.8e-11 on "up" (bands 1.8e-4 to
+    3.6e-4: the ring's beads slide along a near-zero mode, so the aligned
+    shapes are further apart, as at Figure 2's point (c)).
+    """
+    study = branches_cs300
+    cb = np.asarray(study["C_b"], dtype=float)
+    C_s = float(study["C_s"][0])
+    x0 = a.initial_positions(paper_mesh, seed=0)
+
+    down_ref = _reference_branch(paper_mesh, C_s, cb[::-1], x0)[::-1]  # back to increasing C_b
+    fresh = scipy_reference.relax(paper_mesh, C_s, float(cb[0]), x0, tol=TOL)
+    up_from_down = _reference_branch(paper_mesh, C_s, cb, down_ref[0]["x"])
+    up_from_fresh = _reference_branch(paper_mesh, C_s, cb, fresh["x"])
+
+    def rank(s):
+        return 2 * int(s["converged"] and s["shape_class"] in "cd") + int(s["converged"])
+
+    use_fresh = [rank(f) > rank(d) or (rank(f) == rank(d) and f["E_tot"] < d["E_tot"])
+                 for d, f in zip(up_from_down, up_from_fresh)]
+    up_ref = [f if u else d for d, f, u in zip(up_from_down, up_from_fresh, use_fresh)]
+    assert all(s["converged"] for s in down_ref + up_ref), \
+        [(s["max_grad"], s["message"]) for s in down_ref + up_ref]
+
+    def coexisting(down_classes, up_classes, down_h, up_h, converged):
+        out = []
+        for k in range(len(cb)):
+            d, u = down_classes[k], up_classes[k]
+            by_class = (d in "ab" and u in "cd") or (d in "cd" and u in "ab")
+            if converged[k] and by_class and abs(up_h[k] - down_h[k]) > 1e-3:
+                out.append(float(cb[k]))
+        return out
+
+    ref_points = coexisting([s["shape_class"] for s in down_ref], [s["shape_class"] for s in up_ref],
+                            [s["H_over_R"] for s in down_ref], [s["H_over_R"] for s in up_ref],
+                            [True] * len(cb))
+    down, up = study["down"], study["up"]
+    pkg_points = coexisting(list(down["shape_class"][0]), list(up["shape_class"][0]),
+                            down["H_over_R"][0], up["H_over_R"][0],
+                            down["converged"][0] & up["converged"][0])
+    coexistence = study["transitions"][0]["coexistence"]
+    assert ref_points, "the SciPy branches do not coexist anywhere on the grid"
+    assert pkg_points == ref_points, (pkg_points, ref_points)
+    assert coexistence == (min(ref_points), max(ref_points)), (coexistence, ref_points)
+    assert [s["shape_class"] for s in down_ref] == list(down["shape_class"][0])
+    assert [s["shape_class"] for s in up_ref] == list(up["shape_class"][0])
+    assert ["fresh" if u else "down" for u in use_fresh] == list(up["start"][0])
+
+    compared = []
+    for name, pkg, ref_states in (("down", down, down_ref), ("up", up, up_ref)):
+        for k, c in enumerate(cb):
+            s = ref_states[k]
+            if s["shape_class"] != pkg["shape_class"][0, k]:
+                continue
+            x_pkg = np.asarray(pkg.positions[0, k], dtype=np.float64)
+            _, g_pkg = NumpyShell(paper_mesh, C_s, float(c)).value_and_grad(x_pkg.reshape(-1))
+            x_sp, rot = align_about_z(s["x"], x_pkg)
+            gap = float(np.linalg.norm(x_sp - x_pkg))
+            band = ((np.linalg.norm(g_pkg) + np.linalg.norm(s["grad"] @ rot.T)) * gap
+                    + 1e-12 * abs(s["E_tot"]))
+            e_pkg = float(pkg["E_tot"][0, k])
+            compared.append((name, float(c), e_pkg, s["E_tot"], band))
+            assert abs(e_pkg - s["E_tot"]) <= band, compared[-1]
+    print("coexistence", pkg_points, ref_points)
+    for name, c, e_pkg, e_sp, band in compared:
+        print(f"{name:4s} C_b={c:.2f} E_pkg={e_pkg:.10f} E_scipy={e_sp:.10f} "
+              f"|dE|={abs(e_pkg - e_sp):.2e} band={band:.2e}")
