@@ -266,19 +266,15 @@ def load_points(path) -> np.ndarray:
         if lower.endswith(".npy"):
             data = np.load(path, allow_pickle=False)
         elif lower.endswith(".npz"):
-            f = np.load(path, allow_pickle=False)
-            if not isinstance(f, np.lib.npyio.NpzFile):
-                raise BadInput(f"cannot read {path!r} as {what}: not an .npz archive")
-            with f:
-                names = f.files
-                if "points" in names:
-                    data = f["points"]
-                elif len(names) == 1:
-                    data = f[names[0]]
-                else:
-                    raise BadInput(f"cannot read {path!r} as {what}: the .npz holds "
-                                   f"{len(names)} arrays ({', '.join(names) or 'none'}); "
-                                   "name the points 'points'")
+            arrays = _read_npz(path, what)
+            if "points" in arrays:
+                data = arrays["points"]
+            elif len(arrays) == 1:
+                data = next(iter(arrays.values()))
+            else:
+                raise BadInput(f"cannot read {path!r} as {what}: the .npz holds "
+                               f"{len(arrays)} arrays ({', '.join(arrays) or 'none'}); "
+                               "name the points 'points'")
         else:
             data = np.loadtxt(path, delimiter="," if lower.endswith(".csv") else None,
                               ndmin=2)

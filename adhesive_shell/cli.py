@@ -210,8 +210,7 @@ def _parser():
     p.add_argument("--cs", default=None, help="C_s rows (default: those of Figures 3 and 5 "
                    "plus 50, 75, 150, 200 near the critical point)")
     p.add_argument("--cb", default="2:12:0.25", help="C_b values")
-    p.add_argument("--rows-per-chunk", type=int, default=1,
-                   help="C_s rows per saved chunk (1 is fastest on CPU)")
+    _add_chunks(p)
     _add_model_options(p, relax_point=False)
     _add_progress(p)
     p.set_defaults(max_iterations=50000)  # snap steps need up to ~25000 (paper.py)
@@ -266,12 +265,9 @@ def _parser():
 
 def _export_target(path, option):
     """Check an output path for :func:`adhesive_shell.export` before computing."""
-    from .exporting import FORMATS, require_meshio
+    from .exporting import check_path, require_meshio
 
-    if os.path.splitext(path)[1].lower() not in FORMATS:
-        raise BadInput(f"{option} must end in {', '.join(FORMATS)}, got {path!r}")
-    if os.path.isdir(path):
-        raise BadInput(f"{option} is a directory: {path!r}")
+    check_path(path, option)
     checks.writable_directory(os.path.dirname(os.path.abspath(path)), f"{option} directory")
     try:
         require_meshio()
@@ -311,9 +307,9 @@ def _setup(args):
 def _verdict(converged, message) -> str:
     """'converged (reason)' or 'NOT CONVERGED (reason)', the reason without the
     "converged:"/"not converged:" its message may already start with."""
-    from .plot import failure_reason
+    from .optim import message_reason
 
-    reason = failure_reason(message)
+    reason = message_reason(message)
     return ("converged" if converged else "NOT CONVERGED") + (f" ({reason})" if reason else "")
 
 

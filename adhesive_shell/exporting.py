@@ -57,10 +57,24 @@ import numpy as np
 
 from . import checks
 
-__all__ = ["export", "FORMATS", "require_meshio"]
+__all__ = ["export", "FORMATS", "check_path", "require_meshio"]
 
 #: Suffix -> meshio file format.
 FORMATS = {".vtu": "vtu", ".ply": "ply", ".obj": "obj"}
+
+
+def check_path(path, name: str = "path") -> str:
+    """``path`` as a str if it can name an export file: a path ending in one of
+    :data:`FORMATS`' suffixes and not a directory; ValueError naming ``name``
+    otherwise. Returns the path."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise ValueError(f"{name} must be a file path, got {name}={path!r}")
+    path = os.fspath(path)
+    if os.path.splitext(path)[1].lower() not in FORMATS:
+        raise ValueError(f"{name} must end in one of {', '.join(FORMATS)}, got {path!r}")
+    if os.path.isdir(path):
+        raise ValueError(f"{name} is a directory: {path!r}")
+    return path
 
 
 def require_meshio():
@@ -109,15 +123,9 @@ def export(path, shape, mesh, *, params=None, point_data=None, eps=1.0, sigma=1.
     from .sweep import PhaseDiagram
 
     checks.instance(mesh, Mesh, "mesh")
-    if not isinstance(path, (str, os.PathLike)):
-        raise ValueError(f"path must be a file path, got path={path!r}")
-    path = os.fspath(path)
+    path = check_path(path)
     root, suffix = os.path.splitext(path)
-    if suffix.lower() not in FORMATS:
-        raise ValueError(f"path must end in one of {', '.join(FORMATS)}, got path={path!r}")
     fmt = FORMATS[suffix.lower()]
-    if os.path.isdir(path):
-        raise ValueError(f"path is a directory: {path!r}")
     if params is not None:
         checks.instance(params, Params, "params")
     extra = {} if point_data is None else dict(point_data)

@@ -344,9 +344,9 @@ def observe(relaxation, mesh):
         what = ("the relaxation did not converge" if not batch else
                 f"{int((~converged).sum())} of {converged.size} members of the batch did "
                 "not converge")
-        message = str(r.message) if not batch else ""
-        if message.startswith("not converged:"):
-            message = message[len("not converged:"):].strip()
+        from .optim import message_reason
+
+        message = message_reason(r.message) if not batch else ""
         reason = f" ({message})" if message else ""
         warnings.warn(f"observe: {what}{reason}; their observables describe the shape where "
                       "the solver stopped (see 'converged' and 'message')", RuntimeWarning,

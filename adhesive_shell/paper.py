@@ -52,7 +52,7 @@ import numpy as np
 from . import checks
 from .energy import Params
 from .mesh import icosphere
-from .observables import effective_thickness, observe
+from .observables import SHAPE_CLASSES, effective_thickness, observe
 from .optim import SolverConfig
 from .solve import relax, resolve_dtype, solver_config
 from .sweep import DEFAULT_CB, branch_study, grid_axes, save_phase
@@ -102,9 +102,6 @@ def figure2(nu: int = 9, radius: float = 0.75, seed: int = 0, orientation: str =
     return panels, meshes
 
 
-_SHAPE_NAMES = {"a": "sphere", "b": "disc", "c": "ring", "d": "polygon"}
-
-
 def figure2_records(panels) -> list:
     """The JSON records of :func:`figure2`'s panels, as ``figure2.json`` holds them: each
     panel's observables without the arrays (``positions``, ``contact_mask``), plus
@@ -123,8 +120,8 @@ def figure2_table(records) -> str:
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         paper = r["paper_class"]
-        paper = f"({paper}) {_SHAPE_NAMES[paper]}" + (", 4 ridges" if paper == "d" else "")
-        ours = f"({r['shape_class']}) {_SHAPE_NAMES.get(r['shape_class'], r['shape_class'])}"
+        paper = f"({paper}) {SHAPE_CLASSES[paper]}" + (", 4 ridges" if paper == "d" else "")
+        ours = f"({r['shape_class']}) {SHAPE_CLASSES.get(r['shape_class'], r['shape_class'])}"
         ridges = str(r["ridges"]) if r["shape_class"] == "d" else "-"
         lines.append(f"| {r['label']} | ({r['C_s']:g}, {r['C_b']:g}) | {r['orientation']}-down | "
                      f"{paper} | {ours} | {ridges} | {r['Delta']:.5f} | {r['H_over_R']:.4f} | "
@@ -137,12 +134,10 @@ def write_figure2(out_dir, panels, meshes) -> list:
     (:func:`figure2_records`) and ``figure2.md`` (:func:`figure2_table`) into ``out_dir``;
     returns the records. The one writer behind ``adhesive-shell figure2`` and
     :func:`reproduce`."""
-    import matplotlib.pyplot as plt
+    from .plot import save_figure
 
     os.makedirs(out_dir, exist_ok=True)
-    fig = draw_figure2(panels, meshes)
-    fig.savefig(os.path.join(out_dir, "figure2.png"), dpi=130)
-    plt.close(fig)
+    save_figure(draw_figure2(panels, meshes), os.path.join(out_dir, "figure2.png"), dpi=130)
     records = figure2_records(panels)
     with open(os.path.join(out_dir, "figure2.json"), "w") as f:
         json.dump(records, f, indent=1)
@@ -482,7 +477,7 @@ def reproduce(out_dir, cs_values=REPRODUCE_CS, cb_values=DEFAULT_CB, nu: int = 9
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .plot import save_figure
 
     cs = np.asarray(sorted(set(np.asarray(cs_values, float).tolist())))
     missing = [v for v in (300.0,) + FIGURE3_CS + FIGURE5_CS if not np.isclose(cs, v).any()]
@@ -507,9 +502,7 @@ def reproduce(out_dir, cs_values=REPRODUCE_CS, cb_values=DEFAULT_CB, nu: int = 9
     if 300.0 not in missing:
         figures["figure4"] = lambda: draw_figure4(study, 300.0)
     for name, draw in figures.items():
-        fig = draw()
-        fig.savefig(os.path.join(out_dir, f"{name}.png"), dpi=130)
-        plt.close(fig)
+        save_figure(draw(), os.path.join(out_dir, f"{name}.png"), dpi=130)
     summary = summarize(study, panels)
     summary["timings"] = json_safe(timings)
     summary["settings"] = json_safe(dict(C_s=cs, nu=nu, radius=radius, orientation=orientation,

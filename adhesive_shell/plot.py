@@ -312,21 +312,14 @@ def observables_title(obs: dict, width: int = 48) -> str:
     import textwrap
 
     shape = obs["shape_class"] + (f" (k={obs['ridges']})" if obs["shape_class"] == "d" else "")
-    status = "converged" if obs["converged"] else "NOT CONVERGED: " + failure_reason(obs["message"])
+    from .optim import message_reason
+
+    status = "converged" if obs["converged"] else "NOT CONVERGED: " + message_reason(obs["message"])
     parts = [f"C_s={obs['C_s']:g}, C_b={obs['C_b']:g}: class {shape},",
              f"Delta={obs['Delta']:.4f}, H/R={obs['H_over_R']:.3f},",
              f"E_tot={obs['E_tot']:.4f} (E_s={obs['E_s']:.3f}, E_b={obs['E_b']:.3f}, "
              f"W={obs['W']:.3f});", status]
     return "\n".join(textwrap.wrap(" ".join(parts), width))
-
-
-def failure_reason(message) -> str:
-    """A solver message without its leading "converged:"/"not converged:"."""
-    text = str(message).strip()
-    for prefix in ("not converged:", "converged:"):
-        if text.lower().startswith(prefix):
-            return text[len(prefix):].strip()
-    return text
 
 
 def relax_figures(shell, mesh, observables=None, color=None, params=None,

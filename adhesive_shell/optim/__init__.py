@@ -40,9 +40,9 @@ from ._levenberg_marquardt import LeastSquaresResult, levenberg_marquardt
 from ._linear_cg import LinearSolveResult, linear_cg
 from ._minimise import PRECONDITIONERS, SOLVERS, OptimiseResult, SolverConfig, minimise
 from ._newton import chord_newton, subspace_iteration
-from ._status import STATUS_MESSAGES, Status
+from ._status import STATUS_MESSAGES, Status, message_reason
 
-__all__ = ["Status", "STATUS_MESSAGES", "SolverConfig", "OptimiseResult", "minimise",
+__all__ = ["Status", "STATUS_MESSAGES", "message_reason", "SolverConfig", "OptimiseResult", "minimise",
            "SOLVERS", "PRECONDITIONERS", "LinearSolveResult", "linear_cg", "lanczos",
            "fire_step", "fire_refuse", "FIRE_N_MIN", "FIRE_F_INC", "FIRE_F_DEC", "FIRE_ALPHA0",
            "FIRE_F_ALPHA", "LeastSquaresResult", "levenberg_marquardt", "chord_newton",

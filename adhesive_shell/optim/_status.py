@@ -44,3 +44,15 @@ STATUS_MESSAGES = {
 """Readable reason for each :class:`Status`. Codes are stable: new reasons get
 new numbers, existing numbers never change meaning. Results that carry more
 detail (a band, a branch, a fit) write their own ``message``."""
+
+
+def message_reason(message) -> str:
+    """The reason in a status ``message`` (a str, dimensionless text): the
+    message without its leading "converged:"/"not converged:" (every
+    :data:`STATUS_MESSAGES` entry starts with one), for text that says
+    converged or not itself."""
+    text = str(message).strip()
+    for prefix in ("not converged:", "converged:"):
+        if text.lower().startswith(prefix):
+            return text[len(prefix):].strip()
+    return text
