@@ -124,6 +124,13 @@ def _add_chunks(p):
     p.add_argument("--rows-per-chunk", type=int, default=1,
                    help="C_s rows per saved chunk (DIR/chunks/; a rerun with the same "
                         "arguments resumes from the finished chunks)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes computing rows at once (default 1; measured 1.15x faster "
+                        "with 2 on 2 cores, benchmarks/results/RESULTS.md)")
+    p.add_argument("--no-check-minima", dest="check_minima", action="store_false",
+                   help="do not check that every state is a minimum (the lowest Hessian "
+                        "eigenvalues; saddles pushed off): faster, but a converged state "
+                        "may then be a saddle")
 
 
 _EXPORT_HELP = ("also write the relaxed shape for a viewer to this file: .vtu, .ply or .obj "
@@ -208,8 +215,10 @@ def _parser():
         "  DIR/table.md       the paper-vs-ours table (also printed)\n"
         "  DIR/chunks/        finished chunks of rows (a rerun resumes from them)"))
     p.add_argument("--cs", default=None, help="C_s rows (default: those of Figures 3 and 5 "
-                   "plus 50, 75, 150, 200 near the critical point)")
+                   "plus 50, 75, 112.5, 125, 150, 200 near the critical point)")
     p.add_argument("--cb", default="2:12:0.25", help="C_b values")
+    p.add_argument("--refine", type=int, default=2,
+                   help="bisections of a continuation step where a branch jumps (0: none)")
     _add_chunks(p)
     _add_model_options(p, relax_point=False)
     _add_progress(p)
@@ -292,6 +301,8 @@ def _setup(args):
         raise BadInput(f"--seed must be >= 0, got {args.seed}")
     if getattr(args, "rows_per_chunk", 1) < 1:
         raise BadInput(f"--rows-per-chunk must be >= 1, got {args.rows_per_chunk}")
+    if getattr(args, "workers", None) is not None and args.workers < 1:
+        raise BadInput(f"--workers must be >= 1, got {args.workers}")
     dt = resolve_dtype(args.dtype)
     tol = default_tol(dt) if args.tol is None else args.tol
     SolverConfig(solver=args.solver, tol=tol, max_iterations=args.max_iterations)
@@ -396,7 +407,8 @@ def _branch_record(study, i):
     record = {"C_s": float(study["C_s"][i]), "C_b": study["C_b"].tolist(),
               "transition": study["transitions"][i]}
     for p in ("down", "up"):
-        for k in ("E_s", "E_b", "W", "E_tot", "H_over_R", "Delta", "converged", "shape_class"):
+        for k in ("E_s", "E_b", "W", "E_tot", "H_over_R", "Delta", "converged", "shape_class",
+                  "index", "lowest_eigenvalue", "pushes"):
             record[f"{p}_{k}"] = study[p][k][i].tolist()
     return json_safe(record)
 
@@ -426,6 +438,7 @@ def _cmd_figure(args):
 
     study = sweep.branch_study(cs, cb, mesh, out_dir=args.out, seed=args.seed,
                                rows_per_chunk=args.rows_per_chunk, progress=args.progress,
+                               check_minima=args.check_minima, workers=args.workers,
                                **options)
     n = args.command[-1]
     draw = getattr(paper, f"draw_figure{n}")
@@ -516,12 +529,15 @@ def _cmd_reproduce(args):
         from .sweep import DEFAULT_CB, grid_axes, parse_values
 
         cs = REPRODUCE_CS if args.cs is None else parse_values(args.cs, "--cs")
+        checks.integer(args.refine, "--refine", minimum=0, maximum=10)
         cb = DEFAULT_CB if args.cb is None else parse_values(args.cb, "--cb")
         grid_axes(cs, cb, 1.0, 1.0)
         _, options = _setup(args)
     summary = reproduce(args.out, cs, cb, nu=args.nu, radius=args.radius,
                         orientation=args.orientation, seed=args.seed,
-                        rows_per_chunk=args.rows_per_chunk, progress=args.progress, **options)
+                        rows_per_chunk=args.rows_per_chunk, progress=args.progress,
+                        check_minima=args.check_minima,
+                        workers=args.workers, refine=args.refine, **options)
     with open(os.path.join(args.out, "table.md")) as f:
         print(f.read())
     print(f"wrote {args.out}/figure2.png ... figure5.png, summary.json, table.md "
@@ -546,6 +562,7 @@ def _cmd_phase_diagram(args):
     diagram = phase_diagram(cs, cb, args.protocol, mesh=mesh, eps=args.eps, sigma=args.sigma,
                             seed=args.seed, keep_positions=keep, out_dir=args.out,
                             rows_per_chunk=args.rows_per_chunk, progress=args.progress,
+                            check_minima=args.check_minima, workers=args.workers,
                             **options)
     path = os.path.join(args.out, "phase.npz")
     save_phase(path, diagram, eps=args.eps, sigma=args.sigma, seed=args.seed, nu=args.nu,
@@ -560,8 +577,13 @@ def _cmd_phase_diagram(args):
 
         files = export(args.export, diagram, mesh, eps=args.eps, sigma=args.sigma)
         exported = f", {len(files)} shape files ({files[0]} ...)"
-    print(f"{args.protocol}: {conv.sum()}/{conv.size} grid points converged; wrote {path}, "
-          f"phase.png, phase_H_over_R.png{exported}")
+    minima = ""
+    if args.check_minima:
+        pushed = int(np.sum(diagram["pushes"] > 0))
+        minima = (f" (each a verified minimum; {pushed} pushed off a saddle, "
+                  f"{int(np.sum(diagram['index'] > 0))} left a saddle)")
+    print(f"{args.protocol}: {conv.sum()}/{conv.size} grid points converged{minima}; wrote "
+          f"{path}, phase.png, phase_H_over_R.png{exported}")
     if not conv.all():
         bad = np.argwhere(~conv)
         print("not converged at (C_s, C_b): " + ", ".join(

@@ -79,7 +79,7 @@ from .selfcontact import self_intersections
 
 __all__ = ["inertia_tensor", "asphericity", "indentation", "contact", "ridge_spectrum",
            "classify", "observe", "effective_thickness", "bending_strip", "bead_energies",
-           "SHAPE_CLASSES",
+           "SHAPE_CLASSES", "shape_distance", "tilt",
            "SPHERE_H", "RING_LIFT", "POLYGON_FRACTION"]
 
 SPHERE_H = 0.25
@@ -128,6 +128,50 @@ def asphericity(x):
     # so that a nearly isotropic shape does not lose Delta to cancellation.
     num = 0.5 * ((l1 - l2) ** 2 + (l2 - l3) ** 2 + (l3 - l1) ** 2)
     return num / (l1 + l2 + l3) ** 2
+
+
+def shape_distance(x, y):
+    """(...) A distance (sigma) between shapes ``x`` and ``y`` (..., N, 3) that
+    ignores which bead is which and the rigid motions the substrate allows
+    (translations along it, rotations about its normal):
+
+        d = sqrt(mean_i (z_(i)(x) - z_(i)(y))^2 + mean_i (r_(i)(x) - r_(i)(y))^2)
+
+    with z_(i) the bead heights sorted and r_(i) the beads' sorted distances
+    from the vertical axis through the centroid. Zero for a shape and its copy
+    turned by a symmetry of the mesh (the beads relabelled), which a bead by
+    bead RMS, even after the best rigid motion, calls different; the sweeps
+    call two minima the same below ``transition.SAME_SHAPE``.
+
+    Example:
+      >>> shape_distance(x, x[::-1])   # 0.0: the same shape, beads reordered  # doctest: +SKIP
+    """
+    x, y = _array_shape(x), _array_shape(y, "y")
+
+    def invariants(a):
+        r = jnp.linalg.norm(a[..., :2] - jnp.mean(a[..., :2], axis=-2, keepdims=True), axis=-1)
+        return jnp.sort(a[..., 2], axis=-1), jnp.sort(r, axis=-1)
+
+    (zx, rx), (zy, ry) = invariants(x), invariants(y)
+    return jnp.sqrt(jnp.mean((zx - zy) ** 2, axis=-1) + jnp.mean((rx - ry) ** 2, axis=-1))
+
+
+def tilt(x):
+    """(...) How lopsided a shape (..., N, 3) is about the vertical axis
+    through its centroid: the height dipole
+
+        |sum_i (z_i - zbar) (rho_i - rhobar)| / (N * Rg^2)
+
+    (rho the horizontal position, Rg^2 the mean squared horizontal distance
+    from the centroid; dimensionless). Zero for an axisymmetric shape up to
+    the lattice's own asymmetry; it tells a lopsided ring from a symmetric
+    one of the same class (the symmetry-breaking windows of
+    :func:`~adhesive_shell.transition.coexistence_windows`)."""
+    x = _array_shape(x)
+    c = x - jnp.mean(x, axis=-2, keepdims=True)
+    dipole = jnp.sum(c[..., 2:3] * c[..., :2], axis=-2)
+    rg2 = jnp.mean(jnp.sum(c[..., :2] ** 2, axis=-1), axis=-1)
+    return jnp.linalg.norm(dipole, axis=-1) / (x.shape[-2] * rg2)
 
 
 def indentation(x, radius, rest_height=None):

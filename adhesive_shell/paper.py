@@ -49,7 +49,7 @@ import time
 
 import numpy as np
 
-from . import checks
+from . import checks, parallel
 from .energy import Params
 from .mesh import icosphere
 from .observables import SHAPE_CLASSES, effective_thickness, observe
@@ -71,8 +71,10 @@ FIGURE2_CLASSES = {"(a)": "a", "(b)": "b", "(c)": "c", "(d)": "d"}
 #: C_s rows of Figure 3 (the paper: "ranging from 260 to 380") and Figure 5.
 FIGURE3_CS = (260.0, 280.0, 300.0, 320.0, 340.0, 360.0, 380.0)
 FIGURE5_CS = (100.0, 300.0, 500.0, 700.0, 900.0)
-#: Extra rows between Figure 5's that locate the critical point (near 210).
-CRITICAL_CS = (50.0, 75.0, 150.0, 200.0)
+#: Extra rows between Figure 5's that locate the critical point: 112.5 and
+#: 125 resolve the onset of the minima's disc-to-ring jump, which lies
+#: between C_s = 100 (continuous) and 150 on the coarser rows.
+CRITICAL_CS = (50.0, 75.0, 112.5, 125.0, 150.0, 200.0)
 
 
 def figure2(nu: int = 9, radius: float = 0.75, seed: int = 0, orientation: str = "face",
@@ -384,11 +386,31 @@ def summarize(study, panels=None) -> dict:
         rows.append(dict(C_s=float(cs[i]), discontinuous=t["discontinuous"],
                          coexistence=t["coexistence"], cb_star=t["cb_star"],
                          jumps=t["jumps"], H_at_transition=t["H_at_transition"],
-                         reason=t["reason"], delta_min_C_b_down=float(study["C_b"][k])))
+                         reason=t["reason"], delta_min_C_b_down=float(study["C_b"][k]),
+                         windows=t.get("windows")))
+    refined = {}
+    for p in ("down", "up"):
+        d = study[p].data
+        if "jump_from" in d:
+            for i in np.flatnonzero(np.any(np.isfinite(np.asarray(d["jump_from"], float)), axis=1)):
+                j = np.flatnonzero(np.isfinite(np.asarray(d["jump_from"][i], float)))
+                refined.setdefault(float(cs[i]), {})[p] = [
+                    (float(d["jump_from"][i][m]), float(d["jump_to"][i][m])) for m in j]
+    lines = {}
+    for r in rows:
+        for w in r["windows"] or ():
+            lines.setdefault(w["kind"], []).append(dict(C_s=r["C_s"], C_b=w["C_b"],
+                                                        bracket=w["bracket"],
+                                                        cb_star=w["cb_star"]))
     crit = dict(study["critical"])
     crit_keys = ("C_b", "H_over_R", "C_s", "C_b_std", "H_over_R_std", "C_s_std", "rows",
                  "bracket", "n_fit", "reason")
     critical = {k: crit.get(k) for k in crit_keys}
+    critical["line"] = ("ring formation: the rows' disc-to-ring transitions (one branch class "
+                        "a/b, the other c/d), fitted by transition.critical_point (the H/R jump "
+                        "squared linear in C_s over the three rows of smallest C_s with a "
+                        "located C_b*) with the model-free bracket of the continuous and "
+                        "discontinuous rows")
     h_over_R = H_over_h = None
     if np.isfinite(crit["C_s"]) and crit["C_s"] > 0 and crit["C_b"] > 0:
         R = float(np.asarray(mesh.radius))
@@ -397,10 +419,22 @@ def summarize(study, panels=None) -> dict:
     at300 = [r for r in rows if np.isclose(r["C_s"], 300.0)]
     converged = {p: (int(study[p]["converged"].sum()), int(study[p]["converged"].size))
                  for p in ("down", "up")}
+    minima = {}
+    for p in ("down", "up"):
+        d = study[p].data
+        checked = bool(np.all(d.get("checked", False)))
+        minima[p] = dict(checked=checked,
+                         minima=int(np.sum(d["converged"] & (d["index"] == 0))) if checked else None,
+                         pushed_off_a_saddle=int(np.sum(d["pushes"] > 0)) if checked else None,
+                         still_saddles=int(np.sum(d["index"] > 0)) if checked else None,
+                         undecided=int(np.sum(d["converged"] & ~d["eigen_decided"]))
+                         if checked else None)
     out = dict(cb_star_cs300=at300[0]["cb_star"] if at300 else None,
                transition_cs300=at300[0] if at300 else None,
                critical_point=critical, h_over_R_critical=h_over_R, H_over_h_critical=H_over_h,
-               rows=rows, converged=converged, C_b_grid=study["C_b"],
+               rows=rows, converged=converged, minima=minima, lines=lines,
+               refined_rows=[dict(C_s=k, jumps=v) for k, v in sorted(refined.items())],
+               C_b_grid=study["C_b"],
                mesh=dict(N=mesh.n_beads, nu=mesh.nu, R=float(np.asarray(mesh.radius)),
                          L0=mesh.mean_spring_length))
     if panels is not None:
@@ -438,6 +472,14 @@ def markdown_table(summary) -> str:
         verdict = ("same" if ours == paper else "same class, other ridge count"
                    if ours.split()[0] == paper.split()[0] else "differs")
         lines.append(f"| Figure 2{label} class | {paper} | {ours} | {verdict} |")
+    m = summary.get("minima")
+    if m:
+        if all(v["checked"] for v in m.values()):
+            text = "; ".join(f"{p}: {v['minima']} minima, {v['pushed_off_a_saddle']} pushed off a "
+                             f"saddle, {v['still_saddles']} left saddles" for p, v in m.items())
+            lines.append(f"| branch states verified minima | | {text} | |")
+        else:
+            lines.append("| branch states verified minima | | not checked (saddles possible) | |")
     if c.get("bracket"):
         lo, hi = c["bracket"]
         lines.append(f"| critical C_s bracket (continuous, discontinuous rows) | 210 | "
@@ -450,7 +492,7 @@ def markdown_table(summary) -> str:
 def reproduce(out_dir, cs_values=REPRODUCE_CS, cb_values=DEFAULT_CB, nu: int = 9,
               radius: float = 0.75, orientation: str = "face", seed: int = 0,
               rows_per_chunk: int = 1, progress=None, max_iterations: int = 50000,
-              **options) -> dict:
+              refine: int = 2, **options) -> dict:
     """Figures 2-5, ``summary.json`` and ``table.md`` into ``out_dir`` (module
     docstring). Returns the summary. ``cs_values`` (S,) and ``cb_values`` (B,)
     (eps units) are the grid of the branch study; ``nu``, ``radius`` (sigma),
@@ -461,8 +503,17 @@ def reproduce(out_dir, cs_values=REPRODUCE_CS, cb_values=DEFAULT_CB, nu: int = 9
     ``max_iterations`` defaults to 50000, not 20000: the continuation step
     where the disc snaps into the ring takes up to ~25000 iterations
     (C_s = 320-340, C_b = 3.5), and stopping it short would leave those points
-    flagged unconverged."""
+    flagged unconverged.
+
+    Every state of the branches is a verified minimum (``check_minima``, on
+    unless ``options`` say ``check_minima=False``), and each continuation
+    step where a branch jumps is bisected ``refine`` times (default 2: a
+    0.25 grid locates each jump to 0.0625); ``summary.json`` says which rows
+    were refined, how many states were pushed off saddles, and which line
+    the critical point belongs to."""
     options["max_iterations"] = max_iterations
+    check_minima = options.pop("check_minima", True)
+    workers = options.pop("workers", 1)
     # Everything cheap is checked before the first relaxation (minutes of work).
     out_dir = checks.writable_directory(out_dir, "out_dir")
     grid_axes(cs_values, cb_values, 1.0, 1.0)
@@ -492,7 +543,9 @@ def reproduce(out_dir, cs_values=REPRODUCE_CS, cb_values=DEFAULT_CB, nu: int = 9
 
     t0 = time.perf_counter()
     study = branch_study(cs, cb_values, icosphere(nu, radius, orientation), out_dir=out_dir, seed=seed,
-                         rows_per_chunk=rows_per_chunk, progress=progress, **options)
+                         rows_per_chunk=rows_per_chunk, progress=progress,
+                         check_minima=check_minima, refine=refine if check_minima else 0,
+                         workers=workers, **options)
     timings["branches_s"] = time.perf_counter() - t0
     for protocol in ("down", "up"):
         save_phase(os.path.join(out_dir, f"{protocol}.npz"), study[protocol], seed=seed, nu=nu,
@@ -508,6 +561,9 @@ def reproduce(out_dir, cs_values=REPRODUCE_CS, cb_values=DEFAULT_CB, nu: int = 9
     summary["settings"] = json_safe(dict(C_s=cs, nu=nu, radius=radius, orientation=orientation,
                                       seed=seed,
                                       rows_per_chunk=rows_per_chunk, missing_rows=missing,
+                                      check_minima=bool(check_minima),
+                                      refine=refine if check_minima else 0,
+                                      workers=parallel.resolve_workers(workers, len(cs)),
                                       **{k: str(v) for k, v in options.items()}))
     with open(os.path.join(out_dir, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)

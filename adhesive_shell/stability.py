@@ -22,6 +22,15 @@ on a 2-core CPU) converge the lowest four to residuals below 1e-4, with
 lowest eigenvalues 0.034 (b), 0.29 (c), 2.33 (d): all three are minima.
 With ``iterations >= 3N - 3`` the result is exact to round-off.
 
+``check_minima(params, positions, start)`` is the sweeps' cheap, batched
+form of the same question (vmapped over a batch): the lowest ``block``
+eigenpairs by LOBPCG (:func:`~adhesive_shell.optim.lobpcg`) preconditioned
+by the springs' Laplacian (:mod:`~adhesive_shell.precondition`), started
+from the previous state's soft modes along a continuation, stopped as soon
+as the sign of the lowest eigenvalue is decided (:class:`MinimumCheck`).
+``verify_batch`` wraps a batch of relaxations in that check and pushes the
+saddles off like ``relax_to_minimum`` does.
+
 ``relax_to_minimum(params, mesh, x0)`` relaxes and then checks: where the
 equilibrium reached is a saddle (a continuation that keeps a symmetry stops on
 symmetric saddles, whose descent directions carry no gradient), it pushes the
@@ -43,10 +52,12 @@ from . import checks
 from .energy import PAPER_SCENE, Params, Scene
 from .implicit import zero_modes
 from .mesh import Mesh
-from .optim import Status, lanczos
-from .solve import shape_at
+from .optim import Status, lanczos, lobpcg
+from .precondition import DEFAULT_DEGREE, laplacian_preconditioner
+from .solve import relax_batch, shape_at
 
-__all__ = ["Minimum", "Modes", "lowest_modes", "relax_to_minimum", "screen"]
+__all__ = ["Minimum", "Modes", "lowest_modes", "relax_to_minimum", "screen", "MinimumCheck",
+           "CheckResult", "check_minima", "verify_batch"]
 
 
 @jax.tree_util.register_dataclass
@@ -294,3 +305,225 @@ def relax_to_minimum(params: Params, mesh: Mesh, x0=None, *, k: int = 2, push: f
         done = [t for t in tries if bool(t.converged)]
         r = min(done, key=lambda t: float(t.E_tot)) if done else tries[0]
         pushes += 1
+
+
+@dataclasses.dataclass(frozen=True)
+class MinimumCheck:
+    """Settings of the minimum check inside the sweeps (hashable: a static
+    argument of the jitted check).
+
+    Attributes:
+      block: Ritz pairs computed (the lowest decides, the others keep
+        degenerate pairs and the next mode in the block and give the gap of
+        the bound below); >= 2.
+      cold_iterations: LOBPCG iterations at most from a random start (the
+        first state of a continuation, a state just pushed off a saddle, a
+        "fresh" point); each costs ``block`` Hessian-vector products.
+      warm_iterations: at most, from the previous state's eigenvectors.
+      negative: an eigenvalue below ``-negative`` (eps/sigma^2) is negative.
+      push: displacement norm (sigma) of a push off a saddle along its mode.
+      max_pushes: saddles pushed off at most per state.
+      decide: stop as soon as the sign is decided (default); ``False`` runs
+        every check to its cap (converged eigenvalues, not just their sign).
+
+    The sign of the lowest eigenvalue lambda_1 is *decided* when the lowest
+    Ritz value theta_1 < -negative (a Rayleigh quotient below zero proves a
+    negative eigenvalue), or when the Kato-Temple bound
+    lambda_1 >= theta_1 - r_1^2 / (theta_b - r_b - theta_1) is > -negative
+    (r the residual norms, b the last pair of the block, whose
+    theta_b - r_b bounds the next eigenvalue from below when the block holds
+    the lowest ones), counted only once every residual of the block is below
+    a tenth of theta_b - theta_1 (a block still far from converged can miss
+    the lowest mode and give a false bound: tests/test_minima.py has such a
+    case). Undecided after the cap: reported with ``decided = False``.
+    """
+
+    block: int = 4
+    cold_iterations: int = 600
+    warm_iterations: int = 200
+    negative: float = 1e-5
+    push: float = 0.5
+    max_pushes: int = 4
+    decide: bool = True
+
+    def validated(self) -> "MinimumCheck":
+        """Checked copy (clear errors naming the value)."""
+        checks.integer(self.block, "MinimumCheck.block", minimum=2)
+        checks.integer(self.cold_iterations, "MinimumCheck.cold_iterations", minimum=1)
+        checks.integer(self.warm_iterations, "MinimumCheck.warm_iterations", minimum=1)
+        checks.real(self.negative, "MinimumCheck.negative", minimum=0.0, strict_minimum=False)
+        checks.real(self.push, "MinimumCheck.push", minimum=0.0)
+        checks.integer(self.max_pushes, "MinimumCheck.max_pushes", minimum=0)
+        return self
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class CheckResult:
+    """The minimum check of a batch of states (every field has the batch's
+    leading axis).
+
+    Attributes:
+      eigenvalues: (..., block) lowest Ritz values, eps/sigma^2 (upper bounds
+        of the lowest eigenvalues, equal to them when converged).
+      eigenvectors: (..., block, N, 3), unit norm, orthogonal to the zero modes.
+      residuals: (..., block) |H v - theta v|.
+      lower_bound: (...) Kato-Temple lower bound of the lowest eigenvalue
+        (-inf where the block gives no gap).
+      decided: (...) bool, the sign of the lowest eigenvalue is decided.
+      iterations: (...) LOBPCG iterations taken.
+    """
+
+    eigenvalues: Any
+    eigenvectors: Any
+    residuals: Any
+    lower_bound: Any
+    decided: Any
+    iterations: Any
+
+
+def _bound(theta, res):
+    """Kato-Temple lower bound of the lowest eigenvalue from a block; -inf
+    until every pair of the block has a residual below a tenth of the block's
+    spread (before that, the last Ritz value need not bound the second
+    eigenvalue from below: a block that has not yet found the lowest mode
+    would give a false bound)."""
+    spread = theta[-1] - theta[0]
+    gap = theta[-1] - res[-1] - theta[0]
+    ok = (gap > 0) & jnp.all(res <= 0.1 * spread)
+    return jnp.where(ok, theta[0] - res[0] ** 2 / jnp.where(ok, gap, 1.0), -jnp.inf)
+
+
+def _check_preconditioner(mesh: Mesh, dtype):
+    """The Laplacian preconditioner of the relaxations (degree 6), or on a
+    mesh too coarse for it the highest degree it resolves, with at most
+    half as many modes as beads."""
+    for degree in range(DEFAULT_DEGREE, 0, -1):
+        if (degree + 1) ** 2 <= mesh.n_beads // 2:
+            try:
+                return laplacian_preconditioner(mesh, degree, dtype=dtype)
+            except ValueError:
+                continue
+    return lambda v, args=None: v
+
+
+@functools.partial(jax.jit, static_argnames=("mesh", "scene", "negative", "decide"))
+def _check(params, positions, start, cap, mesh, scene, negative, decide=True):
+    precondition = _check_preconditioner(mesh, positions.dtype)
+
+    def one(p, x, v0, cap):
+        n = x.size
+        modes = zero_modes(x).reshape(3, n)
+
+        def project(v, args=None):
+            return v - modes.T @ (modes @ v)
+
+        def grad_flat(y):
+            return scene.value_and_grad(y.reshape(x.shape), p, mesh)[1].reshape(-1)
+
+        def matvec(v, args):
+            return project(jax.jvp(grad_flat, (x.reshape(-1),), (project(v),))[1])
+
+        def decided(theta, res, args):
+            return (theta[0] < -negative) | (_bound(theta, res) > -negative)
+
+        out = lobpcg(matvec, v0.reshape(v0.shape[0], n), tol=0.0, max_iterations=cap,
+                     precondition=lambda v, args: project(precondition(v)),
+                     project=lambda v, args: project(v), done=decided if decide else None)
+        theta, res = out.eigenvalues, out.residuals
+        return CheckResult(theta, out.eigenvectors.reshape(v0.shape), res, _bound(theta, res),
+                           decided(theta, res, None), out.iterations)
+
+    return jax.vmap(one)(params, positions, start, cap)
+
+
+def random_start(key, batch: int, mesh: Mesh, block: int, dtype=jnp.float64):
+    """(batch, block, N, 3) random start vectors for :func:`check_minima`."""
+    return jax.random.normal(key, (batch, block, mesh.n_beads, 3), dtype)
+
+
+def check_minima(params: Params, positions, start, mesh: Mesh, *, scene: Scene = PAPER_SCENE,
+                 check: MinimumCheck = MinimumCheck(), iterations=None) -> CheckResult:
+    """The lowest Hessian eigenpairs of a batch of states, cheaply (module
+    docstring; no input checks: the sweeps' inner call).
+
+    Args:
+      params: :class:`Params` with leaves of shape (B,).
+      positions: (B, N, 3) relaxed states; start: (B, block, N, 3) start
+        vectors (the previous states' eigenvectors, or :func:`random_start`).
+      mesh, scene: the shell and its terms; check: a :class:`MinimumCheck`.
+      iterations: (B,) int caps (default ``check.warm_iterations`` each).
+
+    Returns:
+      :class:`CheckResult` with batch shape (B,).
+    """
+    positions = jnp.asarray(positions)
+    b = positions.shape[0]
+    cap = (jnp.full(b, check.warm_iterations, jnp.int32) if iterations is None
+           else jnp.asarray(iterations, jnp.int32))
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, positions.dtype), params)
+    return _check(p, positions, jnp.asarray(start, positions.dtype), cap,
+                  mesh.astype(positions.dtype), scene, float(check.negative), bool(check.decide))
+
+
+def verify_batch(params: Params, relaxation, start, cold, mesh: Mesh, scene: Scene, config,
+                 check: MinimumCheck):
+    """Check a batch of relaxations and push its saddles off to minima.
+
+    ``relaxation``: a batched :class:`~adhesive_shell.solve.Relaxation` (B,)
+    of ``params``; ``start`` (B, block, N, 3) start vectors of the check and
+    ``cold`` (B,) bool, where they are random (the larger cap). A state whose
+    lowest Ritz value is below ``-check.negative`` is relaxed again from
+    x + push v and x - push v (v its unit eigenvector; all such states of the
+    batch in one vmapped call), the lower converged result kept and checked
+    again, until it is a minimum or ``check.max_pushes`` are spent
+    (:func:`relax_to_minimum`'s rule).
+
+    Returns ``(relaxation, result, pushes)``: the final relaxations (B,), their
+    :class:`CheckResult` and (B,) int pushes, as JAX arrays.
+    """
+    b = relaxation.E_tot.shape[0]
+    caps = np.where(np.asarray(cold), check.cold_iterations, check.warm_iterations)
+    result = check_minima(params, relaxation.positions, start, mesh, scene=scene, check=check,
+                          iterations=caps)
+    undecided = ~np.asarray(result.decided) & ~np.asarray(cold)
+    if undecided.any():
+        # A warm start that did not decide: go on from where it stopped, up to
+        # the cold cap.
+        again = check_minima(params, relaxation.positions, result.eigenvectors, mesh,
+                             scene=scene, check=check,
+                             iterations=np.where(undecided, check.cold_iterations, 0))
+        result = jax.tree_util.tree_map(
+            lambda new, old: jnp.where(undecided.reshape((b,) + (1,) * (new.ndim - 1)),
+                                       new, old), again, result)
+    pushes = np.zeros(b, int)
+    for _ in range(check.max_pushes):
+        saddle = (np.asarray(relaxation.converged)
+                  & (np.asarray(result.eigenvalues)[:, 0] < -check.negative))
+        if not saddle.any():
+            break
+        x = relaxation.positions
+        v = result.eigenvectors[:, 0]
+        v = v / jnp.linalg.norm(v.reshape(b, -1), axis=1)[:, None, None]
+        step = jnp.asarray(np.where(saddle, check.push, 0.0), x.dtype)[:, None, None] * v
+        # Two calls of the batch's own shape (one compiled program, the
+        # states not pushed start converged and stop at once).
+        plus, minus = (relax_batch(params, x + sign * step, mesh, scene, config)
+                       for sign in (1.0, -1.0))
+        use_minus = (np.asarray(minus.converged)
+                     & (~np.asarray(plus.converged)
+                        | (np.asarray(minus.E_tot) < np.asarray(plus.E_tot))))
+        pushed = jax.tree_util.tree_map(
+            lambda p, m: jnp.where(use_minus.reshape((b,) + (1,) * (p.ndim - 1)), m, p),
+            plus, minus)
+        relaxation = jax.tree_util.tree_map(
+            lambda new, old: jnp.where(saddle.reshape((b,) + (1,) * (new.ndim - 1)), new, old),
+            pushed, relaxation)
+        again = check_minima(params, relaxation.positions, result.eigenvectors, mesh,
+                             scene=scene, check=check,
+                             iterations=np.where(saddle, check.cold_iterations, 0))
+        result = jax.tree_util.tree_map(
+            lambda new, old: jnp.where(saddle.reshape((b,) + (1,) * (new.ndim - 1)), new, old),
+            again, result)
+        pushes += saddle
+    return relaxation, result, pushes

@@ -42,6 +42,17 @@ and 3.5:6.5:0.5 give the same C_b* at C_s = 300).
 The start's perturbation is the same at every grid point. A point that did not
 converge keeps ``converged = False`` in the result; no observable is hidden or
 interpolated.
+
+Every state is checked to be a minimum (``check_minima=True``, the default):
+after each relaxation the lowest Hessian eigenvalues
+(:func:`~adhesive_shell.stability.check_minima`, warm-started along a
+continuation from the previous state's soft modes), a saddle pushed off along
+its negative mode both ways and relaxed again, the lower kept
+(:func:`~adhesive_shell.stability.verify_batch`). The continuations are then a
+Python loop over C_b (each step jitted), so that each step starts from a
+minimum; without the check, one ``lax.scan``. A state still a saddle after the
+pushes is reported with ``converged = False`` and status
+WRONG_STATIONARY_POINT. ``refine`` bisects the steps where a branch jumps.
 """
 
 from __future__ import annotations
@@ -55,16 +66,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import checks
+from . import checks, parallel
 from .archive import write_npz_atomic
 from .energy import PAPER_SCENE, Params, Scene
 from .mesh import Mesh, icosphere
-from .observables import asphericity, classify, indentation
+from .observables import asphericity, classify, indentation, shape_distance, tilt
 from .optim import STATUS_MESSAGES, Status
 from .progress import resolve_progress
 from .solve import (DEFAULT_PERTURBATION, initial_positions, relax_batch, resolve_dtype,
                     solver_config)
-from .transition import branch_transition, critical_point
+from .stability import MinimumCheck, random_start, verify_batch
+from .transition import branch_transition, coexistence_windows, critical_point
 
 __all__ = ["PROTOCOLS", "DEFAULT_CB", "PhaseDiagram", "phase_diagram", "phase_diagrams",
            "branch_study", "branches", "row_transitions", "study_from_branches", "grid_axes",
@@ -77,9 +89,10 @@ PROTOCOLS = ("fresh", "down", "up")
 DEFAULT_CB = tuple(np.round(np.arange(2.0, 12.0001, 0.25), 6))
 #: Bumped whenever what a chunk holds or how it is computed changes, so that
 #: chunks written by another version are recomputed, never mixed in.
-CHUNK_FORMAT = 2
-FIELDS = ("E_s", "E_b", "W", "E_tot", "Delta", "H_over_R", "converged", "status",
-          "iterations", "n_evals", "max_grad")
+CHUNK_FORMAT = 3
+FIELDS = ("E_s", "E_b", "W", "E_tot", "Delta", "H_over_R", "tilt", "converged", "status",
+          "iterations", "n_evals", "max_grad", "index", "lowest_eigenvalue",
+          "eigen_residual", "eigen_decided", "pushes", "checked", "jump_from", "jump_to")
 
 
 @dataclasses.dataclass
@@ -89,9 +102,13 @@ class PhaseDiagram:
     Attributes:
       C_s: (S,) stretching constants (grid axis 0), C_b: (B,) bending (axis 1).
       protocol: "fresh", "down" or "up".
-      data: name -> (S, B) array: E_s, E_b, W, E_tot, Delta, H_over_R,
+      data: name -> (S, B) array: E_s, E_b, W, E_tot, Delta, H_over_R, tilt,
         converged, status, iterations, n_evals, max_grad, shape_class (str),
-        ridges.
+        ridges; the minimum check's index (negative eigenvalues found, -1
+        unchecked or unconverged), lowest_eigenvalue (eps/sigma^2, NaN
+        unchecked), eigen_residual, eigen_decided, pushes, checked; jump_from,
+        jump_to (a refined jump's C_b bracket, NaN elsewhere); "up" also has
+        start and, from :func:`branches`, distance_to_down (sigma).
       positions: (S, B, N, 3) relaxed positions when asked for, else None.
 
     ``converged``, ``status`` and ``message`` read the grid's own
@@ -214,64 +231,227 @@ def _shard_batch(tree, size):
     return jax.tree_util.tree_map(place, tree)
 
 
-def _unpack(out):
-    """Relaxations laid out on the grid -> dict of numpy arrays."""
+def _unpack(out, checked=None):
+    """Relaxations laid out on the grid -> dict of numpy arrays. ``checked``:
+    ``(CheckResult, pushes, negative)`` of the minimum check, same layout, or
+    None (not checked: index -1, lowest_eigenvalue NaN).
+
+    With a check, ``converged`` is the relaxation's and the check's verdict
+    together: a state still a saddle after the pushes is reported as not
+    converged, with status WRONG_STATIONARY_POINT."""
     data = {name: np.asarray(v) for name, v in out.energies.items()}
     data["E_tot"] = np.asarray(out.E_tot)
     for name in ("converged", "status", "iterations", "n_evals", "max_grad"):
         data[name] = np.asarray(getattr(out, name))
     data["positions"] = np.asarray(out.positions, dtype=np.float64)
+    shape = data["E_tot"].shape
+    relaxed = data["converged"].astype(bool)
+    if checked is None:
+        data["index"] = np.full(shape, -1, np.int32)
+        data["lowest_eigenvalue"] = np.full(shape, np.nan)
+        data["eigen_residual"] = np.full(shape, np.nan)
+        data["eigen_decided"] = np.zeros(shape, bool)
+        data["pushes"] = np.zeros(shape, np.int32)
+        data["checked"] = np.zeros(shape, bool)
+        return data
+    result, pushes, negative = checked
+    theta = np.asarray(result.eigenvalues)
+    data["index"] = np.where(relaxed, np.sum(theta < -negative, axis=-1), -1).astype(np.int32)
+    data["lowest_eigenvalue"] = np.where(relaxed, theta[..., 0], np.nan)
+    data["eigen_residual"] = np.where(relaxed, np.asarray(result.residuals)[..., 0], np.nan)
+    data["eigen_decided"] = relaxed & np.asarray(result.decided, bool)
+    data["pushes"] = np.asarray(pushes, np.int32)
+    data["checked"] = np.ones(shape, bool)
+    saddle = relaxed & (data["index"] > 0)
+    data["converged"] = relaxed & ~saddle
+    data["status"] = np.where(saddle, int(Status.WRONG_STATIONARY_POINT), data["status"])
     return data
 
 
+#: A continuation step whose state moved farther than this from the previous
+#: one (``observables.shape_distance``, sigma) jumped to another branch. On
+#: the paper's shell at C_s = 300, 0.25 steps along one branch move it by
+#: 1e-4 to 3e-4 sigma (disc) and 0.004 to 0.011 (rings, polygons); the snaps
+#: between branches by 0.03 to 0.06. A continuous step that is flagged is
+#: harmless: bisecting it halves its distance, and only a jump that does not
+#: shrink is recorded.
+JUMP = 0.02
+
+
+def _checked_continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config, check, key,
+                          refine=0):
+    """The continuation of :func:`_continuation` with the minimum check after
+    every step (:func:`~adhesive_shell.stability.verify_batch`): a Python loop
+    over C_b, each step's check warm-started from the previous state's
+    eigenvectors, each saddle pushed off before the next step starts from it.
+
+    ``refine`` > 0: where a step jumps (its state farther than ``JUMP`` from
+    the previous one), the step is bisected ``refine`` times, continuing from
+    the last state before the jump; each midpoint's state is assigned to the
+    side (before / after) it is nearer to, so the jump is located to within
+    step / 2^refine, and recorded only if the two sides are still more than
+    ``JUMP`` apart (a continuous change shrinks with the step, a jump does not); the grid point is then reached from the first state
+    after it. Rows of the batch that do not jump stay where they are (their
+    own converged state, which converges at once).
+
+    Returns ``(relaxations, checks, pushes, jumps)``: the first three stacked
+    (B, S, ...) in scan order, ``jumps`` (B, S, 2): the refined bracket
+    (C_b before, C_b after) of a jump that landed on that grid point, NaN
+    elsewhere."""
+    S = x_start.shape[0]
+    x = x_start
+    vectors = random_start(key, S, mesh, check.block, x.dtype)
+    cold = np.ones(S, bool)
+    steps, jumps = [], np.full((len(cb_order), S, 2), np.nan)
+
+    def at(values):
+        return Params(C_s=cs, C_b=jnp.asarray(values, cs.dtype), eps=jnp.full_like(cs, eps),
+                      sigma=jnp.full_like(cs, sigma))
+
+    def step(values, x, vectors, cold):
+        p = at(values)
+        return verify_batch(p, relax_batch(p, x, mesh, scene, config), vectors, cold, mesh,
+                            scene, config, check)
+
+    def moved(r, x):
+        return (np.asarray(r.converged)
+                & (np.asarray(shape_distance(r.positions, x)) > JUMP))
+
+    def pick(mask, new, old):
+        return jax.tree_util.tree_map(
+            lambda n, o: jnp.where(jnp.asarray(mask).reshape((S,) + (1,) * (n.ndim - 1)), n, o),
+            new, old)
+
+    previous = None
+    for j, cb in enumerate(np.asarray(cb_order)):
+        r, result, pushes = step(np.full(S, cb), x, vectors, cold)
+        jumped = moved(r, x) if refine and previous is not None else np.zeros(S, bool)
+        if jumped.any():
+            lo, hi = np.full(S, previous), np.full(S, float(cb))
+            pre = (x, vectors)
+            post = (r, result)
+            for _ in range(refine):
+                mid = np.where(jumped, 0.5 * (lo + hi), lo)
+                rm, resm, _ = step(mid, pre[0], pre[1], np.zeros(S, bool))
+                # The midpoint's state belongs to the side it is nearer to: a
+                # branch that changes steeply near its end moves farther than
+                # JUMP in a step without having jumped.
+                d_pre = np.asarray(shape_distance(rm.positions, pre[0]))
+                d_post = np.asarray(shape_distance(rm.positions, post[0].positions))
+                beyond = jumped & np.asarray(rm.converged) & (d_post < d_pre)
+                before = jumped & ~beyond
+                hi = np.where(beyond, mid, hi)
+                lo = np.where(before, mid, lo)
+                post = (pick(beyond, rm, post[0]), pick(beyond, resm, post[1]))
+                pre = (pick(before, rm.positions, pre[0]), pick(before, resm.eigenvectors, pre[1]))
+            # A jump is one that does not shrink with the step.
+            real = jumped & moved(post[0], pre[0])
+            jumps[j, real] = np.stack([lo, hi], axis=1)[real]
+            again = jumped & (hi != cb)
+            if again.any():
+                r2, res2, p2 = step(np.full(S, cb), post[0].positions, post[1].eigenvectors,
+                                    np.zeros(S, bool))
+                r, result = pick(again, r2, r), pick(again, res2, result)
+                pushes = np.where(again, pushes + p2, pushes)
+        steps.append((r, result, pushes))
+        x, vectors = r.positions, result.eigenvectors
+        cold = ~np.asarray(r.converged)
+        previous = float(cb)
+    stack = [jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[s[i] for s in steps])
+             for i in range(2)]
+    return stack[0], stack[1], np.stack([s[2] for s in steps]), jumps
+
+
 def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config,
-                  batched=True):
+                  batched=True, check=None, seed=0, refine=0):
     """Solver outputs for the grid rows ``cs`` (S,) x ``cb`` (B,) for each of
     ``protocols``: {protocol: {name: (S, B, ...) array}}. "fresh" is one jitted
     call (``batched``) or one call per point; "down" and "up" together are
-    another. The batch is sharded across the devices when there are several."""
+    another. The batch is sharded across the devices when there are several.
+    ``check``: a :class:`~adhesive_shell.stability.MinimumCheck`, or None for
+    none (the continuations are then one ``lax.scan`` each); ``refine``: the
+    bisections of a continuation step that jumps (needs the check)."""
     m = mesh.astype(dt)
     S, B = len(cs), len(cb)
+    key = jax.random.PRNGKey(seed)
     result = {}
     if "fresh" in protocols:
         grid = Params(C_s=np.repeat(cs, B), C_b=np.tile(cb, S), eps=np.full(S * B, eps),
                       sigma=np.full(S * B, sigma)).astype(dt)
         starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S * B,) + x0.shape)
+
+        def run(params, x):
+            r = relax_batch(params, x, m, scene, config)
+            if check is None:
+                return r, None
+            n = x.shape[0]
+            r, res, pushes = verify_batch(params, r, random_start(key, n, m, check.block, dt),
+                                          np.ones(n, bool), m, scene, config, check)
+            return r, (res, pushes)
+
         if batched:
             grid, starts = _shard_batch((grid, starts), S * B)
-            out = relax_batch(grid, starts, m, scene, config)
+            parts = [run(grid, starts)]
         else:
             # One point per call: the program `relax` compiles for one shell,
             # so every point equals its single relaxation bit for bit.
-            outs = [relax_batch(jax.tree_util.tree_map(lambda a: a[i:i + 1], grid),
-                                starts[i:i + 1], m, scene, config) for i in range(S * B)]
-            out = jax.tree_util.tree_map(lambda *parts: jnp.concatenate(parts), *outs)
-        result["fresh"] = _unpack(jax.tree_util.tree_map(
-            lambda a: a[:S * B].reshape((S, B) + a.shape[1:]), out))
+            parts = [run(jax.tree_util.tree_map(lambda a: a[i:i + 1], grid), starts[i:i + 1])
+                     for i in range(S * B)]
+        out = jax.tree_util.tree_map(lambda *p: jnp.concatenate(p), *[p[0] for p in parts])
+        grid_shape = lambda a: np.asarray(a)[:S * B].reshape((S, B) + np.shape(a)[1:])  # noqa: E731
+        checked = None
+        if check is not None:
+            res = jax.tree_util.tree_map(lambda *p: jnp.concatenate(p), *[p[1][0] for p in parts])
+            pushes = np.concatenate([p[1][1] for p in parts])
+            checked = (jax.tree_util.tree_map(grid_shape, res), grid_shape(pushes),
+                       check.negative)
+        result["fresh"] = _unpack(jax.tree_util.tree_map(grid_shape, out), checked)
+        result["fresh"]["jump_from"] = np.full((S, B), np.nan)
+        result["fresh"]["jump_to"] = np.full((S, B), np.nan)
     if "down" in protocols or "up" in protocols:
         order = np.argsort(-cb, kind="stable")
         starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S,) + x0.shape)
         cs_b, starts = _shard_batch((jnp.asarray(cs, dt), starts), S)
         eps_, sigma_ = jnp.asarray(eps, dt), jnp.asarray(sigma, dt)
-        down = _continuation(cs_b, jnp.asarray(cb[order], dt), starts, eps_, sigma_, m, scene,
-                             config)
+
+        def follow(values, x_start, k):
+            if check is None:
+                return _continuation(cs_b, jnp.asarray(values, dt), x_start, eps_, sigma_, m,
+                                     scene, config), None
+            r, res, pushes, jumps = _checked_continuation(
+                cs_b, values, x_start, eps_, sigma_, m, scene, config, check,
+                jax.random.fold_in(key, k), refine)
+            return r, (res, pushes, jumps)
+
+        down = follow(cb[order], starts, 0)
         branches = [("down", down, order)]
         if "up" in protocols:
-            increasing = jnp.asarray(cb[order[::-1]], dt)
-            end = jax.tree_util.tree_map(lambda a: a[-1], down)
+            increasing = cb[order[::-1]]
+            end = jax.tree_util.tree_map(lambda a: a[-1], down[0])
             p_min = Params(C_s=cs_b, C_b=jnp.full_like(cs_b, cb[order[-1]]),
                            eps=jnp.full_like(cs_b, eps_), sigma=jnp.full_like(cs_b, sigma_))
             fresh_start = relax_batch(p_min, starts, m, scene, config).positions
-            from_down = _continuation(cs_b, increasing, end.positions, eps_, sigma_, m, scene,
-                                      config)
-            from_fresh = _continuation(cs_b, increasing, fresh_start, eps_, sigma_, m, scene,
-                                       config)
+            from_down = follow(increasing, end.positions, 1)
+            from_fresh = follow(increasing, fresh_start, 2)
             branches += [("up", from_down, order[::-1]), ("up~fresh", from_fresh, order[::-1])]
-        for name, stacked, positions in branches:
+        for name, (stacked, checked), positions in branches:
             if name.split("~")[0] in protocols:
                 inverse = np.argsort(positions)
-                result[name] = _unpack(jax.tree_util.tree_map(
-                    lambda a: jnp.swapaxes(a, 0, 1)[:S, inverse], stacked))
+
+                def grid_layout(a):
+                    return np.swapaxes(np.asarray(a), 0, 1)[:S, inverse]
+
+                jumps = None
+                if checked is not None:
+                    jumps = grid_layout(checked[2])
+                    checked = (jax.tree_util.tree_map(grid_layout, checked[0]),
+                               grid_layout(checked[1]), check.negative)
+                result[name] = _unpack(jax.tree_util.tree_map(grid_layout, stacked), checked)
+                shape = result[name]["E_tot"].shape
+                result[name]["jump_from"] = (np.full(shape, np.nan) if jumps is None
+                                             else jumps[..., 0])
+                result[name]["jump_to"] = (np.full(shape, np.nan) if jumps is None
+                                           else jumps[..., 1])
     return result
 
 
@@ -303,6 +483,7 @@ def _observe_rows(data, mesh, sigma):
     positions = data["positions"]
     S, B = positions.shape[:2]
     data["Delta"] = np.asarray(asphericity(positions))
+    data["tilt"] = np.asarray(tilt(positions))
     data["H_over_R"] = np.asarray(indentation(positions, float(np.asarray(mesh.radius)),
                                               mesh.rest_height))
     letters = np.empty((S, B), dtype="<U1")
@@ -350,7 +531,8 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
                    keep_positions: bool = False, solver: str = "lbfgs",
                    tol: float | None = None, max_iterations: int = 20000, dtype=None,
                    out_dir=None, rows_per_chunk: int = 1, progress=None,
-                   batched: bool | None = None, **solver_options) -> dict:
+                   batched: bool | None = None, check_minima=True, refine: int = 0,
+                   x0=None, workers: int | None = 1, **solver_options) -> dict:
     """Several protocols on one (C_s, C_b) grid, computed together: "down" and
     "up" share one jitted call (the up branch starts where down ends).
 
@@ -378,6 +560,33 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         on a CPU, where it measured faster (docs/guide/speed-accuracy.md: 64 points at
         N = 812 on 2 cores, 37 s looped against 1598 s vmapped). "down" and
         "up" are vmapped over C_s either way.
+      check_minima: ``True`` (default): every state is checked to be a
+        minimum and saddles are pushed off
+        (:func:`~adhesive_shell.stability.verify_batch` with the default
+        :class:`~adhesive_shell.stability.MinimumCheck`, or pass one for other
+        settings): each point then carries ``index`` (negative eigenvalues
+        found), ``lowest_eigenvalue``, ``eigen_residual``, ``eigen_decided``
+        and ``pushes``, and a state still a saddle after the pushes is
+        reported as not converged (status WRONG_STATIONARY_POINT). ``False``:
+        no check (index -1, lowest_eigenvalue NaN), the continuations one
+        ``lax.scan`` each; cheaper (docs/guide/phase-diagrams.md gives the
+        measured cost), but a converged state may be a saddle.
+      refine: with the check, bisect a continuation step where the branch
+        jumps this many times (the jump then located to within
+        step / 2^refine, in ``data["jump_from"]`` and ``data["jump_to"]`` at
+        the grid point it landed on, NaN elsewhere); 0 (default): no
+        refinement. Each bisection is one more relaxation and check of the
+        jumping rows.
+      x0: (N, 3) start of every relaxation and continuation instead of the
+        seed's perturbed sphere.
+      workers: processes that compute the chunks of rows at once
+        (:mod:`adhesive_shell.parallel`: one chunk at a time to whichever is
+        free); ``None`` for every available core; default 1 (this process).
+        Never more than there are chunks to compute. The results do not
+        depend on it (each chunk is computed alone either way). Use
+        ``rows_per_chunk=1`` (the default) so that there are chunks to share
+        out. Workers are spawned, so a script that uses them needs the
+        ``if __name__ == "__main__":`` guard.
       **solver_options: further :class:`~adhesive_shell.optim.SolverConfig` fields.
 
     Returns:
@@ -404,7 +613,26 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
                          f"Params extra {list(scene.extra_names)}: relax a batch of Params "
                          "with them instead")
     config = solver_config(dt, solver, tol, max_iterations, **solver_options)
-    x0 = initial_positions(mesh, seed, perturbation, sigma)
+    if check_minima is True:
+        check = MinimumCheck()
+    elif check_minima is False or check_minima is None:
+        check = None
+    elif isinstance(check_minima, MinimumCheck):
+        check = check_minima.validated()
+    else:
+        raise ValueError(f"check_minima must be True, False or a MinimumCheck, got "
+                         f"check_minima={check_minima!r}")
+    refine = checks.integer(refine, "refine", minimum=0, maximum=10)
+    if workers is not None:
+        checks.integer(workers, "workers", minimum=1)
+    if refine and check is None:
+        raise ValueError(f"refine={refine} needs the minimum check (check_minima=False)")
+    if x0 is None:
+        x0 = initial_positions(mesh, seed, perturbation, sigma)
+    else:
+        x0 = np.asarray(checks.positions(x0, mesh, scene, "x0"), np.float64)
+        if x0.shape != (mesh.n_beads, 3):
+            raise ValueError(f"x0 must have shape ({mesh.n_beads}, 3), got {x0.shape}")
     if out_dir is not None:
         checks.writable_directory(out_dir, "out_dir")
     chunks = [cs[i:i + rows_per_chunk] for i in range(0, len(cs), rows_per_chunk)]
@@ -412,29 +640,42 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
     key = _run_key(chunk_format=CHUNK_FORMAT, protocols=sorted(protocols), cs=cs, cb=cb, eps=float(eps),
                    sigma=float(sigma), seed=seed, perturbation=float(perturbation),
                    mesh=mesh.digest, scene=repr(scene), config=repr(config), dtype=dt.name,
-                   rows=rows_per_chunk, batched=batched)
-    parts = []
-    for k, rows in enumerate(chunks):
-        label = "C_s=" + ", ".join(f"{v:g}" for v in rows)
-        path = None if out_dir is None else os.path.join(out_dir, "chunks", f"{key}-{k:04d}.npz")
+                   rows=rows_per_chunk, batched=batched, check=repr(check), refine=refine,
+                   x0=hashlib.sha1(np.ascontiguousarray(x0).tobytes()).hexdigest())
+    parts = [None] * len(chunks)
+    paths = [None if out_dir is None else os.path.join(out_dir, "chunks", f"{key}-{k:04d}.npz")
+             for k in range(len(chunks))]
+    labels = ["C_s=" + ", ".join(f"{v:g}" for v in rows) for rows in chunks]
+    done = [0]
+    for k, path in enumerate(paths):
         if path is not None and os.path.exists(path):
             with np.load(path, allow_pickle=False) as f:
                 if str(f["key"]) == key:
                     stored = {n.split(".", 1)[0] for n in f.files if "." in n}
-                    parts.append({p: {n.split(".", 1)[1]: f[n] for n in f.files
-                                      if n.startswith(p + ".")} for p in stored})
-                    progress(k + 1, len(chunks), f"{label} loaded from {path}")
-                    continue
-        progress(k, len(chunks), f"{label} computing")
-        data = _compute_rows(rows, cb, protocols, mesh, scene, eps, sigma, x0, dt, config,
-                              batched)
-        if path is not None:
+                    parts[k] = {p: {n.split(".", 1)[1]: f[n] for n in f.files
+                                    if n.startswith(p + ".")} for p in stored}
+                    done[0] += 1
+                    progress(done[0], len(chunks), f"{labels[k]} loaded from {path}")
+    todo = [k for k in range(len(chunks)) if parts[k] is None]
+    workers = parallel.resolve_workers(workers, len(todo))
+
+    def finished(i, data):
+        k = todo[i]
+        if paths[k] is not None:
             flat = {f"{p}.{n}": v for p, d in data.items() for n, v in d.items()}
-            write_npz_atomic(path, key=np.asarray(key), C_s=rows, C_b=cb, **flat)
-        parts.append(data)
+            write_npz_atomic(paths[k], key=np.asarray(key), C_s=chunks[k], C_b=cb, **flat)
+        parts[k] = data
+        done[0] += 1
         counts = ", ".join(f"{p} {int(np.sum(d['converged']))}/{d['converged'].size}"
                            for p, d in data.items() if p in protocols)
-        progress(k + 1, len(chunks), f"{label} done, converged: {counts}")
+        progress(done[0], len(chunks), f"{labels[k]} done, converged: {counts}")
+
+    if todo:
+        progress(done[0], len(chunks), f"{labels[todo[0]]} computing"
+                 + (f" ({workers} workers)" if workers > 1 else ""))
+    parallel.run_chunks(_compute_rows, [(chunks[k], cb, protocols, mesh, scene, eps, sigma, x0,
+                                         dt, config, batched, check, seed, refine)
+                                        for k in todo], workers, finished)
 
     result = {}
     for p in protocols:
@@ -453,9 +694,9 @@ def _concat(parts, name):
 
 def save_phase(path, diagram: PhaseDiagram, **meta) -> None:
     """Write ``DIR/phase.npz``: axes ``C_s`` (S,), ``C_b`` (B,), ``protocol``, and one
-    (S, B) array per observable (E_s, E_b, W, E_tot, Delta, H_over_R, converged,
-    status, iterations, n_evals, max_grad, shape_class, ridges), plus ``positions``
-    (S, B, N, 3) when the diagram kept them. Written atomically."""
+    (S, B) array per field of ``diagram.data`` (the observables, the solver's
+    status and the minimum check's fields: :class:`PhaseDiagram`), plus
+    ``positions`` (S, B, N, 3) when the diagram kept them. Written atomically."""
     checks.instance(diagram, PhaseDiagram, "diagram")
     if not isinstance(path, (str, os.PathLike)) or os.path.isdir(path):
         raise ValueError(f"path must be a file path, got path={path!r}")
@@ -471,17 +712,33 @@ def branches(cs_values, cb_values, mesh, out_dir=None, **options):
     per chunk of C_s rows), with the transition analysis of every C_s row.
     Returns ``(down, up, transitions)``."""
     cb = np.sort(np.asarray(cb_values, dtype=float))
-    runs = phase_diagrams(cs_values, cb, ("down", "up"), mesh=mesh, out_dir=out_dir, **options)
+    keep = bool(options.pop("keep_positions", False))
+    runs = phase_diagrams(cs_values, cb, ("down", "up"), mesh=mesh, out_dir=out_dir,
+                          keep_positions=True, **options)
     down, up = runs["down"], runs["up"]
+    both = np.asarray(down["converged"], bool) & np.asarray(up["converged"], bool)
+    up.data["distance_to_down"] = np.where(
+        both, np.asarray(shape_distance(down.positions, up.positions)), np.nan)
+    if not keep:
+        down.positions = up.positions = None
     return down, up, row_transitions(down, up)
 
 
 def row_transitions(down, up) -> list:
     """``transition.branch_transition`` of every C_s row of a down and an up
-    :class:`PhaseDiagram` on the same grid."""
-    return [branch_transition(down.C_b, {k: v[i] for k, v in down.data.items()},
-                              {k: v[i] for k, v in up.data.items()})
-            for i in range(len(down.C_s))]
+    :class:`PhaseDiagram` on the same grid, each with ``windows``: every
+    window of distinct states, ``transition.coexistence_windows`` (None
+    where ``up`` has no ``distance_to_down``, e.g. branches saved before it
+    existed)."""
+    out = []
+    for i in range(len(down.C_s)):
+        d = {k: v[i] for k, v in down.data.items()}
+        u = {k: v[i] for k, v in up.data.items()}
+        t = branch_transition(down.C_b, d, u)
+        t["windows"] = (coexistence_windows(down.C_b, d, u)
+                        if "distance_to_down" in u and "tilt" in d else None)
+        out.append(t)
+    return out
 
 
 def study_from_branches(down, up, mesh=None, transitions=None) -> dict:

@@ -52,9 +52,20 @@ import numpy as np
 
 from . import checks
 
-__all__ = ["DIFFER_H", "branch_transition", "critical_point"]
+__all__ = ["DIFFER_H", "SAME_SHAPE", "SYMMETRY_TILT", "branch_transition",
+           "coexistence_windows", "critical_point"]
 
 DIFFER_H = 1e-3
+#: Two states are one minimum when ``observables.shape_distance`` is below
+#: this (sigma): continuations of one minimum agree to 1e-5 sigma or better
+#: at tol 1e-6, distinct minima near the critical point differ by 0.01.
+SAME_SHAPE = 1e-3
+#: A window is a symmetry breaking when the two minima's ``observables.tilt``
+#: differ by more than this. On the paper's shell at C_s = 300 the
+#: axisymmetric discs and rings have tilt below 1e-6, the three-ridge
+#: polygons 3e-5 to 4e-5, the lopsided rings the up branch is pushed into
+#: 3e-4.
+SYMMETRY_TILT = 1e-4
 OBSERVABLES = ("H_over_R", "Delta", "E_s", "E_b", "W", "E_tot")
 
 
@@ -135,6 +146,82 @@ def branch_transition(cb, down: dict, up: dict, by_class: bool = True) -> dict:
     out["H_at_transition"] = 0.5 * (_interp(cb, up["H_over_R"], x, j)
                                     + _interp(cb, down["H_over_R"], x, j))
     return out
+
+
+def coexistence_windows(cb, down: dict, up: dict) -> list:
+    """Every window of C_b where the two branches are two distinct states.
+
+    Args:
+      cb: (B,) increasing C_b.
+      down, up: dicts of (B,) arrays with "converged", "shape_class",
+        "H_over_R", "E_tot", "tilt", and in ``up`` "distance_to_down"
+        (``observables.shape_distance`` between the two branches' states,
+        sigma).
+
+    Returns:
+      one dict per maximal run of grid points where both converged and the
+      distance exceeds ``SAME_SHAPE``: ``C_b`` (first, last), ``bracket``
+      ((outside, first), (last, outside)): each end lies between the two,
+      ``None`` outside the grid; where a branch's refined jump, ``jump_from``
+      / ``jump_to``, lies inside an end's bracket, that end is the jump's
+      narrower bracket and ``refined`` says so per end); ``kind``: "ring formation" where one branch
+      is unbuckled (class a/b) and the other buckled (c/d) somewhere in the
+      window, else "symmetry breaking" where their ``tilt`` differs by more
+      than ``SYMMETRY_TILT``, else "other"; ``cb_star`` (E_tot crossing by
+      linear interpolation, or None), ``max_H_gap`` and ``max_distance``.
+      With the minimum check on, both branches' states are minima, so each
+      window is one of coexisting minima.
+    """
+    cb = np.asarray(cb, dtype=float)
+    if "distance_to_down" not in up:
+        raise ValueError("coexistence_windows needs up['distance_to_down'] (a study computed "
+                         "with positions: sweep.branches)")
+    ok = np.asarray(down["converged"], bool) & np.asarray(up["converged"], bool)
+    dist = np.asarray(up["distance_to_down"], float)
+    differ = ok & (np.nan_to_num(dist, nan=0.0) > SAME_SHAPE)
+    windows, j = [], 0
+    while j < len(cb):
+        if not differ[j]:
+            j += 1
+            continue
+        k = j
+        while k + 1 < len(cb) and differ[k + 1]:
+            k += 1
+        idx = np.arange(j, k + 1)
+        cd, cu = np.asarray(down["shape_class"])[idx], np.asarray(up["shape_class"])[idx]
+        ring = np.any((np.isin(cd, ["a", "b"]) & np.isin(cu, ["c", "d"]))
+                      | (np.isin(cu, ["a", "b"]) & np.isin(cd, ["c", "d"])))
+        dtilt = np.abs(np.asarray(up["tilt"])[idx] - np.asarray(down["tilt"])[idx])
+        kind = ("ring formation" if ring else "symmetry breaking"
+                if np.max(dtilt) > SYMMETRY_TILT else "other")
+        dE = np.asarray(down["E_tot"])[idx] - np.asarray(up["E_tot"])[idx]
+        star = None
+        for m in range(len(idx) - 1):
+            if np.sign(dE[m]) != np.sign(dE[m + 1]):
+                c0, c1 = cb[idx[m]], cb[idx[m + 1]]
+                star = float(c0 - dE[m] * (c1 - c0) / (dE[m + 1] - dE[m]))
+        h_gap = np.abs(np.asarray(up["H_over_R"])[idx] - np.asarray(down["H_over_R"])[idx])
+        ends = [[float(cb[j - 1]) if j > 0 else None, float(cb[j])],
+                [float(cb[k]), float(cb[k + 1]) if k + 1 < len(cb) else None]]
+        refined = [False, False]
+        for end in range(2):
+            lo, hi = ends[end]
+            if lo is None or hi is None:
+                continue
+            for branch in (down, up):
+                jumps = np.stack([np.asarray(branch.get("jump_from", np.full(len(cb), np.nan))),
+                                  np.asarray(branch.get("jump_to", np.full(len(cb), np.nan)))], 1)
+                for a, b in jumps[np.all(np.isfinite(jumps), axis=1)]:
+                    a, b = sorted((float(a), float(b)))
+                    if lo <= a and b <= hi and (b - a) < (ends[end][1] - ends[end][0]):
+                        ends[end], refined[end] = [a, b], True
+        windows.append(dict(
+            C_b=(float(cb[j]), float(cb[k])),
+            bracket=(tuple(ends[0]), tuple(ends[1])), refined=tuple(refined),
+            kind=kind, cb_star=star, max_H_gap=float(h_gap.max()),
+            max_distance=float(dist[idx].max())))
+        j = k + 1
+    return windows
 
 
 def _line_fit(x, y):

@@ -144,18 +144,10 @@ MINIMA_SOLVE = dict(tol=1e-8, max_iterations=50000, precondition="laplacian")
 
 
 def distance(x, y):
-    """A distance between two shapes that ignores which bead is which: the
-    RMS difference of their sorted bead heights z and sorted distances from
-    the vertical axis through the centroid (sigma). A non-axisymmetric state
-    and its copy turned by a symmetry of the mesh are the same state with the
-    beads relabelled, which a bead-by-bead RMS (even after the best rigid
-    motion) calls different."""
-    def inv(a):
-        a = np.asarray(a)
-        r = np.linalg.norm(a[:, :2] - a[:, :2].mean(axis=0), axis=1)
-        return np.sort(a[:, 2]), np.sort(r)
-    (zx, rx), (zy, ry) = inv(x), inv(y)
-    return float(np.sqrt(np.mean((zx - zy) ** 2) + np.mean((rx - ry) ** 2)))
+    """``observables.shape_distance`` (sigma) as a float: the RMS difference
+    of two shapes' sorted bead heights and sorted distances from the
+    vertical axis through the centroid, blind to bead labels."""
+    return float(a.observables.shape_distance(np.asarray(x), np.asarray(y)))
 
 
 def cb_grid(a0, a1, step):

@@ -11,7 +11,7 @@ import adhesive_shell as a
 from adhesive_shell import cli
 from adhesive_shell.paper import PAPER, markdown_table, reproduce, summarize
 from adhesive_shell.sweep import branch_study
-from adhesive_shell.transition import branch_transition, critical_point
+from adhesive_shell.transition import branch_transition, coexistence_windows, critical_point
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,9 @@ def test_study_is_the_branches_and_their_analysis(small_study):
     assert s["down"].protocol == "down" and s["up"].protocol == "up"
     for i in range(3):
         row = {p: {k: v[i] for k, v in s[p].data.items()} for p in ("down", "up")}
-        assert branch_transition(s["C_b"], row["down"], row["up"]) == s["transitions"][i]
+        t = dict(s["transitions"][i])
+        assert coexistence_windows(s["C_b"], row["down"], row["up"]) == t.pop("windows")
+        assert branch_transition(s["C_b"], row["down"], row["up"]) == t
     expected = critical_point(s["C_s"], s["transitions"])
     assert json.dumps(expected, default=str) == json.dumps(s["critical"], default=str)
 
@@ -119,17 +121,20 @@ def test_reproduce_writes_everything(tmp_path):
 def test_transition_does_not_depend_on_the_grid():
     """Paper's mesh, C_s = 300: two C_b grids (steps 0.25 and 0.5, different
     ends) give the same C_b* within 0.02. The grid from 4.0 ends right where
-    the disc snaps into a shallow ring; "up" must take the deeper ring a fresh
-    relaxation finds there (lower E_tot), or it would cross at 4.46."""
+    the disc snaps into a shallow ring, a saddle there: with the minimum check
+    the down branch is pushed off it into the deep ring; without it "up" must
+    take the deeper ring a fresh relaxation finds there (lower E_tot), or it
+    would cross at 4.46."""
     mesh = a.icosphere(9, 0.75)
     found, starts = [], []
-    for cb in (np.arange(4.0, 6.01, 0.25), np.arange(3.5, 6.51, 0.5)):
-        study = branch_study([300.0], cb, mesh)
+    grids = (np.arange(4.0, 6.01, 0.25), np.arange(3.5, 6.51, 0.5), np.arange(4.0, 6.01, 0.25))
+    for n, cb in enumerate(grids):
+        study = branch_study([300.0], cb, mesh, check_minima=n < 2)
         assert study["down"]["converged"].all() and study["up"]["converged"].all()
         t = study["transitions"][0]
         assert t["discontinuous"] and t["cb_star"] is not None, t["reason"]
         assert t["jumps"]["E_s"] > 0 and t["jumps"]["E_b"] > 0 and t["jumps"]["W"] < 0
         found.append(t["cb_star"])
         starts.append(str(study["up"]["start"][0, 0]))
-    assert starts[0] == "fresh", starts
-    assert abs(found[0] - found[1]) < 0.02, found
+    assert starts[0] == "down" and starts[2] == "fresh", starts
+    assert abs(found[0] - found[1]) < 0.02 and abs(found[0] - found[2]) < 0.02, found

@@ -87,6 +87,17 @@ def branches_cs300(paper_mesh):
     return branch_study([300.0], CB_LOCAL, paper_mesh, keep_positions=True, progress=False)
 
 
+@pytest.fixture(scope="module")
+def unchecked_branches_cs300(paper_mesh):
+    """The same row without the minimum check: the SciPy reference of
+    test_coexistence_at_cs300_from_scipy_branches writes out the continuation
+    protocol without it (tests/test_minima.py tests the check)."""
+    from adhesive_shell.sweep import branch_study
+
+    return branch_study([300.0], CB_LOCAL, paper_mesh, keep_positions=True, progress=False,
+                        check_minima=False)
+
+
 def test_cb_star_at_cs300_is_the_papers_and_the_reference_energies_cross_there(
         branches_cs300, paper_mesh):
     """C_b* at C_s = 300 on the paper's mesh.
@@ -431,7 +442,7 @@ def _reference_branch(mesh, C_s, cb_order, x_start):
     return states
 
 
-def test_coexistence_at_cs300_from_scipy_branches(branches_cs300, paper_mesh):
+def test_coexistence_at_cs300_from_scipy_branches(unchecked_branches_cs300, paper_mesh):
     """The coexistence range of the row C_s = 300 on CB_LOCAL (4.0:5.25:0.25,
     the paper's mesh) from branches computed by SciPy, not by the package's
     solver, against branch_study's ``transitions[0]["coexistence"]``.
@@ -473,7 +484,7 @@ def test_coexistence_at_cs300_from_scipy_branches(branches_cs300, paper_mesh):
     3.6e-4: the ring's beads slide along a near-zero mode, so the aligned
     shapes are further apart, as at Figure 2's point (c)).
     """
-    study = branches_cs300
+    study = unchecked_branches_cs300
     cb = np.asarray(study["C_b"], dtype=float)
     C_s = float(study["C_s"][0])
     x0 = a.initial_positions(paper_mesh, seed=0)

@@ -19,6 +19,9 @@ Linear algebra (pure JAX)
     modes); a :class:`LinearSolveResult`.
   * ``lanczos(matvec, v0, args, key=..., iterations=..., project=...)``:
     Lanczos with full reorthogonalisation (the lowest Hessian eigenvalues).
+  * ``lobpcg(matvec, x0, args, tol=..., max_iterations=..., precondition=...)``:
+    the lowest eigenpairs by a preconditioned block method that a good start
+    (a neighbouring state's soft modes) makes cheap; an :class:`Eigenpairs`.
 
 Dynamics (pure JAX; the caller owns the loop)
   * ``fire_step`` / ``fire_refuse``: FIRE (Bitzek et al. 2006), the nudged
@@ -36,6 +39,7 @@ Host-side iterations (NumPy, dense)
 from ._fire import (FIRE_ALPHA0, FIRE_F_ALPHA, FIRE_F_DEC, FIRE_F_INC, FIRE_N_MIN, fire_refuse,
                     fire_step)
 from ._lanczos import lanczos
+from ._lobpcg import Eigenpairs, lobpcg
 from ._levenberg_marquardt import LeastSquaresResult, levenberg_marquardt
 from ._linear_cg import LinearSolveResult, linear_cg
 from ._minimise import PRECONDITIONERS, SOLVERS, OptimiseResult, SolverConfig, minimise
@@ -44,6 +48,7 @@ from ._status import STATUS_MESSAGES, Status, message_reason
 
 __all__ = ["Status", "STATUS_MESSAGES", "message_reason", "SolverConfig", "OptimiseResult", "minimise",
            "SOLVERS", "PRECONDITIONERS", "LinearSolveResult", "linear_cg", "lanczos",
+           "Eigenpairs", "lobpcg",
            "fire_step", "fire_refuse", "FIRE_N_MIN", "FIRE_F_INC", "FIRE_F_DEC", "FIRE_ALPHA0",
            "FIRE_F_ALPHA", "LeastSquaresResult", "levenberg_marquardt", "chord_newton",
            "subspace_iteration"]

@@ -1,0 +1,66 @@
+"""Worker processes (adhesive_shell.parallel) and the sweeps that use them:
+the same numbers as one process, every chunk written, errors raised."""
+
+import os
+
+import numpy as np
+import pytest
+
+import adhesive_shell as a
+from adhesive_shell import parallel
+
+
+def _square(x):
+    return x * x, os.getpid()
+
+
+def _fail(x):
+    raise RuntimeError(f"task {x} failed")
+
+
+def test_run_chunks_hands_every_result_back_once():
+    got = {}
+    parallel.run_chunks(_square, [(k,) for k in range(5)], 2,
+                        lambda k, r: got.setdefault(k, r))
+    assert sorted(got) == list(range(5))
+    assert [got[k][0] for k in range(5)] == [k * k for k in range(5)]
+    assert os.getpid() not in {pid for _, pid in got.values()}   # computed in workers
+
+
+def test_one_worker_runs_in_this_process_in_order():
+    order = []
+    parallel.run_chunks(_square, [(k,) for k in range(3)], 1, lambda k, r: order.append((k, r)))
+    assert [k for k, _ in order] == [0, 1, 2] and {r[1] for _, r in order} == {os.getpid()}
+
+
+def test_a_failing_task_raises_in_the_parent():
+    with pytest.raises(RuntimeError, match="task 1 failed"):
+        parallel.run_chunks(_fail, [(1,), (2,)], 2, lambda k, r: None)
+
+
+def test_resolve_workers():
+    assert parallel.resolve_workers(None, 100) == parallel.available_cores()
+    assert parallel.resolve_workers(8, 3) == 3 and parallel.resolve_workers(1, 3) == 1
+    with pytest.raises(ValueError, match="workers"):
+        parallel.resolve_workers(0, 3)
+    with pytest.raises(ValueError, match="workers"):
+        a.phase_diagram([100.0], [5.0], "down", mesh=a.icosphere(1, 0.75), workers=0)
+
+
+def test_two_workers_give_the_grid_of_one(tmp_path):
+    mesh = a.icosphere(2, 0.75)
+    cs, cb = [100.0, 300.0, 500.0], [3.0, 6.0, 9.0]
+    one = a.phase_diagrams(cs, cb, ("down", "up"), mesh=mesh, workers=1, progress=False)
+    two = a.phase_diagrams(cs, cb, ("down", "up"), mesh=mesh, workers=2, out_dir=tmp_path,
+                           progress=False)
+    for p in ("down", "up"):
+        assert two[p]["converged"].all()
+        np.testing.assert_allclose(two[p]["E_tot"], one[p]["E_tot"], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(two[p]["index"], one[p]["index"])
+        np.testing.assert_array_equal(two[p]["shape_class"], one[p]["shape_class"])
+        np.testing.assert_array_equal(two[p]["pushes"], one[p]["pushes"])
+    assert len(os.listdir(tmp_path / "chunks")) == 3
+    # A rerun loads every chunk the workers wrote.
+    again = a.phase_diagrams(cs, cb, ("down", "up"), mesh=mesh, workers=2, out_dir=tmp_path,
+                             progress=False)
+    np.testing.assert_array_equal(again["up"]["E_tot"], two["up"]["E_tot"])
