@@ -18,6 +18,12 @@ def _fail(x):
     raise RuntimeError(f"task {x} failed")
 
 
+def _fail_one(x):
+    if x == 7:
+        raise RuntimeError(f"task {x} failed")
+    return x
+
+
 def test_run_chunks_hands_every_result_back_once():
     got = {}
     parallel.run_chunks(_square, [(k,) for k in range(5)], 2,
@@ -34,8 +40,12 @@ def test_one_worker_runs_in_this_process_in_order():
 
 
 def test_a_failing_task_raises_in_the_parent():
-    with pytest.raises(RuntimeError, match="task 1 failed"):
+    # Both tasks fail; whichever finishes first is raised.
+    with pytest.raises(RuntimeError, match="task [12] failed"):
         parallel.run_chunks(_fail, [(1,), (2,)], 2, lambda k, r: None)
+    got = []
+    with pytest.raises(RuntimeError, match="task 7 failed"):
+        parallel.run_chunks(_fail_one, [(k,) for k in (3, 7)], 2, lambda k, r: got.append(r))
 
 
 def test_resolve_workers():
