@@ -57,7 +57,7 @@ from .precondition import DEFAULT_DEGREE, laplacian_preconditioner
 from .solve import relax_batch, shape_at
 
 __all__ = ["Minimum", "Modes", "lowest_modes", "relax_to_minimum", "screen", "MinimumCheck",
-           "CheckResult", "check_minima", "verify_batch"]
+           "CheckResult", "check_minima", "verify_batch", "select"]
 
 
 @jax.tree_util.register_dataclass
@@ -466,6 +466,17 @@ def check_minima(params: Params, positions, start, mesh: Mesh, *, scene: Scene =
                   mesh.astype(positions.dtype), scene, float(check.negative), bool(check.decide))
 
 
+def select(mask, new, old):
+    """Member by member of a batch, ``new`` where ``mask`` (B,) is true, else
+    ``old``, over every leaf of two pytrees of the same structure (leaves of
+    shape (B, ...)): how a batched check or refinement keeps only the members
+    it redid."""
+    mask = jnp.asarray(mask)
+    return jax.tree_util.tree_map(
+        lambda n, o: jnp.where(mask.reshape(mask.shape + (1,) * (n.ndim - mask.ndim)), n, o),
+        new, old)
+
+
 def verify_batch(params: Params, relaxation, start, cold, mesh: Mesh, scene: Scene, config,
                  check: MinimumCheck):
     """Check a batch of relaxations and push its saddles off to minima.
@@ -493,9 +504,7 @@ def verify_batch(params: Params, relaxation, start, cold, mesh: Mesh, scene: Sce
         again = check_minima(params, relaxation.positions, result.eigenvectors, mesh,
                              scene=scene, check=check,
                              iterations=np.where(undecided, check.cold_iterations, 0))
-        result = jax.tree_util.tree_map(
-            lambda new, old: jnp.where(undecided.reshape((b,) + (1,) * (new.ndim - 1)),
-                                       new, old), again, result)
+        result = select(undecided, again, result)
     pushes = np.zeros(b, int)
     for _ in range(check.max_pushes):
         saddle = (np.asarray(relaxation.converged)
@@ -513,17 +522,10 @@ def verify_batch(params: Params, relaxation, start, cold, mesh: Mesh, scene: Sce
         use_minus = (np.asarray(minus.converged)
                      & (~np.asarray(plus.converged)
                         | (np.asarray(minus.E_tot) < np.asarray(plus.E_tot))))
-        pushed = jax.tree_util.tree_map(
-            lambda p, m: jnp.where(use_minus.reshape((b,) + (1,) * (p.ndim - 1)), m, p),
-            plus, minus)
-        relaxation = jax.tree_util.tree_map(
-            lambda new, old: jnp.where(saddle.reshape((b,) + (1,) * (new.ndim - 1)), new, old),
-            pushed, relaxation)
+        relaxation = select(saddle, select(use_minus, minus, plus), relaxation)
         again = check_minima(params, relaxation.positions, result.eigenvectors, mesh,
                              scene=scene, check=check,
                              iterations=np.where(saddle, check.cold_iterations, 0))
-        result = jax.tree_util.tree_map(
-            lambda new, old: jnp.where(saddle.reshape((b,) + (1,) * (new.ndim - 1)), new, old),
-            again, result)
+        result = select(saddle, again, result)
         pushes += saddle
     return relaxation, result, pushes

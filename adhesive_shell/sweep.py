@@ -75,7 +75,7 @@ from .optim import STATUS_MESSAGES, Status
 from .progress import resolve_progress
 from .solve import (DEFAULT_PERTURBATION, initial_positions, relax_batch, resolve_dtype,
                     solver_config)
-from .stability import MinimumCheck, random_start, verify_batch
+from .stability import MinimumCheck, random_start, select, verify_batch
 from .transition import branch_transition, coexistence_windows, critical_point
 
 __all__ = ["PROTOCOLS", "DEFAULT_CB", "PhaseDiagram", "phase_diagram", "phase_diagrams",
@@ -317,11 +317,6 @@ def _checked_continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config
         return (np.asarray(r.converged)
                 & (np.asarray(shape_distance(r.positions, x)) > JUMP))
 
-    def pick(mask, new, old):
-        return jax.tree_util.tree_map(
-            lambda n, o: jnp.where(jnp.asarray(mask).reshape((S,) + (1,) * (n.ndim - 1)), n, o),
-            new, old)
-
     previous = None
     for j, cb in enumerate(np.asarray(cb_order)):
         r, result, pushes = step(np.full(S, cb), x, vectors, cold)
@@ -342,8 +337,9 @@ def _checked_continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config
                 before = jumped & ~beyond
                 hi = np.where(beyond, mid, hi)
                 lo = np.where(before, mid, lo)
-                post = (pick(beyond, rm, post[0]), pick(beyond, resm, post[1]))
-                pre = (pick(before, rm.positions, pre[0]), pick(before, resm.eigenvectors, pre[1]))
+                post = (select(beyond, rm, post[0]), select(beyond, resm, post[1]))
+                pre = (select(before, rm.positions, pre[0]),
+                       select(before, resm.eigenvectors, pre[1]))
             # A jump is one that does not shrink with the step.
             real = jumped & moved(post[0], pre[0])
             jumps[j, real] = np.stack([lo, hi], axis=1)[real]
@@ -351,7 +347,7 @@ def _checked_continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config
             if again.any():
                 r2, res2, p2 = step(np.full(S, cb), post[0].positions, post[1].eigenvectors,
                                     np.zeros(S, bool))
-                r, result = pick(again, r2, r), pick(again, res2, result)
+                r, result = select(again, r2, r), select(again, res2, result)
                 pushes = np.where(again, pushes + p2, pushes)
         steps.append((r, result, pushes))
         x, vectors = r.positions, result.eigenvectors
