@@ -107,6 +107,10 @@ def _add_model_options(p, relax_point=True):
                    help="floating-point precision of the computation")
     p.add_argument("--solver", default="lbfgs", choices=("lbfgs", "cg"),
                    help="minimiser: L-BFGS or nonlinear conjugate gradients")
+    p.add_argument("--precondition", default="auto", choices=("auto", "laplacian", "none"),
+                   help="L-BFGS's initial inverse Hessian: the springs' Laplacian "
+                        "preconditioner where the mesh resolves it (auto, the default), "
+                        "always (laplacian), or the identity (none)")
     p.add_argument("--tol", type=_finite_float, default=None,
                    help="tolerance on max |grad E|, eps/sigma (default: 1e-6 for float64, "
                         "1e-2 for float32)")
@@ -206,6 +210,9 @@ def _parser():
     p.add_argument("--sigma", type=_finite_float, default=1.0, help="adhesion length")
     p.add_argument("--max-iterations", type=int, default=30,
                    help="Levenberg-Marquardt iterations per start")
+    p.add_argument("--no-profile", dest="profile", action="store_false",
+                   help="skip the profile intervals of the constants (faster; the standard "
+                        "errors are then the Gauss-Newton ones, unchecked)")
     _add_progress(p)
 
     p = _command(sub, "reproduce", "Figures 2-5, summary.json and table.md (paper vs ours)", (
@@ -305,13 +312,18 @@ def _setup(args):
         raise BadInput(f"--workers must be >= 1, got {args.workers}")
     dt = resolve_dtype(args.dtype)
     tol = default_tol(dt) if args.tol is None else args.tol
-    SolverConfig(solver=args.solver, tol=tol, max_iterations=args.max_iterations)
+    try:
+        SolverConfig(solver=args.solver, tol=tol, max_iterations=args.max_iterations,
+                     precondition=args.precondition)
+    except ValueError as e:
+        raise BadInput(f"--precondition={args.precondition} with --solver={args.solver}: "
+                       f"{e}") from None
     mesh = icosphere(args.nu, args.radius, args.orientation)
     if getattr(args, "export", None):
         _export_target(args.export, "--export")
     checks.writable_directory(args.out, "--out")  # last: it creates the directory
     options = dict(solver=args.solver, tol=tol, max_iterations=args.max_iterations,
-                   dtype=args.dtype)
+                   dtype=args.dtype, precondition=args.precondition)
     return mesh, options
 
 
@@ -369,7 +381,8 @@ def _cmd_relax(args):
         obs = observe(r, mesh)
     save_shell(os.path.join(args.out, "shell.npz"), r, mesh, obs, tol=options["tol"],
                nu=args.nu, radius=args.radius, orientation=args.orientation, seed=args.seed,
-               perturbation=DEFAULT_PERTURBATION, solver=args.solver, dtype=args.dtype)
+               perturbation=DEFAULT_PERTURBATION, solver=args.solver, dtype=args.dtype,
+               precondition=args.precondition)
     _write_json(os.path.join(args.out, "observables.json"), _jsonable(obs))
     color = None if args.color == "none" else args.color
     names = []
@@ -510,10 +523,17 @@ def _cmd_fit(args):
 
     mesh = icosphere(args.nu, args.radius)
     result = fit(target, mesh, eps=args.eps, sigma=args.sigma,
-                 max_iterations=args.max_iterations, progress=args.progress)
+                 max_iterations=args.max_iterations, progress=args.progress,
+                 profile=args.profile)
     print(f"C_s = {result.C_s:.6g} +- {result.C_s_std:.2g}, C_b = {result.C_b:.6g} +- "
           f"{result.C_b_std:.2g} (eps units); loss {result.loss:.3g}; "
           f"{_verdict(result.converged, result.message)}")
+    if args.profile:
+        for name in ("C_s", "C_b"):
+            lo, hi = getattr(result, f"{name}_interval")
+            ok = getattr(result, f"{name}_identified")
+            print(f"  {name}: 95% profile interval [{lo:.4g}, {hi:.4g}], "
+                  f"{'identified' if ok else 'NOT identified by this target'}")
     for s in result.starts:
         print(f"  start ({s['start_C_s']:g}, {s['start_C_b']:g}) -> ({s['C_s']:.4g}, "
               f"{s['C_b']:.4g}), loss {s['loss']:.3g}{'' if s['converged'] else ' (not converged)'}")

@@ -49,6 +49,34 @@ that barely deforms) the standard errors are infinite and the result says so.
 Starts: the loss is not convex across the buckling transition, so the fit
 starts from one point in each shape class (Figure 2's four points by
 default) and reports the best, with every start's final loss.
+
+Honest uncertainty: the Gauss-Newton errors assume the loss is quadratic in
+log C over the error bar, which fails where the data barely depend on a
+constant (a stiff, nearly spherical shell hardly feels C_b): there J^T J is
+small but not singular, and its error bar can be tight and wrong. So each
+constant also gets a profile of the loss: log C_k is stepped away from the
+fit on each side (first step 1.96 Gauss-Newton standard errors, clipped to
+[0.01, 0.5], doubling after), the loss re-minimised over the other constant
+and the pose at each step (Levenberg-Marquardt, warm-started along the
+scan), until the loss has risen by
+
+    delta_loss = PROFILE_DCHI2 * s^2,    PROFILE_DCHI2 = 3.84 (95%, one parameter),
+
+s^2 the residual variance per degree of freedom (loss / (M - 5) for a cloud
+of M points: the noise level the fit itself estimates; 1 for observables
+with given uncertainties), or until it is a factor ``PROFILE_RANGE`` = 100
+away (that side then open: a one-sided bound). The crossing is interpolated
+linearly in sqrt(rise) between the last two points (exact for a quadratic
+loss). The interval is widened to every other start that ended within
+delta_loss of the best loss. A constant is *identified* when its interval is
+bounded and within a factor ``PROFILE_IDENTIFIED`` = 2 of the fit on both
+sides, and no such start lies outside; the Gauss-Newton standard error is
+reported only where the constant is identified and the profile's two sides
+are each within a factor 2 of 1.96 standard errors, ``inf`` elsewhere.
+What it does not cover: a model that cannot represent the data (a mesh
+coarser than the measured shell, whose faceting misfit is correlated over
+the surface while the threshold treats residuals as independent) biases the
+fit beyond the interval (docs/guide/fitting.md has the measured cases).
 """
 
 from __future__ import annotations
@@ -69,6 +97,7 @@ from .paper import FIGURE2_POINTS
 from .progress import resolve_progress
 
 __all__ = ["FitResult", "fit", "check_target", "contact_radius", "OBSERVABLES",
+           "PROFILE_LEVEL", "PROFILE_DCHI2", "PROFILE_RANGE", "PROFILE_IDENTIFIED",
            "DEFAULT_UNCERTAINTY", "observable_values", "sample_cloud", "loss_landscape"]
 
 OBSERVABLES = ("H_over_R", "Delta", "contact_radius")
@@ -111,7 +140,20 @@ class FitResult:
     sigma; ``cov_log``: the (2, 2) covariance of (log C_s, log C_b), pose
     marginalised (None where J^T J is singular); ``pose``: for a point cloud,
     (phi, tx, ty) (radians, sigma) that moves the measured points onto the
-    model (:func:`loss_landscape` takes it), else an empty array."""
+    model (:func:`loss_landscape` takes it), else an empty array.
+
+    ``C_s_interval``, ``C_b_interval``: (low, high) of each constant from the
+    profile of the loss at the 95% level (module docstring, "Honest
+    uncertainty"); ``high`` is ``inf`` or ``low`` 0 where the loss does not
+    rise enough on that side within a factor ``PROFILE_RANGE`` (a one-sided
+    bound: "C_b > 5"). ``C_s_identified``, ``C_b_identified``: the interval
+    is bounded on both sides and no start ended outside it with a loss the
+    noise allows. ``C_s_std``/``C_b_std`` are the Gauss-Newton standard
+    errors where they agree with the profile interval, ``inf`` where they do
+    not (``cov_log`` keeps the Gauss-Newton covariance as computed).
+    ``profile``: the scan, per constant a list of (value, loss) pairs, with
+    the threshold ``delta_loss`` (loss units) and whether each side was
+    bounded; None where no profile was computed."""
 
     C_s: float
     C_b: float
@@ -126,6 +168,11 @@ class FitResult:
     positions: np.ndarray | None = None
     cov_log: np.ndarray | None = None
     pose: np.ndarray | None = None
+    C_s_interval: tuple = (0.0, float("inf"))
+    C_b_interval: tuple = (0.0, float("inf"))
+    C_s_identified: bool = False
+    C_b_identified: bool = False
+    profile: dict | None = None
 
     def as_dict(self) -> dict:
         out = dataclasses.asdict(self)
@@ -231,7 +278,8 @@ def loss_landscape(target, mesh: Mesh, cs_values, cb_values, *, pose=None,
         of ``fit`` (centroids matched, the best of 72 angles).
       optimise_pose: False holds the pose at ``pose`` (which must then be
         given): for a cloud whose pose is known, with the caveat above.
-      tol, progress, **options: as :func:`~adhesive_shell.sweep.phase_diagrams`.
+      tol, progress, **options: as :func:`~adhesive_shell.sweep.phase_diagrams`
+        (``precondition`` defaults to "none", the fit's own relaxations).
 
     Returns:
       dict: ``C_s`` (S,), ``C_b`` (B,), ``loss`` (S, B) (NaN where the
@@ -249,6 +297,8 @@ def loss_landscape(target, mesh: Mesh, cs_values, cb_values, *, pose=None,
         if pose.shape != (3,) or not np.isfinite(pose).all():
             raise ValueError(f"pose must be three finite numbers (phi, tx, ty), got {pose!r}")
     problem = _Cloud(cloud, mesh)
+    # The fit's own relaxations: plain L-BFGS unless asked (fit's relax_at).
+    options.setdefault("precondition", "none")
     pd = phase_diagram(cs_values, cb_values, "fresh", mesh=mesh, keep_positions=True, tol=tol,
                        progress=progress, **options)
     res = jax.jit(problem.residuals)
@@ -425,9 +475,142 @@ def _fit_start(q0, problem, res, relax_at, jacobian, max_iterations, rtol):
                 status=out.status, message=out.message, n_res=len(out.residuals), corr=corr)
 
 
+#: Confidence level of the profile intervals, and its Delta chi^2 for one
+#: parameter (the 95% point of chi^2 with one degree of freedom).
+PROFILE_LEVEL = 0.95
+PROFILE_DCHI2 = 3.841458820694124
+#: The profile scans each constant at most this factor away from the fit on
+#: either side; a side where the loss has not risen by the threshold there is
+#: open (one-sided bound).
+PROFILE_RANGE = 100.0
+#: A constant is identified when its 95% profile interval is bounded and lies
+#: within this factor of the fitted value on both sides (a constant known only
+#: to within a factor of 2 or worse is reported as not determined, with its
+#: interval).
+PROFILE_IDENTIFIED = 2.0
+#: Gauss-Newton and profile agree when each side of the profile interval is
+#: within this factor of the Gauss-Newton half-width (1.96 std in log C).
+PROFILE_AGREEMENT = 2.0
+
+
+def _refit(q, k, aux, problem, res, relax_at, jacobian, max_iterations, rtol):
+    """The loss minimised over every parameter but q[k] (log C_k, held),
+    warm-started from ``aux`` = (shape, correspondences) at nearby constants:
+    one point of a profile. Returns (q, aux, loss) or None where a
+    relaxation or Hessian solve failed."""
+    free = np.array([i for i in range(len(q)) if i != k])
+    held = np.asarray(q, float)
+
+    def full(qr):
+        out = held.copy()
+        out[free] = qr
+        return out
+
+    def evaluate(q_try, x_prev):
+        x_try, ok = relax_at(q_try[:2], x_prev, q_try[2:], fresh=False)[0]
+        if not ok:
+            return None
+        corr = problem.correspond(x_try, q_try[2:])
+        return np.asarray(res(x_try, jnp.asarray(q_try[2:]), corr)), (x_try, corr)
+
+    def residuals(y, args):
+        qr, (x_prev, _) = y
+        out = evaluate(full(qr), x_prev)
+        return out, int(out is None)
+
+    def jacobian_at(y, args):
+        qr, (x, corr) = y
+        return jacobian(full(qr), x, corr, skip=k)
+
+    first = evaluate(held, aux[0])
+    if first is None:
+        return None
+    r, aux = first
+    out = levenberg_marquardt(residuals, jacobian_at, held[free], aux, r,
+                              max_iterations=max_iterations, rtol=rtol, max_step=1.0,
+                              n_bounded=1, step_tol=1e-5)
+    if out.status == int(Status.SUBSOLVE_FAILED) and not out.history[1:]:
+        return None
+    return full(out.q), out.aux, out.loss
+
+
+def _profile_side(k, sign, best, problem, res, relax_at, jacobian, threshold, step0,
+                  max_iterations, rtol):
+    """Walk log C_k away from the fit in direction ``sign`` (steps step0,
+    2 step0, 4 step0, ... up to log PROFILE_RANGE), re-fitting the rest at
+    each; return (distance in log C_k where the loss has risen by
+    ``threshold``, or inf; the (log C_k, loss) points; the lowest
+    (loss, q) met)."""
+    q0, loss0 = np.asarray(best["q"], float), float(best["loss"])
+    aux = (best["x"], best["corr"])
+    points, lowest = [], (loss0, q0)
+    t_prev, d_prev = 0.0, 0.0
+    t, limit = step0, float(np.log(PROFILE_RANGE))
+    while t_prev < limit:
+        t = min(t, limit)
+        q = q0.copy()
+        q[k] = q0[k] + sign * t
+        out = _refit(q, k, aux, problem, res, relax_at, jacobian, max_iterations, rtol)
+        if out is None:
+            return np.inf, points, lowest
+        q, aux, loss = out
+        points.append((float(q[k]), float(loss)))
+        if loss < lowest[0]:
+            lowest = (float(loss), q)
+        rise = max(loss - loss0, 0.0)
+        if rise >= threshold:
+            # Between the last two points: linear in sqrt(rise), exact where the
+            # loss is quadratic in log C_k.
+            a, b = np.sqrt(d_prev), np.sqrt(rise)
+            return t_prev + (t - t_prev) * (np.sqrt(threshold) - a) / (b - a), points, lowest
+        t_prev, d_prev = t, rise
+        t = 2.0 * t
+    return np.inf, points, lowest
+
+
+def _profile(best, runs, problem, res, relax_at, jacobian, threshold, std_log, max_iterations,
+             rtol):
+    """Profile intervals of both constants (module docstring, "Honest
+    uncertainty"). Returns (intervals, identified, agree, record)."""
+    q0 = np.asarray(best["q"], float)
+    intervals, identified, agree, record = [], [], [], {}
+    for k, name in enumerate(("C_s", "C_b")):
+        gn = 1.96 * std_log[k] if np.isfinite(std_log[k]) else np.inf
+        step0 = float(np.clip(gn if np.isfinite(gn) else 0.05, 0.01, 0.5))
+        sides, pts, bounded = [], [], []
+        for sign in (-1.0, 1.0):
+            d, p, lowest = _profile_side(k, sign, best, problem, res, relax_at, jacobian,
+                                         threshold, step0, max_iterations, rtol)
+            sides.append(d)
+            pts += p
+            bounded.append(bool(np.isfinite(d)))
+        lo = float(np.exp(q0[k] - sides[0])) if bounded[0] else 0.0
+        hi = float(np.exp(q0[k] + sides[1])) if bounded[1] else float("inf")
+        ok = all(bounded) and max(sides) <= np.log(PROFILE_IDENTIFIED)
+        # Another start that ended within the noise of the best loss, outside
+        # the interval: the data do not tell the two apart.
+        for o in runs:
+            if o is best or not np.isfinite(o["loss"]) or o["loss"] > best["loss"] + threshold:
+                continue
+            c = float(np.exp(o["q"][k]))
+            if not lo <= c <= hi:
+                lo, hi, ok = min(lo, c), max(hi, c), False
+        intervals.append((lo, hi))
+        identified.append(ok)
+        agree.append(ok and np.isfinite(gn) and all(
+            1.0 / PROFILE_AGREEMENT <= side / gn <= PROFILE_AGREEMENT for side in sides))
+        pts.append((float(q0[k]), float(best["loss"])))
+        record[name] = sorted((float(np.exp(v)), loss) for v, loss in pts)
+        record[f"{name}_bounded"] = {"low": bounded[0], "high": bounded[1]}
+    record["delta_loss"] = float(threshold)
+    record["level"] = PROFILE_LEVEL
+    return intervals, identified, agree, record
+
+
 def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigma: float = 1.0,
         scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_iterations: int = 30,
-        rtol: float = 1e-6, seed: int = 0, progress=None) -> FitResult:
+        rtol: float = 1e-6, seed: int = 0, progress=None, profile: bool = True,
+        profile_iterations: int = 8) -> FitResult:
     """Fit (C_s, C_b) to a point cloud or to observables (module docstring).
 
     Args:
@@ -446,6 +629,12 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
       progress: ``True``/``False``/a callable ``progress(done, total, message)``;
         default: a bar on stderr, one step per start, when there are several
         starts (:mod:`adhesive_shell.progress`).
+      profile: compute the profile intervals and identification flags
+        (default; each profile point is a re-fit of the other constant and
+        the pose, warm-started along the scan); ``False`` skips them (the
+        intervals are then (0, inf), nothing identified, and the standard
+        errors are the Gauss-Newton ones unchecked).
+      profile_iterations: Levenberg-Marquardt iterations per profile point.
 
     Returns:
       :class:`FitResult`. Units: C_s, C_b and their standard errors in eps;
@@ -459,6 +648,9 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     max_iterations = checks.integer(max_iterations, "max_iterations", minimum=1)
     rtol = checks.real(rtol, "rtol", minimum=0)
     seed = checks.integer(seed, "seed", minimum=0)
+    if not isinstance(profile, (bool, np.bool_)):
+        raise ValueError(f"profile must be True or False, got profile={profile!r}")
+    profile_iterations = checks.integer(profile_iterations, "profile_iterations", minimum=1)
     if starts is None:
         starts = [(p[1], p[2]) for p in FIGURE2_POINTS]
     else:
@@ -475,7 +667,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     def params_at(theta):
         return Params.create(float(np.exp(theta[0])), float(np.exp(theta[1])), eps, sigma)
 
-    def relax_at(theta, x_prev, pose):
+    def relax_at(theta, x_prev, pose, fresh=True):
         """Candidate minima at theta; the LM keeps the one that fits best. A
         buckled shell has several minima, and the one a fit starts on need not
         be the target's, so besides the continuation from the previous
@@ -484,10 +676,15 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         it, was tried and made the class (d) fits worse: the best-fitting
         candidate at the start led the fit onto another branch.)"""
         p = params_at(theta)
-        starts = [None] if x_prev is None else [x_prev, None]
+        starts = [None] if x_prev is None else [x_prev, None] if fresh else [x_prev]
         out = []
         for x0 in starts:
-            x, ok = equilibrium(p, mesh, scene=scene, x0=x0, seed=seed, tol=tol)
+            # Plain L-BFGS, not the preconditioned default: from the seeded
+            # start it reaches the polygons (class d) where the preconditioned
+            # run reaches a ring, and a fit to a polygon needs that candidate
+            # (tests/test_fit.py's (150, 0.6); docs/guide/fitting.md).
+            x, ok = equilibrium(p, mesh, scene=scene, x0=x0, seed=seed, tol=tol,
+                                precondition="none")
             out.append((x, bool(ok)))
         return out
 
@@ -498,13 +695,17 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         lambda z: problem.residuals(z, pose, corr), (y,), (t,))[1])
     pose_jac = jax.jit(jax.jacfwd(problem.residuals, argnums=1))
 
-    def jacobian(q, x, corr):
-        tangents, solves = sensitivity(params_at(q[:2]), mesh, x, ("C_s", "C_b"), scene=scene)
+    def jacobian(q, x, corr, skip=None):
+        """(m, len(q)) Jacobian in q, without column ``skip`` if given (a
+        profile holds that constant: one Hessian solve fewer)."""
+        ks = [k for k in (0, 1) if k != skip]
+        tangents, solves = sensitivity(params_at(q[:2]), mesh, x,
+                                       tuple(("C_s", "C_b")[k] for k in ks), scene=scene)
         if not all(bool(s.converged) for s in solves):
             return None
         pose = jnp.asarray(q[2:])
         cols = [np.asarray(res_jvp(x, t, pose, corr)) * np.exp(q[k])
-                for k, t in enumerate(tangents)]  # d/dlog C = C d/dC
+                for k, t in zip(ks, tangents)]  # d/dlog C = C d/dC
         J = np.stack(cols, axis=1)
         if problem.n_pose:
             J = np.concatenate([J, np.asarray(pose_jac(x, pose, corr))], axis=1)
@@ -537,6 +738,24 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     message = best["message"]
     if not np.isfinite(std[0]):
         message += "; C_s and C_b are not both determined by this target (J^T J singular)"
+    intervals = [(0.0, float("inf"))] * 2
+    identified, record = [False, False], None
+    if profile and np.isfinite(best["loss"]):
+        s2 = best["loss"] / max(best["n_res"] - len(best["q"]), 1) if kind == "cloud" else 1.0
+        std_log = (np.sqrt(np.diag(cov_log)) if cov_log is not None
+                   else np.array([np.inf, np.inf]))
+        report(len(starts), len(starts), "profile of the loss")
+        intervals, identified, agree, record = _profile(
+            best, runs, problem, res, relax_at, jacobian, PROFILE_DCHI2 * s2, std_log,
+            profile_iterations, rtol)
+        std = tuple(v if a_ else float("inf") for v, a_ in zip(std, agree))
+        for name, ok, (lo, hi) in zip(("C_s", "C_b"), identified, intervals):
+            if not ok:
+                bound = (f"{name} > {lo:.3g}" if np.isinf(hi) and lo > 0 else
+                         f"{name} < {hi:.3g}" if lo == 0 and np.isfinite(hi) else
+                         f"{lo:.3g} <= {name} <= {hi:.3g}")
+                message += (f"; {name} is not determined by this target (95% profile: "
+                            f"{bound})")
     return FitResult(C_s=C_s, C_b=C_b, C_s_std=std[0], C_b_std=std[1], loss=best["loss"],
                      converged=bool(best["converged"]), message=message,
                      status=int(best["status"]),
@@ -547,4 +766,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                                   status=int(o["status"]), message=o["message"])
                              for o in runs],
                      positions=np.asarray(best["x"]), cov_log=cov_log,
-                     pose=np.asarray(best["q"][2:], dtype=float))
+                     pose=np.asarray(best["q"][2:], dtype=float),
+                     C_s_interval=tuple(intervals[0]), C_b_interval=tuple(intervals[1]),
+                     C_s_identified=bool(identified[0]), C_b_identified=bool(identified[1]),
+                     profile=record)

@@ -564,7 +564,9 @@ def reproduce(out_dir, cs_values=REPRODUCE_CS, cb_values=DEFAULT_CB, nu: int = 9
                                       check_minima=bool(check_minima),
                                       refine=refine if check_minima else 0,
                                       workers=parallel.resolve_workers(workers, len(cs)),
-                                      **{k: str(v) for k, v in options.items()}))
+                                      **{k: str(v) for k, v in
+                                         {"precondition": SolverConfig.precondition,
+                                          **options}.items()}))
     with open(os.path.join(out_dir, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)
     with open(os.path.join(out_dir, "table.md"), "w") as f:

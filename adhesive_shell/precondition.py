@@ -43,8 +43,14 @@ Why not position dependent (the shell's own stretching Hessian): it would
 have to be rebuilt and factored as the shape changes; this one is built once
 per mesh, in NumPy, at trace time (the mesh is a static argument).
 
+It is the default of every relaxation (``precondition="auto"``: this
+operator at ``DEFAULT_DEGREE``, or on a mesh too coarse for it the highest
+degree :func:`resolved_degree` finds; none for CG), decided by measurement:
+docs/guide/speed-accuracy.md, "Defaults, and why".
+
 Example:
-  >>> r = relax(Params.create(1000., 1000.), mesh, precondition="laplacian")  # doctest: +SKIP
+  >>> r = relax(Params.create(1000., 1000.), mesh)  # preconditioned  # doctest: +SKIP
+  >>> r = relax(Params.create(1000., 1000.), mesh, precondition="none")  # plain  # doctest: +SKIP
 """
 
 from __future__ import annotations
@@ -57,7 +63,8 @@ import numpy as np
 from . import checks
 from .mesh import Mesh
 
-__all__ = ["laplacian_modes", "laplacian_preconditioner", "DEFAULT_DEGREE", "DEFAULT_SHIFT"]
+__all__ = ["laplacian_modes", "laplacian_preconditioner", "resolved_degree", "DEFAULT_DEGREE",
+           "DEFAULT_SHIFT"]
 
 #: Spherical-harmonic degree of the exact part (k = 49 modes); measured in
 #: benchmarks/results/precondition.md.
@@ -107,6 +114,21 @@ def laplacian_modes(mesh: Mesh, degree: int = DEFAULT_DEGREE):
     small = basis.T @ _laplacian_apply(mesh, basis)
     lam, w = np.linalg.eigh(0.5 * (small + small.T))
     return (basis @ w).T.copy(), np.maximum(lam, 0.0)
+
+
+def resolved_degree(mesh: Mesh, degree: int = DEFAULT_DEGREE) -> int | None:
+    """The highest spherical-harmonic degree <= ``degree`` whose
+    (degree + 1)^2 modes the mesh resolves with at most half as many modes as
+    beads (what ``precondition="auto"`` and the minimum check use), or None
+    on a mesh too coarse for degree 1."""
+    for d in range(int(degree), 0, -1):
+        if (d + 1) ** 2 <= mesh.n_beads // 2:
+            try:
+                laplacian_modes(mesh, d)
+            except ValueError:
+                continue
+            return d
+    return None
 
 
 def laplacian_preconditioner(mesh: Mesh, degree: int = DEFAULT_DEGREE,

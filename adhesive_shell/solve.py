@@ -23,8 +23,11 @@ Zero modes: E_tot is invariant under x/y translation and rotation about z; the
 gradient has no component along them, so neither solver moves along them and
 nothing needs pinning here (implicit differentiation handles them separately).
 
-Defaults: L-BFGS (m = 5), ``tol = 1e-6`` eps/sigma in float64 and ``1e-2`` in
-float32, where round-off puts a floor under max |grad E| (benchmarks/results/solvers.md).
+Defaults: L-BFGS (m = 5) preconditioned by the springs' Laplacian
+(``precondition="auto"``, :mod:`~adhesive_shell.precondition`; ``"none"`` for
+plain L-BFGS), ``tol = 1e-6`` eps/sigma in float64 and ``1e-2`` in float32,
+where round-off puts a floor under max |grad E| (benchmarks/results/solvers.md;
+the preconditioner's measurement: docs/guide/speed-accuracy.md, "Defaults, and why").
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ from . import checks
 from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
 from .mesh import Mesh, icosphere
 from .optim import STATUS_MESSAGES, SolverConfig, Status, minimise
-from .precondition import laplacian_preconditioner
+from .precondition import laplacian_preconditioner, resolved_degree
 
 __all__ = ["Relaxation", "relax", "relax_one", "relax_batch", "initial_positions",
            "default_tol", "resolve_dtype", "solver_config", "shape_at", "DEFAULT_PERTURBATION",
@@ -223,9 +226,12 @@ def relax_one(p: Params, x_start, mesh: Mesh, scene: Scene, config: SolverConfig
     """
     n = mesh.n_beads
     precondition = None
-    if config.precondition == "laplacian":
-        precondition = laplacian_preconditioner(mesh, config.precondition_degree,
-                                                config.precondition_shift, x_start.dtype)
+    degree = config.precondition_degree
+    if config.precondition == "auto":
+        degree = resolved_degree(mesh, degree) if config.solver == "lbfgs" else None
+    if config.precondition == "laplacian" or (config.precondition == "auto" and degree):
+        precondition = laplacian_preconditioner(mesh, degree, config.precondition_shift,
+                                                x_start.dtype)
     out = minimise(_flat_value_and_grad(mesh, scene), x_start.reshape(-1), p, config=config,
                    precondition=precondition)
     x = out.x.reshape(n, 3)

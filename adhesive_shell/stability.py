@@ -53,7 +53,7 @@ from .energy import PAPER_SCENE, Params, Scene
 from .implicit import zero_modes
 from .mesh import Mesh
 from .optim import Status, lanczos, lobpcg
-from .precondition import DEFAULT_DEGREE, laplacian_preconditioner
+from .precondition import DEFAULT_DEGREE, laplacian_preconditioner, resolved_degree
 from .solve import relax_batch, shape_at
 
 __all__ = ["Minimum", "Modes", "lowest_modes", "relax_to_minimum", "screen", "MinimumCheck",
@@ -396,19 +396,16 @@ def _bound(theta, res):
 
 def _check_preconditioner(mesh: Mesh, dtype):
     """The Laplacian preconditioner of the relaxations (degree 6), or on a
-    mesh too coarse for it the highest degree it resolves, with at most
-    half as many modes as beads."""
-    for degree in range(DEFAULT_DEGREE, 0, -1):
-        if (degree + 1) ** 2 <= mesh.n_beads // 2:
-            try:
-                return laplacian_preconditioner(mesh, degree, dtype=dtype)
-            except ValueError:
-                continue
-    return lambda v, args=None: v
+    mesh too coarse for it the highest degree it resolves
+    (:func:`~adhesive_shell.precondition.resolved_degree`)."""
+    degree = resolved_degree(mesh, DEFAULT_DEGREE)
+    if degree is None:
+        return lambda v, args=None: v
+    return laplacian_preconditioner(mesh, degree, dtype=dtype)
 
 
-@functools.partial(jax.jit, static_argnames=("mesh", "scene", "negative", "decide"))
-def _check(params, positions, start, cap, mesh, scene, negative, decide=True):
+@functools.partial(jax.jit, static_argnames=("mesh", "scene", "negative", "decide", "vmapped"))
+def _check(params, positions, start, cap, mesh, scene, negative, decide=True, vmapped=None):
     precondition = _check_preconditioner(mesh, positions.dtype)
 
     def one(p, x, v0, cap):
@@ -434,6 +431,13 @@ def _check(params, positions, start, cap, mesh, scene, negative, decide=True):
         return CheckResult(theta, out.eigenvectors.reshape(v0.shape), res, _bound(theta, res),
                            decided(theta, res, None), out.iterations)
 
+    if positions.shape[0] == 1 and not vmapped:
+        # One state (a chunk of one row, a loop over points): called directly,
+        # not under vmap, whose batched form of the preconditioned block
+        # iteration is slower per iteration at N = 812 (``vmapped=True``
+        # forces it; benchmarks/results/RESULTS.md, "Minimum check").
+        first = jax.tree_util.tree_map(lambda a: a[0], (params, positions, start, cap))
+        return jax.tree_util.tree_map(lambda a: a[None], one(*first))
     return jax.vmap(one)(params, positions, start, cap)
 
 

@@ -89,7 +89,7 @@ PROTOCOLS = ("fresh", "down", "up")
 DEFAULT_CB = tuple(np.round(np.arange(2.0, 12.0001, 0.25), 6))
 #: Bumped whenever what a chunk holds or how it is computed changes, so that
 #: chunks written by another version are recomputed, never mixed in.
-CHUNK_FORMAT = 3
+CHUNK_FORMAT = 4
 FIELDS = ("E_s", "E_b", "W", "E_tot", "Delta", "H_over_R", "tilt", "converged", "status",
           "iterations", "n_evals", "max_grad", "index", "lowest_eigenvalue",
           "eigen_residual", "eigen_decided", "pushes", "checked", "jump_from", "jump_to")
@@ -358,6 +358,23 @@ def _checked_continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config
     return stack[0], stack[1], np.stack([s[2] for s in steps]), jumps
 
 
+def _lowest_start(params, starts, mesh, scene, config):
+    """The up branch's buckled start: the documented start relaxed at the
+    smallest C_b, by the configured solver and, where that is preconditioned,
+    by plain L-BFGS too, the lower converged result kept member by member.
+    The two land in different minima where several lie close (at C_s = 700,
+    900 and C_b = 2 the preconditioned run stays a disc and plain L-BFGS
+    buckles, 14 eps lower: docs/guide/phase-diagrams.md); up is meant to start
+    from the buckled side, which the lower of the two reaches."""
+    r = relax_batch(params, starts, mesh, scene, config)
+    if config.solver != "lbfgs" or config.precondition == "none":
+        return r
+    plain = relax_batch(params, starts, mesh, scene,
+                        dataclasses.replace(config, precondition="none"))
+    use = plain.converged & (~r.converged | (plain.E_tot < r.E_tot))
+    return select(use, plain, r)
+
+
 def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config,
                   batched=True, check=None, seed=0, refine=0):
     """Solver outputs for the grid rows ``cs`` (S,) x ``cb`` (B,) for each of
@@ -426,7 +443,7 @@ def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config,
             end = jax.tree_util.tree_map(lambda a: a[-1], down[0])
             p_min = Params(C_s=cs_b, C_b=jnp.full_like(cs_b, cb[order[-1]]),
                            eps=jnp.full_like(cs_b, eps_), sigma=jnp.full_like(cs_b, sigma_))
-            fresh_start = relax_batch(p_min, starts, m, scene, config).positions
+            fresh_start = _lowest_start(p_min, starts, m, scene, config).positions
             from_down = follow(increasing, end.positions, 1)
             from_fresh = follow(increasing, fresh_start, 2)
             branches += [("up", from_down, order[::-1]), ("up~fresh", from_fresh, order[::-1])]

@@ -13,6 +13,12 @@ interleaved ``--repeats`` times (off, on, off, on, ...) in one process, so
 each gets the same machine, and the medians of wall and process CPU time are
 reported with their ratio. Also: how many states the check pushed off a
 saddle, how many it left saddles, how many it could not decide.
+
+Then the cost of one block iteration of the check (LOBPCG, block 4, run to a
+fixed 100 iterations with ``decide=False``) at one relaxed state, (300, 5):
+one state called directly (what the sweeps do for a chunk of one row), one
+state under vmap, two states under vmap (per state), and the four
+Hessian-vector products of an iteration alone; medians of 5 after compiling.
 """
 
 from __future__ import annotations
@@ -25,9 +31,12 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import _report  # noqa: E402  (float64, the package on sys.path)
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import adhesive_shell as a  # noqa: E402
+from adhesive_shell import stability  # noqa: E402
 from adhesive_shell.sweep import parse_values  # noqa: E402
 
 
@@ -36,6 +45,50 @@ def run(cs, cb, mesh, check):
     runs = a.phase_diagrams([cs], cb, ("down", "up"), mesh=mesh, max_iterations=50000,
                             check_minima=check, progress=False)
     return time.perf_counter() - t0, time.process_time() - c0, runs
+
+
+def _median_seconds(fn, repeats=5):
+    jax.block_until_ready(fn())
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        out.append(time.perf_counter() - t0)
+    return float(np.median(out))
+
+
+def iteration_lines(mesh, iterations=100):
+    """us per state and block iteration of the check: batch 1 against 2."""
+    r = a.relax(a.Params.create(300.0, 5.0), mesh)
+    check = stability.MinimumCheck(decide=False)
+    m = mesh.astype(jnp.float64)
+    rows = []
+    for b, vmapped, name in ((1, False, "one state, called directly (the default)"),
+                             (1, True, "one state under vmap"),
+                             (2, True, "two states under vmap, per state")):
+        params = jax.tree_util.tree_map(lambda v: jnp.full((b,), v), r.params)
+        x = jnp.broadcast_to(jnp.asarray(r.positions), (b,) + r.positions.shape)
+        start = stability.random_start(jax.random.PRNGKey(0), b, mesh, check.block)
+        caps = jnp.full(b, iterations, jnp.int32)
+        sec = _median_seconds(lambda: stability._check(
+            params, x, start, caps, m, a.PAPER_SCENE, check.negative, False,
+            vmapped).eigenvalues)
+        rows.append((name, 1e6 * sec / iterations / b))
+    x = jnp.asarray(r.positions)
+
+    def grad(y):
+        return a.PAPER_SCENE.value_and_grad(y, r.params, m)[1]
+
+    hvp = jax.jit(jax.vmap(lambda v: jax.jvp(grad, (x,), (v,))[1]))
+    v = jnp.ones((check.block,) + x.shape)
+    sec = _median_seconds(lambda: [hvp(v) for _ in range(iterations)][-1])
+    lines = ["", f"One block iteration of the check at (300, 5) (block {check.block}, "
+             f"{iterations} iterations, decide=False; medians of 5):", "",
+             "| | us per state and iteration |", "|---|---|"]
+    lines += [f"| {name} | {us:.0f} |" for name, us in rows]
+    lines.append(f"| the {check.block} Hessian-vector products alone | "
+                 f"{1e6 * sec / iterations:.0f} |")
+    return lines
 
 
 def main(argv=None):
@@ -81,6 +134,7 @@ def main(argv=None):
         moved = np.abs(plain[p]["H_over_R"] - on[p]["H_over_R"]) > 1e-3
         lines.append(f"- `{p}`: H/R differs by more than 1e-3 from the unchecked branch at C_b = "
                      + (", ".join(f"{v:g}" for v in cb[moved[0]]) or "none") + ".")
+    lines += iteration_lines(mesh)
     _report.write_section("RESULTS.md", "Minimum check", lines)
     print("\n".join(lines))
 

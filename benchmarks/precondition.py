@@ -57,6 +57,10 @@ KNOBS = [("plain", {})] + [
 
 
 def blocked(*args, **kw):
+    """relax, blocked until done; plain L-BFGS unless ``precondition`` is
+    given (the rows of this script that say "plain" or name no
+    preconditioner are plain L-BFGS, as when they were recorded)."""
+    kw.setdefault("precondition", "none")
     r = a.relax(*args, **kw)
     jax.block_until_ready(r.positions)
     return r

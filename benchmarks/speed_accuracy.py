@@ -156,6 +156,10 @@ def timed(fn, repeats=3, slow=2.0):
 
 
 def relax_blocked(*args, **kw):
+    """relax, blocked until done; plain L-BFGS unless ``precondition`` is
+    given (the rows of this script that say "plain" or name no
+    preconditioner are plain L-BFGS, as when they were recorded)."""
+    kw.setdefault("precondition", "none")
     r = a.relax(*args, **kw)
     jax.block_until_ready(r.positions)
     return r
@@ -334,7 +338,7 @@ def mesh_study(quick, raw):
         mesh = a.icosphere(nu, RADIUS)
         n = mesh.n_beads
         tol = MESH_TOL * ref_mesh.n_beads / n
-        config = solver_config(np.float64, "lbfgs", tol, 200000)
+        config = solver_config(np.float64, "lbfgs", tol, 200000, precondition="none")
         comp = compile_seconds(mesh, config, 1)
         row = dict(nu=nu, N=n, tol=tol, compile=comp, points={})
         # N = 10242: point (b) only and no batched grid (minutes each on 2 cores).

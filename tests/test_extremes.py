@@ -177,12 +177,13 @@ def results():
 
 def _case(results, name):
     if name not in results:
-        results[name] = run_case(name)
+        results[name] = run_case(name, precondition="none")
     return results[name]
 
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_extreme_case_is_finite_feasible_and_honest(results, name):
+    """Plain L-BFGS (precondition="none")."""
     mesh, r, steps, iterations = _case(results, name)
     assert_trajectory_feasible(steps, r)
     tol = solve.default_tol(np.asarray(r.positions).dtype)
@@ -346,7 +347,7 @@ if __name__ == "__main__":
     jax.config.update("jax_enable_x64", True)
     long = "--long" in sys.argv
     # --precondition: the same cases with precondition="laplacian".
-    options = dict(precondition="laplacian") if "--precondition" in sys.argv else {}
+    options = dict(precondition="laplacian" if "--precondition" in sys.argv else "none")
     print("| case | N | dtype | converged | status | iterations | max abs grad E | E_tot | H/R |"
           " min z |")
     print("|---|---|---|---|---|---|---|---|---|---|")

@@ -29,7 +29,9 @@ _measured = sample_cloud
                                                     (150.0, 0.6, "d")])
 def test_fit_recovers_constants_from_a_point_cloud(mesh, cs, cb, expected_class):
     rng = np.random.default_rng(int(cs * cb))
-    x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9)
+    # Plain L-BFGS: from the seeded start it reaches the polygon at (150, 0.6),
+    # where the preconditioned default reaches a ring (both minima).
+    x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9, precondition="none")
     assert bool(ok)
     assert a.observables.classify(np.asarray(x), mesh)[0] == expected_class
     cloud = _measured(np.asarray(x), np.asarray(mesh.faces), rng)
@@ -84,11 +86,17 @@ def test_cli_fit_json_and_errors(tmp_path, mesh):
     np.save(path, np.asarray(x)[::2])
     out = tmp_path / "fit.json"
     rc = cli.main(["fit", str(path), "--nu", str(MESH_NU), "--json", str(out),
-                   "--max-iterations", "20"])
+                   "--max-iterations", "2"])
     record = json.loads(out.read_text())
-    assert {"C_s", "C_b", "C_s_std", "C_b_std", "converged", "loss"} <= set(record)
-    # 20 iterations are too few: the fit stops at its limit, says so, exits 1.
+    assert {"C_s", "C_b", "C_s_std", "C_b_std", "converged", "loss", "C_s_interval",
+            "C_b_interval", "C_s_identified", "C_b_identified", "profile"} <= set(record)
+    # 2 iterations are too few: the fit stops at its limit, says so, exits 1.
     assert not record["converged"] and "iteration limit" in record["message"] and rc == 1
+    for name in ("C_s", "C_b"):
+        lo, hi = record[f"{name}_interval"]          # an open side is null
+        assert lo is not None and lo <= record[name] and (hi is None or record[name] <= hi)
+        assert isinstance(record[f"{name}_identified"], bool)
+    assert record["profile"]["delta_loss"] > 0
     bad = tmp_path / "bad.npy"
     np.save(bad, np.zeros((4, 2)))
     assert cli.main(["fit", str(bad)]) == 2
@@ -106,7 +114,8 @@ def test_loss_landscape_is_lowest_at_the_true_constants_whatever_the_pose():
 
     mesh = a.icosphere(2, 0.75)
     cs, cb, noise = 100.0, 3.0, 1e-3
-    x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-8)
+    # The landscape's own relaxation (plain L-BFGS, as the fit's).
+    x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-8, precondition="none")
     assert bool(ok)
     x = np.asarray(x)
     cloud = sample_cloud(x, np.asarray(mesh.faces), np.random.default_rng(3), m=300,

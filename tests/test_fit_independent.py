@@ -149,11 +149,6 @@ def test_stiff_sphere_shape_barely_depends_on_cb(meshes):
     assert moved.max() < 0.5 * sag, (moved.max(), sag)
 
 
-@pytest.mark.xfail(strict=True, reason="the fit does not yet flag a constant the data do not "
-                   "determine: on a stiff, nearly spherical shell it reports finite error bars "
-                   "that exclude the truth (measured: C_s = 4131 +- 918 for 1000, 6.4 standard "
-                   "errors off in log C_s; C_b = 6.3 +- 8.0 for 1000, 4.0 off in log C_b; "
-                   "message 'iteration limit reached', nothing about identifiability)")
 def test_fit_flags_constants_the_data_do_not_determine(meshes):
     """Target: the stiff shell (C_s, C_b) = (1000, 1000) (on the fit mesh's
     scale) relaxed with SciPy on icosphere(7), measured like the other fits,
@@ -162,7 +157,14 @@ def test_fit_flags_constants_the_data_do_not_determine(meshes):
     test), so what an honest fit reports here is either that the constants
     are not determined (infinite standard errors, or the message saying so),
     or error bars that cover the truth: each true constant within 3 standard
-    errors of log C (the fit's own parameters, ``cov_log``)."""
+    errors of log C (the fit's own parameters, ``cov_log``).
+
+    Measured: C_b is reported not determined (95% profile C_b < 135, std
+    inf). C_s's interval, (2768, 8879) about 4132, does not contain 1000: on
+    a mesh coarser than the measured shell the faceting misfit (residual RMS
+    3.3e-3 sigma, three times the noise) pulls the fit, and the profile's
+    threshold counts only the noise (docs/guide/fitting.md); the same target
+    on the fit's own mesh is the next test."""
     fit_mesh, target_mesh = meshes
     target = scipy_target(*STIFF, fit_mesh, target_mesh)
     assert target["converged"], target["max_grad"]
@@ -178,3 +180,52 @@ def test_fit_flags_constants_the_data_do_not_determine(meshes):
         covered = bool(np.all(np.isfinite(std_log)) and np.all(off <= 3 * std_log))
     assert flagged or covered, (result.C_s, result.C_s_std, result.C_b, result.C_b_std,
                                 result.message)
+
+
+def _same_mesh_fit(C_s, C_b, mesh, seed):
+    """A target relaxed with SciPy on the fit's own mesh (no discretisation
+    misfit: only the measurement noise), measured as above, fitted from the
+    usual nearby start."""
+    target = scipy_reference.relax(mesh, C_s, C_b, a.initial_positions(mesh, seed=0))
+    assert target["converged"], target["max_grad"]
+    cloud = measure(target["x"], mesh.faces, np.random.default_rng(seed))
+    return fit(cloud, mesh, starts=[(C_s * 1.3, C_b / 1.2)], progress=False)
+
+
+def test_profile_of_a_stiff_sphere_contains_the_truth_and_says_it_is_not_determined(meshes):
+    """The stiff shell on the fit's own mesh: each 95% profile interval
+    contains the truth, and neither constant is reported identified (each
+    interval reaches beyond a factor 2 of the fit, or is open), so neither
+    gets a Gauss-Newton error bar. Measured: C_s 2443 in (335, 3680), C_b 167
+    in (29, 1739)."""
+    fit_mesh, _ = meshes
+    result = _same_mesh_fit(*STIFF, fit_mesh, seed=1)
+    assert result.converged, result.message
+    for name, true in zip(("C_s", "C_b"), STIFF):
+        lo, hi = getattr(result, f"{name}_interval")
+        assert lo <= true <= hi, (name, lo, true, hi)
+        assert not getattr(result, f"{name}_identified"), (name, lo, hi)
+        assert getattr(result, f"{name}_std") == math.inf, name
+        assert f"{name} is not determined" in result.message, result.message
+    assert result.profile["delta_loss"] > 0
+
+
+def test_profile_of_a_ring_is_tight_identified_and_contains_the_truth(meshes):
+    """A ring (50, 2) on the fit's own mesh: both constants identified, each
+    interval a few percent wide and containing the truth, and the
+    Gauss-Newton error bar kept (it agrees with the profile). Measured:
+    C_s 50.02 in (49.83, 50.21), C_b 1.9989 in (1.9947, 2.0033)."""
+    fit_mesh, _ = meshes
+    result = _same_mesh_fit(50.0, 2.0, fit_mesh, seed=20240613)
+    assert result.converged, result.message
+    for name, true in (("C_s", 50.0), ("C_b", 2.0)):
+        lo, hi = getattr(result, f"{name}_interval")
+        assert lo <= true <= hi, (name, lo, true, hi)
+        assert hi / lo < 1.05, (name, lo, hi)
+        assert getattr(result, f"{name}_identified"), (name, lo, hi)
+        std = getattr(result, f"{name}_std")
+        assert math.isfinite(std) and std > 0, name
+        # The profile's half-widths and 1.96 std agree within the factor used.
+        got = getattr(result, name)
+        for side in (np.log(got / lo), np.log(hi / got)):
+            assert 0.5 <= side / (1.96 * std / got) <= 2.0, (name, side, std)

@@ -8,7 +8,7 @@ import pytest
 import adhesive_shell as a
 from adhesive_shell.neb import align_about_z
 from adhesive_shell.optim import SolverConfig, minimise
-from adhesive_shell.precondition import (graph_laplacian, laplacian_modes,
+from adhesive_shell.precondition import (graph_laplacian, laplacian_modes, resolved_degree,
                                          laplacian_preconditioner)
 
 
@@ -62,7 +62,7 @@ def test_operator_is_symmetric_positive_and_exact_on_the_smooth_modes(small_mesh
 @pytest.mark.parametrize("point", [(150.0, 9.0), (1000.0, 1000.0)])
 def test_preconditioned_relax_reaches_the_same_minimum_in_fewer_iterations(mesh, point):
     p = a.Params.create(*point)
-    plain = a.relax(p, mesh, tol=1e-7)
+    plain = a.relax(p, mesh, tol=1e-7, precondition="none")
     pre = a.relax(p, mesh, tol=1e-7, precondition="laplacian")
     assert bool(plain.converged) and bool(pre.converged), pre.message
     assert float(pre.max_grad) <= 1e-7
@@ -70,6 +70,25 @@ def test_preconditioned_relax_reaches_the_same_minimum_in_fewer_iterations(mesh,
     x, y = np.asarray(pre.positions), np.asarray(plain.positions)
     assert np.max(np.abs(align_about_z(x, y) - y)) < 1e-5
     assert int(pre.iterations) < 0.6 * int(plain.iterations)
+
+
+def test_auto_is_the_laplacian_where_the_mesh_resolves_it(mesh):
+    # The default ("auto") is the degree-6 preconditioner on the paper's mesh,
+    # the highest degree a coarse mesh resolves there, and nothing for CG.
+    p = a.Params.create(150.0, 9.0)
+    auto = a.relax(p, mesh, max_iterations=50)
+    pre = a.relax(p, mesh, max_iterations=50, precondition="laplacian")
+    np.testing.assert_array_equal(np.asarray(auto.positions), np.asarray(pre.positions))
+    assert resolved_degree(mesh) == 6
+    coarse = a.icosphere(2, 0.75)                 # 42 beads: (d + 1)^2 <= 21 -> degree 3
+    assert resolved_degree(coarse) == 3
+    auto = a.relax(p, coarse, max_iterations=30)
+    pre = a.relax(p, coarse, max_iterations=30, precondition="laplacian", precondition_degree=3)
+    np.testing.assert_array_equal(np.asarray(auto.positions), np.asarray(pre.positions))
+    assert resolved_degree(a.icosphere(1, 0.75)) == 1   # 12 beads: 4 modes <= 6
+    cg = a.relax(p, coarse, solver="cg", max_iterations=30)
+    plain = a.relax(p, coarse, solver="cg", max_iterations=30, precondition="none")
+    np.testing.assert_array_equal(np.asarray(cg.positions), np.asarray(plain.positions))
 
 
 def test_preconditioned_batch_equals_the_single_relaxations(small_mesh):
@@ -114,7 +133,12 @@ def test_minimise_needs_an_operator_with_the_setting():
     with pytest.raises(ValueError, match="needs a precondition operator"):
         minimise(f, x0, config=SolverConfig(precondition="laplacian"))
     with pytest.raises(ValueError, match="needs a precondition operator"):
-        minimise(f, x0, config=SolverConfig(), precondition=lambda v, args: v)
+        minimise(f, x0, config=SolverConfig(precondition="none"), precondition=lambda v, args: v)
+    with pytest.raises(ValueError, match="needs a precondition operator"):
+        minimise(f, x0, config=SolverConfig(solver="cg"), precondition=lambda v, args: v)
+    # "auto" (the default) runs plain without an operator and uses one given.
+    plain = minimise(f, x0, config=SolverConfig())
+    assert int(plain.status) == 0 and float(plain.max_grad) <= 1e-6
     out = minimise(f, x0, config=SolverConfig(precondition="laplacian"),
                    precondition=lambda v, args: 2 * v)
     assert int(out.status) == 0 and float(out.max_grad) <= 1e-6

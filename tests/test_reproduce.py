@@ -122,9 +122,11 @@ def test_transition_does_not_depend_on_the_grid():
     """Paper's mesh, C_s = 300: two C_b grids (steps 0.25 and 0.5, different
     ends) give the same C_b* within 0.02. The grid from 4.0 ends right where
     the disc snaps into a shallow ring, a saddle there: with the minimum check
-    the down branch is pushed off it into the deep ring; without it "up" must
-    take the deeper ring a fresh relaxation finds there (lower E_tot), or it
-    would cross at 4.46."""
+    the down branch is pushed off it into the deep ring (H/R 0.20; "up" there is
+    the same state, from either start: measured E_tot equal to 1e-13); without
+    it down stays on the shallow ring (H/R 0.14) and "up" must take the deeper
+    ring a fresh relaxation finds there (lower E_tot), or it would cross at
+    4.46."""
     mesh = a.icosphere(9, 0.75)
     found, starts = [], []
     grids = (np.arange(4.0, 6.01, 0.25), np.arange(3.5, 6.51, 0.5), np.arange(4.0, 6.01, 0.25))
@@ -136,5 +138,12 @@ def test_transition_does_not_depend_on_the_grid():
         assert t["jumps"]["E_s"] > 0 and t["jumps"]["E_b"] > 0 and t["jumps"]["W"] < 0
         found.append(t["cb_star"])
         starts.append(str(study["up"]["start"][0, 0]))
-    assert starts[0] == "down" and starts[2] == "fresh", starts
+        if n == 0:
+            down, up = study["down"], study["up"]
+            assert down["pushes"][0, 0] >= 1 and down["H_over_R"][0, 0] > 0.19
+            assert up["E_tot"][0, 0] == pytest.approx(down["E_tot"][0, 0], rel=1e-9)
+        if n == 2:
+            assert study["down"]["H_over_R"][0, 0] < 0.15
+            assert study["up"]["H_over_R"][0, 0] > 0.19
+    assert starts[2] == "fresh", starts
     assert abs(found[0] - found[1]) < 0.02 and abs(found[0] - found[2]) < 0.02, found

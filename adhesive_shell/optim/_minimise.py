@@ -54,8 +54,8 @@ from ._status import STATUS_MESSAGES, Status
 
 #: The minimisers :class:`SolverConfig` knows.
 SOLVERS = ("lbfgs", "cg")
-#: The preconditioners :class:`SolverConfig` knows (L-BFGS only).
-PRECONDITIONERS = ("none", "laplacian")
+#: The preconditioners :class:`SolverConfig` knows ("laplacian": L-BFGS only).
+PRECONDITIONERS = ("auto", "none", "laplacian")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,10 +78,15 @@ class SolverConfig:
         unchanged: the round-off floor of the dtype then lies above tol.
         Default: 1000 in float32, 5000 in float64 (where a stiff shell can
         creep along a soft mode for a thousand iterations before converging).
-      precondition: "none" or "laplacian": L-BFGS's initial inverse Hessian
-        is the identity or the shell's fixed spring-network preconditioner
-        (:mod:`~adhesive_shell.precondition`; the relaxation entry points
-        build it from the mesh and pass it to :func:`minimise`). L-BFGS only.
+      precondition: "auto" (default), "laplacian" or "none": L-BFGS's
+        initial inverse Hessian is the shell's fixed spring-network
+        preconditioner (:mod:`~adhesive_shell.precondition`; the relaxation
+        entry points build it from the mesh and pass it to :func:`minimise`)
+        or the identity. "auto": the preconditioner where the solver is
+        L-BFGS and the mesh resolves it (at ``precondition_degree`` or the
+        highest degree below it the mesh resolves), else none;
+        :func:`minimise` given no operator runs plain. "laplacian" is
+        L-BFGS only and raises where the mesh does not resolve the degree.
       precondition_degree, precondition_shift: its spherical-harmonic degree
         and relative shift (:func:`~adhesive_shell.precondition.laplacian_preconditioner`).
     """
@@ -95,14 +100,14 @@ class SolverConfig:
     c1: float = 1e-4
     c2: float | None = None
     stall_iterations: int | None = None
-    precondition: str = "none"
+    precondition: str = "auto"
     precondition_degree: int = DEFAULT_DEGREE
     precondition_shift: float = DEFAULT_SHIFT
 
     def __post_init__(self):
         checks.choice(self.solver, SOLVERS, "solver")
         checks.choice(self.precondition, PRECONDITIONERS, "precondition")
-        if self.precondition != "none" and self.solver != "lbfgs":
+        if self.precondition == "laplacian" and self.solver != "lbfgs":
             raise ValueError(f"precondition={self.precondition!r} needs solver='lbfgs', got "
                              f"solver={self.solver!r}")
         checks.integer(self.precondition_degree, "precondition_degree", minimum=1, maximum=30)
@@ -271,8 +276,10 @@ def _lbfgs_direction(g, S, Y, rho, stored, history, precondition=None):
     if precondition is None:
         yy = jnp.vdot(Y[-1], Y[-1])
     else:
-        yy = jnp.vdot(Y[-1], precondition(Y[-1]))
-        q = precondition(q)
+        # One batched application to both vectors (measured 2.3x cheaper than
+        # two on XLA:CPU at N = 812: benchmarks/results/overhead.md).
+        q, py = jax.vmap(precondition)(jnp.stack([q, Y[-1]]))
+        yy = jnp.vdot(Y[-1], py)
     r = jnp.where(stored > 0, sy / jnp.where(yy > 0, yy, 1), 1) * q
     for j in range(history):
         use = (history - j) <= stored
@@ -296,8 +303,9 @@ def minimise(fn: Callable, x0, args=None, *, config: SolverConfig = SolverConfig
       precondition: optional ``precondition(v, args) -> (n,)``, a linear
         operator on v (n,), symmetric positive definite: L-BFGS's initial
         inverse Hessian, up to the scale the solver sets. Required when
-        ``config.precondition != "none"`` (what it is: the caller's business,
-        e.g. the shell's Laplacian).
+        ``config.precondition == "laplacian"``, used when it is "auto",
+        refused when it is "none" (what it is: the caller's business, e.g.
+        the shell's Laplacian).
 
     Returns:
       :class:`OptimiseResult`; ``status == 0`` (``converged``) means
@@ -315,10 +323,13 @@ def minimise(fn: Callable, x0, args=None, *, config: SolverConfig = SolverConfig
         raise ValueError("config is keyword-only: minimise(fn, x0, args, config=...), got a "
                          "SolverConfig as args")
     checks.instance(config, SolverConfig, "config")
-    if (precondition is None) != (config.precondition == "none"):
+    if ((precondition is None and config.precondition == "laplacian")
+            or (precondition is not None and config.precondition == "none")
+            or (precondition is not None and config.solver != "lbfgs")):
         raise ValueError(f"config.precondition={config.precondition!r} needs a precondition "
-                         "operator, and an operator needs config.precondition != 'none'; got "
-                         f"precondition={precondition!r}")
+                         "operator, and an operator needs config.precondition != 'none' and "
+                         f"solver='lbfgs'; got precondition={precondition!r}, "
+                         f"solver={config.solver!r}")
     if precondition is not None and not callable(precondition):
         raise ValueError(f"precondition must be callable, got {precondition!r}")
     shape = np.shape(x0)
