@@ -124,13 +124,16 @@ def _add_progress(p):
                    help="do not draw the progress bar on stderr")
 
 
-def _add_chunks(p):
+def _add_chunks(p, workers_default=1):
     p.add_argument("--rows-per-chunk", type=int, default=1,
                    help="C_s rows per saved chunk (DIR/chunks/; a rerun with the same "
                         "arguments resumes from the finished chunks)")
-    p.add_argument("--workers", type=int, default=1,
-                   help="processes computing rows at once (default 1; measured 1.15x faster "
-                        "with 2 on 2 cores, benchmarks/results/RESULTS.md)")
+    p.add_argument("--workers", type=int, default=workers_default,
+                   help="processes computing rows at once (default: "
+                        + ("every available core, at most one per row; reproduce measured 1.39x "
+                           "faster with 2 than 1 on 2 cores" if workers_default is None else
+                           "1; measured 1.15x faster with 2 on 2 cores for 4 rows")
+                        + ", benchmarks/results/RESULTS.md)")
     p.add_argument("--no-check-minima", dest="check_minima", action="store_false",
                    help="do not check that every state is a minimum (the lowest Hessian "
                         "eigenvalues; saddles pushed off): faster, but a converged state "
@@ -226,7 +229,7 @@ def _parser():
     p.add_argument("--cb", default="2:12:0.25", help="C_b values")
     p.add_argument("--refine", type=int, default=2,
                    help="bisections of a continuation step where a branch jumps (0: none)")
-    _add_chunks(p)
+    _add_chunks(p, workers_default=None)
     _add_model_options(p, relax_point=False)
     _add_progress(p)
     p.set_defaults(max_iterations=50000)  # snap steps need up to ~25000 (paper.py)
