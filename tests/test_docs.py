@@ -58,6 +58,13 @@ for i, source in enumerate(blocks):
         print(f"README python block {i + 1} failed", file=sys.stderr)
         sys.exit(1)
     print(f"@@block {i + 1} {time.perf_counter() - t0:.2f} s", flush=True)
+    if "batch" in namespace and "@@classes" not in namespace:
+        # The quickstart's batch, with the mesh of the block that made it.
+        import adhesive_shell as a
+        b = namespace["batch"]
+        namespace["@@classes"] = [a.observe(b[k], namespace["mesh"])["shape_class"]
+                                  for k in range(len(b.E_tot))]
+        print("@@classes " + json.dumps(namespace["@@classes"]), flush=True)
 '''
 
 
@@ -81,6 +88,11 @@ def test_readme_python_blocks_run_as_written(tmp_path):
     seconds = float(times[str(marked[0] + 1)])
     assert seconds < PAPER_MESH_BUDGET_S, \
         f"the paper-mesh block took {seconds:.0f} s; keep it to one short relaxation"
+    # The quickstart's batch prints the classes its comment states.
+    stated = re.search(r"for i in range\(3\)\]\)\s+#\s*([a-d](?:, [a-d])*)\s*$", _readme(), re.M)
+    got = re.search(r"^@@classes (.*)$", proc.stdout, re.M)
+    assert stated and got, "README's quickstart batch and its stated classes"
+    assert json.loads(got.group(1)) == stated.group(1).split(", "), (got.group(1), stated.group(1))
 
 
 def test_docs_build_strict(tmp_path):
