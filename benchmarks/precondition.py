@@ -21,7 +21,9 @@
    of two identical calls (the first compiles).
 
 4. **Cost** (``cost``): us per application of P (low rank at degrees 4 and 6,
-   and the dense exact (L + c)^-1) against one energy+gradient, N = 812.
+   and the dense exact (L + c)^-1) against one energy+gradient, N = 812; and
+   P on the two vectors of an L-BFGS iteration as two calls against one
+   vmapped call (what the solver does).
 
 ``python benchmarks/precondition.py SECTION ...`` runs the sections named and
 replaces them in precondition.md, keeping the others. One XLA thread (set
@@ -167,6 +169,13 @@ def cost_lines(mesh, calls=200, repeats=5):
 
     q0 = x0.reshape(-1)
     rows = [(name, timed(lambda i, v, op=op: v + 1e-3 * op(v), q0)) for name, op in ops]
+    # What one L-BFGS iteration applies: P to two vectors (the direction's q
+    # and the newest y), as two calls or as one vmapped call (the solver's).
+    pre6 = ops[1][1]
+    rows.append(("P (degree 6) on two vectors, two calls", timed(
+        lambda i, v: v + 1e-3 * (pre6(v) + pre6(1.1 * v)), q0)))
+    rows.append(("P (degree 6) on two vectors, one vmapped call (the solver's)", timed(
+        lambda i, v: v + 1e-3 * jnp.sum(jax.vmap(pre6)(jnp.stack([v, 1.1 * v])), axis=0), q0)))
     rows.append(("energy + gradient at (150, 9)", timed(
         lambda i, y: y + 1e-12 * a.PAPER_SCENE.value_and_grad(y, p, mesh)[1], x0)))
     lines = [f"## 4. Cost of one application (N = {n})", "",

@@ -276,8 +276,9 @@ def _lbfgs_direction(g, S, Y, rho, stored, history, precondition=None):
     if precondition is None:
         yy = jnp.vdot(Y[-1], Y[-1])
     else:
-        # One batched application to both vectors (measured 2.3x cheaper than
-        # two on XLA:CPU at N = 812: benchmarks/results/overhead.md).
+        # One batched application to both vectors (the shell's preconditioner:
+        # 60 against 108 us for two calls on XLA:CPU at N = 812,
+        # benchmarks/results/precondition.md, section 4).
         q, py = jax.vmap(precondition)(jnp.stack([q, Y[-1]]))
         yy = jnp.vdot(Y[-1], py)
     r = jnp.where(stored > 0, sy / jnp.where(yy > 0, yy, 1), 1) * q
