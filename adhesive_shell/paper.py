@@ -60,7 +60,7 @@ from .sweep import DEFAULT_CB, branch_study, grid_axes, save_phase
 __all__ = ["FIGURE2_POINTS", "FIGURE2_CLASSES", "FIGURE3_CS", "FIGURE5_CS", "CRITICAL_CS",
            "DEFAULT_CB", "PAPER", "REPRODUCE_CS", "figure2", "draw_figure2", "figure2_records",
            "figure2_table", "write_figure2", "figure4",
-           "draw_figure3", "draw_figure4", "draw_figure5", "draw_plane", "reproduce",
+           "draw_figure3", "draw_figure4", "draw_figure5", "draw_lines", "draw_plane", "reproduce",
            "summarize", "markdown_table", "json_safe"]
 
 #: (label, C_s, C_b) of the paper's Figure 2.
@@ -262,12 +262,18 @@ def draw_figure5(study, cs_values=FIGURE5_CS, spinodals=None):
     distinct minima, and ``minima_cb_star``: their transition; then a
     second panel shows the (C_b, C_s) plane: each row's coexistence interval
     from the sweeps, C_b*, the two stability-limit lines, the junctions and
-    the critical point."""
+    the critical point. Without ``spinodals``, where the study's rows carry
+    windows of distinct minima (``transitions[i]["windows"]``), the second
+    panel draws them in the plane by kind (:func:`draw_lines`)."""
     import matplotlib.pyplot as plt
 
+    has_windows = any(t.get("windows") for t in study["transitions"])
     if spinodals:
         fig, (ax, plane) = plt.subplots(1, 2, figsize=(11, 4.5))
         draw_plane(plane, study, spinodals)
+    elif has_windows:
+        fig, (ax, plane) = plt.subplots(1, 2, figsize=(11, 4.5))
+        draw_lines(plane, study)
     else:
         fig, ax = plt.subplots(figsize=(6, 4.5))
     for cs in cs_values:
@@ -295,6 +301,45 @@ def draw_figure5(study, cs_values=FIGURE5_CS, spinodals=None):
     ax.legend([handles[k] for k in keep], [labels[k].split(" down")[0] for k in keep], fontsize=7)
     fig.tight_layout()
     return fig
+
+
+#: Colours of the kinds of window in :func:`draw_lines`.
+_KIND_COLORS = {"ring formation": "C3", "symmetry breaking": "C0", "other": "0.6"}
+
+
+def draw_lines(ax, study):
+    """Figure 5's right panel without spinodals, on the Matplotlib Axes
+    ``ax``: the (C_b, C_s) plane with every window of coexisting minima of
+    every row (:func:`~adhesive_shell.transition.coexistence_windows`), a
+    bar over its C_b range coloured by its kind (ring formation, symmetry
+    breaking, other), its C_b* as a tick where located, and the critical
+    point of the ring-formation line with its standard errors."""
+    cs = np.asarray(study["C_s"])
+    seen = set()
+    for i, t in enumerate(study["transitions"]):
+        for w in t.get("windows") or []:
+            kind = w.get("kind", "other")
+            lo, hi = w["C_b"]
+            color = _KIND_COLORS.get(kind, "0.6")
+            label = None if kind in seen else kind
+            seen.add(kind)
+            if hi > lo:
+                ax.plot([lo, hi], [cs[i]] * 2, color=color, lw=4, solid_capstyle="butt",
+                        label=label)
+            else:
+                ax.plot([lo], [cs[i]], "s", color=color, ms=5, label=label)
+            if w.get("cb_star") is not None:
+                ax.plot(w["cb_star"], cs[i], "k|", ms=9)
+    c = study["critical"]
+    if np.isfinite(c["C_s"]):
+        ax.errorbar([c["C_b"]], [c["C_s"]], xerr=[np.nan_to_num(c["C_b_std"])],
+                    yerr=[np.nan_to_num(c["C_s_std"])], fmt="ko", ms=5, capsize=3,
+                    label="critical point (ring formation, fit)")
+    ax.set_xlabel("$C_b/\\epsilon$")
+    ax.set_ylabel("$C_s/\\epsilon$")
+    ax.set_title("windows of coexisting minima per row, by what changes across them;\n"
+                 "|: $C_b^*$ of the window", fontsize=8)
+    ax.legend(fontsize=7)
 
 
 def draw_plane(ax, study, spinodals):

@@ -57,7 +57,6 @@ def test_figure5_draws_the_spinodal_lines_in_the_plane(small_study):
     np.testing.assert_array_equal(disc.get_ydata(), [200.0, 300.0])
     np.testing.assert_array_equal(ring.get_ydata(), [200.0, 300.0, 500.0])
     assert "ring joins the disc (no coexistence)" not in lines
-    assert len(draw_figure5(small_study, cs_values=(200.0,)).axes) == 1
     # A row where the ring branch joins the disc: a star there, off the ring's line.
     spin.append({"C_s": 100.0, "disc": 7.9, "ring": None, "junction": 7.89})
     plane = draw_figure5(small_study, cs_values=(200.0,), spinodals=spin).axes[1]
@@ -84,6 +83,32 @@ def test_figure5_draws_the_spinodal_lines_in_the_plane(small_study):
     np.testing.assert_array_equal(lines["two distinct minima (verified)"].get_xdata(),
                                   [6.15, 6.85])
     np.testing.assert_array_equal(lines["$C_b^*$ between minima"].get_ydata(), [125.0])
+
+
+def test_figure5_draws_the_windows_by_kind_without_spinodals(small_study):
+    from adhesive_shell.paper import _KIND_COLORS, draw_figure5
+    given = {200.0: [dict(C_b=[5.0, 6.0], kind="ring formation", cb_star=5.6)],
+             300.0: [dict(C_b=[2.75, 2.75], kind="other", cb_star=None),
+                     dict(C_b=[4.25, 5.5], kind="ring formation", cb_star=4.97)],
+             500.0: [dict(C_b=[2.0, 2.5], kind="symmetry breaking", cb_star=None)]}
+    study = dict(small_study, transitions=[dict(t, windows=given[float(c)]) for c, t in
+                                           zip(small_study["C_s"], small_study["transitions"])])
+    fig = draw_figure5(study, cs_values=(200.0,))
+    assert len(fig.axes) == 2
+    lines = fig.axes[1].get_lines()
+    labelled = {ln.get_label(): ln for ln in lines}
+    for kind, (cs, lo, hi) in {"ring formation": (200.0, 5.0, 6.0), "other": (300.0, 2.75, 2.75),
+                               "symmetry breaking": (500.0, 2.0, 2.5)}.items():
+        line = labelled[kind]                     # the first window of each kind is labelled
+        np.testing.assert_array_equal(line.get_xdata(), [lo, hi] if hi > lo else [lo])
+        np.testing.assert_array_equal(np.unique(line.get_ydata()), [cs])
+        assert line.get_color() == _KIND_COLORS[kind]
+    ticks = sorted(float(ln.get_xdata()[0]) for ln in lines if ln.get_marker() == "|")
+    assert ticks == [4.97, 5.6]                   # one C_b* tick per located window
+    # Without windows (a study from before they existed): one panel.
+    bare = dict(small_study, transitions=[{k: v for k, v in t.items() if k != "windows"}
+                                          for t in small_study["transitions"]])
+    assert len(draw_figure5(bare, cs_values=(200.0,)).axes) == 1
 
 
 @pytest.mark.parametrize("n", ["3", "5"])
