@@ -330,15 +330,22 @@ def draw_lines(ax, study):
                 ax.plot([lo], [cs[i]], "s", color=color, ms=5, label=label)
             if w.get("cb_star") is not None:
                 ax.plot(w["cb_star"], cs[i], "k|", ms=9)
+    _finish_plane(ax, study, "critical point (ring formation, fit)",
+                  "windows of coexisting minima per row, by what changes across them;\n"
+                  "|: $C_b^*$ of the window")
+
+
+def _finish_plane(ax, study, critical_label, title):
+    """The (C_b, C_s) panels' critical point (with its standard errors), axes,
+    title and legend."""
     c = study["critical"]
     if np.isfinite(c["C_s"]):
         ax.errorbar([c["C_b"]], [c["C_s"]], xerr=[np.nan_to_num(c["C_b_std"])],
                     yerr=[np.nan_to_num(c["C_s_std"])], fmt="ko", ms=5, capsize=3,
-                    label="critical point (ring formation, fit)")
+                    label=critical_label)
     ax.set_xlabel("$C_b/\\epsilon$")
     ax.set_ylabel("$C_s/\\epsilon$")
-    ax.set_title("windows of coexisting minima per row, by what changes across them;\n"
-                 "|: $C_b^*$ of the window", fontsize=8)
+    ax.set_title(title, fontsize=8)
     ax.legend(fontsize=7)
 
 
@@ -380,16 +387,9 @@ def draw_plane(ax, study, spinodals):
     joins = [(d["junction"], d["C_s"]) for d in rows if d.get("junction") is not None]
     if joins:
         ax.plot(*zip(*joins), "k*", ms=10, label="ring joins the disc (no coexistence)")
-    c = study["critical"]
-    if np.isfinite(c["C_s"]):
-        ax.errorbar([c["C_b"]], [c["C_s"]], xerr=[np.nan_to_num(c["C_b_std"])],
-                    yerr=[np.nan_to_num(c["C_s_std"])], fmt="ko", ms=5, capsize=3,
-                    label="critical point of the sweeps (fit)")
-    ax.set_xlabel("$C_b/\\epsilon$")
-    ax.set_ylabel("$C_s/\\epsilon$")
-    ax.set_title("grey: coexistence in the sweeps, |: $C_b^*$;\nlines: where each branch "
-                 "stops being a minimum (Hessian index)", fontsize=8)
-    ax.legend(fontsize=7)
+    _finish_plane(ax, study, "critical point of the sweeps (fit)",
+                  "grey: coexistence in the sweeps, |: $C_b^*$;\nlines: where each branch "
+                  "stops being a minimum (Hessian index)")
 
 
 #: The paper's numbers (Tamura, Komura, Kato), as printed in its text.
