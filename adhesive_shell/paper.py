@@ -267,7 +267,7 @@ def draw_figure5(study, cs_values=FIGURE5_CS, spinodals=None):
     panel draws them in the plane by kind (:func:`draw_lines`)."""
     import matplotlib.pyplot as plt
 
-    has_windows = any(t.get("windows") for t in study["transitions"])
+    has_windows = any(t.get("windows") for t in study.get("transitions", ()))
     if spinodals:
         fig, (ax, plane) = plt.subplots(1, 2, figsize=(11, 4.5))
         draw_plane(plane, study, spinodals)
