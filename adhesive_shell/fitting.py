@@ -428,6 +428,19 @@ class _Cloud(_Problem):
         return best[1]
 
 
+def _best_candidate(candidates, pose, problem, res):
+    """Of relaxed candidates [(x, ok), ...] at one pose, the converged one
+    that fits best: ``(x, corr, r, loss)``, or None if none converged."""
+    best = None
+    for x_try, ok_try in candidates:
+        if ok_try:
+            corr_try = problem.correspond(x_try, pose)
+            r_try = np.asarray(res(x_try, jnp.asarray(pose), corr_try))
+            if best is None or float(r_try @ r_try) < best[3]:
+                best = (x_try, corr_try, r_try, float(r_try @ r_try))
+    return best
+
+
 def _fit_start(q0, problem, res, relax_at, jacobian, max_iterations, rtol):
     """One start of the fit: relax at q0 = (log C_s, log C_b), add the initial
     pose, then Levenberg-Marquardt in q = (log C_s, log C_b, *pose)
@@ -444,14 +457,7 @@ def _fit_start(q0, problem, res, relax_at, jacobian, max_iterations, rtol):
         q = np.concatenate([q, problem.pose0(np.asarray(x))])
 
     def evaluate(candidates, pose):
-        best = None
-        for x_try, ok_try in candidates:
-            if ok_try:
-                corr_try = problem.correspond(x_try, pose)
-                r_try = np.asarray(res(x_try, jnp.asarray(pose), corr_try))
-                if best is None or float(r_try @ r_try) < best[3]:
-                    best = (x_try, corr_try, r_try, float(r_try @ r_try))
-        return best
+        return _best_candidate(candidates, pose, problem, res)
 
     def residuals(y, args):
         """The best fitting candidate at q, warm-started from the accepted
@@ -507,11 +513,9 @@ def _refit(q, k, aux, problem, res, relax_at, jacobian, max_iterations, rtol):
         return out
 
     def evaluate(q_try, x_prev):
-        x_try, ok = relax_at(q_try[:2], x_prev, q_try[2:], fresh=False)[0]
-        if not ok:
-            return None
-        corr = problem.correspond(x_try, q_try[2:])
-        return np.asarray(res(x_try, jnp.asarray(q_try[2:]), corr)), (x_try, corr)
+        best = _best_candidate(relax_at(q_try[:2], x_prev, q_try[2:], fresh=False),
+                               q_try[2:], problem, res)
+        return None if best is None else (best[2], (best[0], best[1]))
 
     def residuals(y, args):
         qr, (x_prev, _) = y
@@ -725,12 +729,12 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     C_s, C_b = (float(v) for v in np.exp(best["q"][:2]))
     std = (float("inf"), float("inf"))
     cov_log = None
+    # Residual variance per degree of freedom: the noise level of a cloud.
+    s2 = best["loss"] / max(best["n_res"] - len(best["q"]), 1) if kind == "cloud" else 1.0
     if np.isfinite(best["loss"]):
         J = jacobian(best["q"], best["x"], best["corr"])  # at the optimum itself
         if J is not None:
             JTJ = J.T @ J
-            n_q = JTJ.shape[0]
-            s2 = best["loss"] / max(best["n_res"] - n_q, 1) if kind == "cloud" else 1.0
             if np.linalg.cond(JTJ) < 1e12:
                 cov = s2 * np.linalg.inv(JTJ)
                 cov_log = cov[:2, :2]
@@ -741,7 +745,6 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     intervals = [(0.0, float("inf"))] * 2
     identified, record = [False, False], None
     if profile and np.isfinite(best["loss"]):
-        s2 = best["loss"] / max(best["n_res"] - len(best["q"]), 1) if kind == "cloud" else 1.0
         std_log = (np.sqrt(np.diag(cov_log)) if cov_log is not None
                    else np.array([np.inf, np.inf]))
         report(len(starts), len(starts), "profile of the loss")
