@@ -432,7 +432,8 @@ def summarize(study, panels=None) -> dict:
                          coexistence=t["coexistence"], cb_star=t["cb_star"],
                          jumps=t["jumps"], H_at_transition=t["H_at_transition"],
                          reason=t["reason"], delta_min_C_b_down=float(study["C_b"][k]),
-                         windows=t.get("windows")))
+                         crossing=t.get("crossing"), windows=t.get("windows"),
+                         other_windows=t.get("other_windows")))
     refined = {}
     for p in ("down", "up"):
         d = study[p].data
@@ -474,6 +475,8 @@ def summarize(study, panels=None) -> dict:
                          still_saddles=int(np.sum(d["index"] > 0)) if checked else None,
                          undecided=int(np.sum(d["converged"] & ~d["eigen_decided"]))
                          if checked else None)
+        if "minima_found" in d:
+            minima[p]["two_distinct_minima"] = int(np.sum(d["minima_found"] == 2))
     out = dict(cb_star_cs300=at300[0]["cb_star"] if at300 else None,
                transition_cs300=at300[0] if at300 else None,
                critical_point=critical, h_over_R_critical=h_over_R, H_over_h_critical=H_over_h,

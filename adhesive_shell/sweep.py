@@ -22,7 +22,9 @@ protocols, each jitted over a chunk of C_s rows (``rows_per_chunk``):
   lower in E_tot of the two that are still buckled (class c or d; if
   neither is, the lower of the two).
   Computing "up" therefore runs "down" first. ``data["start"]`` (S, B) says
-  which continuation each point came from ("down" or "fresh").
+  which continuation each point came from ("down" or "fresh"); the other
+  one's state is kept as ``other_*`` fields, with ``minima_found`` (how many
+  distinct minima the two reached) and ``distance_to_other``.
 
 Why two: buckled shells have several minima, and which one a continuation
 follows depends on where it starts. At C_s = 300 the disc of the "down"
@@ -52,7 +54,9 @@ its negative mode both ways and relaxed again, the lower kept
 Python loop over C_b (each step jitted), so that each step starts from a
 minimum; without the check, one ``lax.scan``. A state still a saddle after the
 pushes is reported with ``converged = False`` and status
-WRONG_STATIONARY_POINT. ``refine`` bisects the steps where a branch jumps.
+WRONG_STATIONARY_POINT. ``refine`` bisects the steps where a branch jumps,
+and :func:`branch_study` then also searches beyond a window of two minima whose
+energies do not cross at a grid point (:func:`_refine_crossings`).
 """
 
 from __future__ import annotations
@@ -76,7 +80,8 @@ from .progress import resolve_progress
 from .solve import (DEFAULT_PERTURBATION, initial_positions, relax_batch, resolve_dtype,
                     solver_config)
 from .stability import MinimumCheck, random_start, select, verify_batch
-from .transition import branch_transition, coexistence_windows, critical_point
+from .transition import (OBSERVABLES, SAME_SHAPE, branch_transition,
+                         coexistence_windows, critical_point)
 
 __all__ = ["PROTOCOLS", "DEFAULT_CB", "PhaseDiagram", "phase_diagram", "phase_diagrams",
            "branch_study", "branches", "row_transitions", "study_from_branches", "grid_axes",
@@ -108,8 +113,16 @@ class PhaseDiagram:
         unchecked or unconverged), lowest_eigenvalue (eps/sigma^2, NaN
         unchecked), eigen_residual, eigen_decided, pushes, checked; jump_from,
         jump_to (a refined jump's C_b bracket, NaN elsewhere); "up" also has
-        start and, from :func:`branches`, distance_to_down (sigma).
+        start, minima_found (distinct minima its two continuations reached:
+        0-2), distance_to_other (sigma, between the two), other_<name> for
+        the continuation not chosen (:data:`OTHER_FIELDS`), with
+        other_distance_to_down when "down" was computed too, and, from
+        :func:`branches`, distance_to_down (sigma).
       positions: (S, B, N, 3) relaxed positions when asked for, else None.
+      settings: what :func:`phase_diagrams` ran with (mesh, scene, eps,
+        sigma, dtype, the solver's config, the minimum check, seed), for
+        follow-up computations on the same footing; None for a diagram read
+        back from a file.
 
     ``converged``, ``status`` and ``message`` read the grid's own
     (``data["converged"]``, ``data["status"]``).
@@ -120,6 +133,7 @@ class PhaseDiagram:
     protocol: str
     data: dict
     positions: np.ndarray | None = None
+    settings: dict | None = dataclasses.field(default=None, repr=False, compare=False)
 
     def __getitem__(self, name):
         return self.data[name]
@@ -276,6 +290,10 @@ def _unpack(out, checked=None):
 #: harmless: bisecting it halves its distance, and only a jump that does not
 #: shrink is recorded.
 JUMP = 0.02
+#: :func:`_refine_crossings` bisects the step beyond a window without an
+#: E_tot crossing ``refine`` + this many times (a 0.25 grid with refine = 2
+#: to 0.25 / 16).
+CROSSING_BISECTIONS = 2
 
 
 def _checked_continuation(cs, cb_order, x_start, eps, sigma, mesh, scene, config, check, key,
@@ -468,25 +486,46 @@ def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config,
     return result
 
 
+#: The fields of the "up" continuation that lost :func:`_buckled_envelope`
+#: kept as ``other_<name>``: enough to tell a third minimum apart and place it.
+OTHER_FIELDS = ("E_s", "E_b", "W", "E_tot", "H_over_R", "Delta", "tilt", "shape_class",
+                "converged", "index")
+
+
 def _buckled_envelope(a, b):
     """Point by point, the better of two observed "up" continuations: a
     converged buckled state (class c or d) over anything else, then a
     converged one over an unconverged one, then the lower E_tot. Buckled
     first, because once one continuation has unbuckled onto the disc its E_tot
     is the disc's and would hide the other's metastable buckled state.
-    Adds ``start`` (S, B): "down" where ``a`` won, "fresh" where ``b`` did."""
+    Adds ``start`` (S, B): "down" where ``a`` won, "fresh" where ``b`` did;
+    the other continuation's :data:`OTHER_FIELDS` as ``other_<name>``, its
+    ``other_positions`` (to be dropped by the caller), ``distance_to_other``
+    (``observables.shape_distance`` between the two, sigma; NaN unless both
+    converged) and ``minima_found``: how many distinct minima (farther apart
+    than ``transition.SAME_SHAPE``) the two continuations reached there, 0 to 2
+    (converged means a verified minimum when the check is on)."""
     def rank(d):
         buckled = np.isin(d["shape_class"], ["c", "d"]) & d["converged"]
         return 2 * buckled.astype(int) + d["converged"].astype(int)
 
     ra, rb = rank(a), rank(b)
     use_b = (rb > ra) | ((rb == ra) & (b["E_tot"] < a["E_tot"]))
-    merged = {}
+    merged, other = {}, {}
     for name, va in a.items():
         vb = b[name]
         mask = use_b.reshape(use_b.shape + (1,) * (np.ndim(va) - use_b.ndim))
         merged[name] = np.where(mask, vb, va)
+        other[name] = np.where(mask, va, vb)
     merged["start"] = np.where(use_b, "fresh", "down")
+    for name in OTHER_FIELDS + ("positions",):
+        if name in other:   # a scene without bending has no E_b
+            merged["other_" + name] = other[name]
+    both = np.asarray(a["converged"], bool) & np.asarray(b["converged"], bool)
+    distance = np.where(both, np.asarray(shape_distance(a["positions"], b["positions"])), np.nan)
+    merged["distance_to_other"] = distance
+    merged["minima_found"] = (np.asarray(merged["converged"], bool).astype(np.int32)
+                              + (both & (distance > SAME_SHAPE)).astype(np.int32))
     return merged
 
 
@@ -690,15 +729,28 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
                                          dt, config, batched, check, seed, refine)
                                         for k in todo], workers, finished)
 
+    settings = dict(mesh=mesh, scene=scene, eps=float(eps), sigma=float(sigma), dtype=dt,
+                    config=config, check=check, seed=seed)
     result = {}
-    for p in protocols:
+    down_positions = None
+    # "down" before "up": up's other continuation is compared with it.
+    for p in sorted(protocols, key=PROTOCOLS.index):
         data = _observe_rows(_concat(parts, p), mesh, sigma)
         if p == "up":
             data = _buckled_envelope(data, _observe_rows(_concat(parts, "up~fresh"), mesh, sigma))
+            other = data.pop("other_positions")
+            if down_positions is not None:
+                both = (np.asarray(data["other_converged"], bool)
+                        & np.asarray(result["down"]["converged"], bool))
+                data["other_distance_to_down"] = np.where(
+                    both, np.asarray(shape_distance(other, down_positions)), np.nan)
         positions = data.pop("positions")
+        if p == "down":
+            down_positions = positions
         result[p] = PhaseDiagram(C_s=cs, C_b=cb, protocol=p, data=data,
-                                 positions=positions if keep_positions else None)
-    return result
+                                 positions=positions if keep_positions else None,
+                                 settings=settings)
+    return {p: result[p] for p in protocols}
 
 
 def _concat(parts, name):
@@ -732,9 +784,143 @@ def branches(cs_values, cb_values, mesh, out_dir=None, **options):
     both = np.asarray(down["converged"], bool) & np.asarray(up["converged"], bool)
     up.data["distance_to_down"] = np.where(
         both, np.asarray(shape_distance(down.positions, up.positions)), np.nan)
+    transitions = row_transitions(down, up)
+    refine = options.get("refine", 0)
+    if refine and down.settings["check"] is not None:
+        _refine_crossings(down, up, transitions, refine + CROSSING_BISECTIONS)
     if not keep:
         down.positions = up.positions = None
-    return down, up, row_transitions(down, up)
+    return down, up, transitions
+
+
+def _states(settings, cs, cb, x):
+    """Relax the (K, N, 3) starts ``x`` at (cs, cb) with the diagram's
+    settings, check each is a minimum (pushing saddles off), and observe
+    them: a dict of (K,) arrays (``transition.OBSERVABLES``, shape_class,
+    converged, which includes the check's verdict) and ``positions``."""
+    m, dt, check = settings["mesh"].astype(settings["dtype"]), settings["dtype"], settings["check"]
+    k = x.shape[0]
+    p = Params(C_s=np.full(k, cs), C_b=np.full(k, cb), eps=np.full(k, settings["eps"]),
+               sigma=np.full(k, settings["sigma"])).astype(dt)
+    r = relax_batch(p, jnp.asarray(x, dt), m, settings["scene"], settings["config"])
+    key = jax.random.PRNGKey(settings["seed"])
+    r, res, pushes = verify_batch(p, r, random_start(key, k, m, check.block, dt), np.ones(k, bool),
+                                  m, settings["scene"], settings["config"], check)
+    data = _unpack(r, (res, pushes, check.negative))
+    pos = data["positions"]
+    data["H_over_R"] = np.asarray(indentation(pos, float(np.asarray(m.radius)), m.rest_height))
+    data["Delta"] = np.asarray(asphericity(pos))
+    data["shape_class"] = np.asarray([classify(q, m, settings["sigma"])[0] for q in pos])
+    return data
+
+
+def _crossing_end(cb, d, u, j0, k0):
+    """Which end of the window [j0, k0] of grid indices to search beyond for
+    the E_tot crossing, and the neighbouring grid index: the end whose linear
+    extrapolation of dE = E_down - E_up (slope from the window's two end
+    points, or dE/dC_b = (E_b,down - E_b,up) / C_b, exact at minima, for a
+    one-point window) crosses zero before the next grid point. None where
+    neither does."""
+    dE = d["E_tot"] - u["E_tot"]
+    best = None
+    for end, out, inner in ((k0, k0 + 1, k0 - 1), (j0, j0 - 1, j0 + 1)):
+        if not 0 <= out < len(cb):
+            continue
+        if j0 < k0:
+            slope = (dE[end] - dE[inner]) / (cb[end] - cb[inner])
+        elif "E_b" in d and cb[end] > 0:
+            slope = (d["E_b"][end] - u["E_b"][end]) / cb[end]
+        else:
+            return end, out
+        step = -dE[end] / slope if slope != 0 else np.inf
+        if 0 < step / (cb[out] - cb[end]) <= 1 and (best is None or abs(step) < best[2]):
+            best = (end, out, abs(step))
+    return None if best is None else best[:2]
+
+
+#: The windows :func:`_refine_crossings` searches: the two lines of the
+#: phase diagram. Windows of kind "other" (polygons of different ridge
+#: counts, the lattice-registry disc pairs) keep their grid C_b*: searching
+#: them too cost 80 s of reproduce's 522 (8 windows, 6 of them "other").
+CROSSING_KINDS = ("ring formation", "symmetry breaking")
+
+
+def _refine_crossings(down, up, transitions, bisections, kinds=CROSSING_KINDS):
+    """C_b* of the windows of two minima (``windows`` of
+    :func:`row_transitions`) whose E_tot do not cross at a grid point, e.g.
+    near the critical point, where the metastable branch ends less than a
+    step beyond the last grid point of the window: beyond the end where dE
+    extrapolates to zero within the next step (:func:`_crossing_end`), both
+    states are continued by ``bisections`` bisections of that step, each
+    midpoint relaxed from the last pair of distinct minima and checked.
+    Where E_tot changes sign while the two are still distinct minima, C_b* is
+    interpolated between the two bisection points that bracket it, and the
+    window gets ``crossing`` (the bracket); where they stop being distinct
+    first, ``crossing`` says where. A refined ring-formation window that is
+    the row's coexistence gives the row's ``cb_star``, ``jumps`` and
+    ``H_at_transition`` too. Updates ``transitions`` in place; needs the
+    diagrams' positions and settings (:func:`branches`). ``kinds``: the
+    window kinds searched (None: all)."""
+    cb = np.asarray(down.C_b, float)
+    index = {float(c): j for j, c in enumerate(cb)}
+    for i, t in enumerate(transitions):
+        d = {k: np.asarray(v[i]) for k, v in down.data.items()}
+        u = {k: np.asarray(v[i]) for k, v in up.data.items()}
+        names = [n for n in OBSERVABLES + ("shape_class", "converged") if n in d]
+        for window in t.get("windows") or ():
+            if window["cb_star"] is not None or (kinds is not None
+                                                 and window["kind"] not in kinds):
+                continue
+            j0, k0 = index[window["C_b"][0]], index[window["C_b"][1]]
+            chosen = _crossing_end(cb, d, u, j0, k0)
+            if chosen is None:
+                continue
+            end, out = chosen
+            sign = np.sign(d["E_tot"][end] - u["E_tot"][end])
+            lo = (cb[end], {n: d[n][end:end + 1] for n in names},
+                  {n: u[n][end:end + 1] for n in names})
+            x = np.stack([down.positions[i, end], up.positions[i, end]])
+            a, b, hi = cb[end], cb[out], None
+            for _ in range(bisections):
+                mid = 0.5 * (a + b)
+                st = _states(down.settings, float(down.C_s[i]), mid, x)
+                sd, su = ({n: v[k:k + 1] for n, v in st.items()} for k in (0, 1))
+                apart = (bool(sd["converged"][0] and su["converged"][0])
+                         and float(shape_distance(st["positions"][0], st["positions"][1]))
+                         > SAME_SHAPE)
+                if apart and np.sign(sd["E_tot"][0] - su["E_tot"][0]) == sign:
+                    a, lo, x = mid, (mid, sd, su), st["positions"]
+                    continue
+                hi = (mid, sd, su) if apart else None
+                b = mid
+            searched = tuple(sorted((float(cb[end]), float(cb[out]))))
+            if hi is None:
+                window["crossing"] = dict(found=False, searched=searched,
+                                          distinct_until=tuple(sorted((float(a), float(b)))))
+                continue
+            (ca, da, ua), (ch, dh, uh) = lo, hi
+            ea = float(da["E_tot"][0] - ua["E_tot"][0])
+            eh = float(dh["E_tot"][0] - uh["E_tot"][0])
+            star = float(ca - ea * (ch - ca) / (eh - ea))
+            w = (star - ca) / (ch - ca)
+
+            def value(s0, s1, n):
+                return float(s0[n][0] + w * (s1[n][0] - s0[n][0]))
+
+            window["cb_star"] = star
+            window["crossing"] = dict(found=True, searched=searched,
+                                      bracket=tuple(sorted((float(ca), float(ch)))))
+            if (window["kind"] == "ring formation" and t["coexistence"] is not None
+                    and t["cb_star"] is None
+                    and window["C_b"][0] <= t["coexistence"][1]
+                    and t["coexistence"][0] <= window["C_b"][1]):
+                t["cb_star"] = star
+                t["jumps"] = {n: value(ua, uh, n) - value(da, dh, n) for n in OBSERVABLES
+                              if n in names}
+                t["H_at_transition"] = 0.5 * (value(ua, uh, "H_over_R")
+                                              + value(da, dh, "H_over_R"))
+                t["reason"] = None
+                t["crossing"] = window["crossing"]
 
 
 def row_transitions(down, up) -> list:
@@ -750,8 +936,25 @@ def row_transitions(down, up) -> list:
         t = branch_transition(down.C_b, d, u)
         t["windows"] = (coexistence_windows(down.C_b, d, u)
                         if "distance_to_down" in u and "tilt" in d else None)
+        t["other_windows"] = _other_windows(down.C_b, d, u)
         out.append(t)
     return out
+
+
+def _other_windows(cb, down, up):
+    """The windows where the "up" continuation not chosen is a third minimum:
+    distinct (``transition.SAME_SHAPE``) from the down branch's state
+    (``transition.coexistence_windows`` of down against it) and, somewhere in
+    the window, from the chosen up state too. None where ``up`` lacks the
+    other continuation's fields (diagrams read back from a file)."""
+    if "other_distance_to_down" not in up or "tilt" not in down:
+        return None
+    other = {name[len("other_"):]: value for name, value in up.items()
+             if name.startswith("other_")}
+    apart = np.nan_to_num(np.asarray(up["distance_to_other"], float), nan=0.0) > SAME_SHAPE
+    index = {float(c): j for j, c in enumerate(cb)}
+    return [w for w in coexistence_windows(cb, down, other)
+            if apart[index[w["C_b"][0]]:index[w["C_b"][1]] + 1].any()]
 
 
 def study_from_branches(down, up, mesh=None, transitions=None) -> dict:
@@ -771,7 +974,12 @@ def branch_study(cs_values, cb_values=DEFAULT_CB, mesh=None, out_dir=None, **opt
 
     ``cs_values`` (S,) and ``cb_values`` (B,) are the grid (eps units); ``mesh``
     defaults to the paper's; ``out_dir`` and ``options`` (``progress``,
-    solver settings...) go to :func:`phase_diagrams`.
+    solver settings...) go to :func:`phase_diagrams`. With ``refine`` > 0
+    (and the minimum check), a window of two minima whose E_tot do not cross
+    at a grid point is searched beyond its end for the crossing
+    (:func:`_refine_crossings`: its ``crossing``, and the row's C_b* when it
+    is the ring-formation window); each row also gets ``other_windows``, where
+    the up continuation not chosen is a third minimum.
 
     Returns a dict: ``C_s`` (S,), ``C_b`` (B,), ``down`` and ``up``
     (:class:`PhaseDiagram`), ``transitions`` (S dicts),

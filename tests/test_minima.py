@@ -175,3 +175,89 @@ def test_refined_jumps_and_windows_on_an_exact_s_curve():
     assert w["bracket"][0][0] <= 1 - fold <= w["bracket"][0][1]
     assert w["bracket"][1][0] <= 1 + fold <= w["bracket"][1][1]
     assert abs(w["cb_star"] - 1.0) < 1e-6
+
+
+def test_a_crossing_between_grid_points_is_found_beyond_the_window():
+    """The same S-curve on a grid whose window of two minima holds C_b = 0.7
+    and 0.9 only, both below the crossing at C_b = 1 (the next grid point,
+    1.5, lies beyond the up branch's fold 1 + 2/(3 sqrt 3)): no grid point
+    brackets C_b*, so the row's search continues both minima beyond 0.9
+    (sweep._refine_crossings) and finds C_b* = 1 inside a bracket of
+    0.6 / 16."""
+    from adhesive_shell.sweep import _refine_crossings
+
+    mesh = a.icosphere(1, 0.75)
+    rest = np.asarray(mesh.rest_positions, dtype=np.float64)
+    x0 = rest + np.array([0.0, 0.0, -1.2 - rest[:, 2].mean()])
+    cb = np.array([0.2, 0.5, 0.7, 0.9, 1.5, 1.8])
+    runs = a.phase_diagrams([10.0], cb, ("down", "up"), mesh=mesh, scene=TOY, x0=x0, tol=1e-9,
+                            refine=2, keep_positions=True, progress=False)
+    down, up = runs["down"], runs["up"]
+    row = {p: {k: v[0] for k, v in d.data.items()} for p, d in (("down", down), ("up", up))}
+    row["up"]["distance_to_down"] = np.asarray(
+        a.observables.shape_distance(down.positions[0], up.positions[0]))
+    windows = coexistence_windows(cb, row["down"], row["up"])
+    assert [w["C_b"] for w in windows] == [(0.7, 0.9)] and windows[0]["cb_star"] is None
+    transitions = [dict(coexistence=None, cb_star=None, windows=windows)]
+    _refine_crossings(down, up, transitions, 4, kinds=None)
+    w = transitions[0]["windows"][0]
+    assert w["crossing"]["found"] and w["crossing"]["searched"] == (0.9, 1.5)
+    lo, hi = w["crossing"]["bracket"]
+    assert lo <= 1.0 <= hi and hi - lo <= 0.6 / 16 + 1e-12
+    assert abs(w["cb_star"] - 1.0) < 1e-3
+    # Not a ring formation: the row's own transition is left alone.
+    assert transitions[0]["cb_star"] is None
+    # By default only the phase diagram's two lines are searched, not "other".
+    again = [dict(coexistence=None, cb_star=None,
+                  windows=coexistence_windows(cb, row["down"], row["up"]))]
+    _refine_crossings(down, up, again, 4)
+    assert again[0]["windows"][0]["cb_star"] is None and "crossing" not in again[0]["windows"][0]
+
+
+def test_crossing_end_follows_the_extrapolated_energy_difference():
+    """sweep._crossing_end on injected rows: the end whose straight-line
+    extrapolation of E_down - E_up reaches zero within the next grid step,
+    None where neither end's does."""
+    from adhesive_shell.sweep import _crossing_end
+
+    cb = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    up = dict(E_tot=np.zeros(5))
+    # dE falls by 1 a step: 0 is reached 0.5 beyond C_b = 3 (upper end).
+    assert _crossing_end(cb, dict(E_tot=np.array([9, 2.5, 1.5, 0.5, 9.0])), up, 1, 3) == (3, 4)
+    # dE rises towards the upper end: the lower end, 0.5 below C_b = 2.
+    assert _crossing_end(cb, dict(E_tot=np.array([9, 0.5, 1.5, 2.5, 9.0])), up, 1, 3) == (1, 0)
+    # Zero lies two steps beyond the end: no search.
+    assert _crossing_end(cb, dict(E_tot=np.array([9, 4.0, 3.0, 2.0, 9.0])), up, 1, 3) is None
+    # One-point window: the slope is (E_b,down - E_b,up) / C_b.
+    d = dict(E_tot=np.array([0, 0, 1.0, 0, 0]), E_b=np.array([0, 0, -6.0, 0, 0]))
+    assert _crossing_end(cb, d, dict(E_tot=np.zeros(5), E_b=np.zeros(5)), 2, 2) == (2, 3)
+
+
+def test_up_keeps_the_continuation_it_did_not_choose():
+    """sweep._buckled_envelope on two injected "up" continuations: the chosen
+    state is the buckled one, the other's fields come out as other_<name>, and
+    minima_found counts the distinct minima (2 where both converged and their
+    shapes differ by more than SAME_SHAPE, 1 where they are the same shape or
+    one did not converge)."""
+    from adhesive_shell.sweep import _buckled_envelope
+    from adhesive_shell.transition import SAME_SHAPE
+
+    x = np.asarray(a.icosphere(1, 0.75).rest_positions, dtype=np.float64)
+    flat = x * np.array([1.0, 1.0, 0.5])
+
+    def obs(classes, energies, converged, shapes):
+        n = len(classes)
+        return dict(shape_class=np.array([classes]), E_tot=np.array([energies]),
+                    converged=np.array([converged]), positions=np.stack(shapes)[None],
+                    H_over_R=np.zeros((1, n)), tilt=np.zeros((1, n)), index=np.zeros((1, n), int))
+
+    a_ = obs(["c", "b", "c"], [-5.0, -9.0, -5.0], [True, True, True], [x, x, x])
+    b_ = obs(["b", "c", "c"], [-9.0, -4.0, -6.0], [True, True, False], [x, flat, flat])
+    m = _buckled_envelope(a_, b_)
+    assert m["shape_class"].tolist() == [["c", "c", "c"]]
+    assert m["start"].tolist() == [["down", "fresh", "down"]]
+    assert m["other_E_tot"].tolist() == [[-9.0, -9.0, -6.0]]
+    assert m["other_shape_class"].tolist() == [["b", "b", "c"]]
+    d = m["distance_to_other"][0]
+    assert d[0] == 0.0 and d[1] > SAME_SHAPE and np.isnan(d[2])
+    assert m["minima_found"].tolist() == [[1, 2, 1]]

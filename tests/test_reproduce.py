@@ -11,7 +11,8 @@ import adhesive_shell as a
 from adhesive_shell import cli
 from adhesive_shell.paper import PAPER, markdown_table, reproduce, summarize
 from adhesive_shell.sweep import branch_study
-from adhesive_shell.transition import branch_transition, coexistence_windows, critical_point
+from adhesive_shell.transition import (SAME_SHAPE, branch_transition, coexistence_windows,
+                                      critical_point)
 
 
 @pytest.fixture(scope="module")
@@ -26,6 +27,15 @@ def test_study_is_the_branches_and_their_analysis(small_study):
         row = {p: {k: v[i] for k, v in s[p].data.items()} for p in ("down", "up")}
         t = dict(s["transitions"][i])
         assert coexistence_windows(s["C_b"], row["down"], row["up"]) == t.pop("windows")
+        # The windows where up's other continuation is a third minimum:
+        # down against it, limited to where it differs from the chosen state.
+        other = {k[len("other_"):]: v for k, v in row["up"].items() if k.startswith("other_")}
+        apart = np.nan_to_num(row["up"]["distance_to_other"], nan=0.0) > SAME_SHAPE
+        expected = [w for w in coexistence_windows(s["C_b"], row["down"], other)
+                    if apart[(s["C_b"] >= w["C_b"][0]) & (s["C_b"] <= w["C_b"][1])].any()]
+        assert t.pop("other_windows") == expected
+        # No refine here: no search between grid points.
+        assert "crossing" not in t
         assert branch_transition(s["C_b"], row["down"], row["up"]) == t
     expected = critical_point(s["C_s"], s["transitions"])
     assert json.dumps(expected, default=str) == json.dumps(s["critical"], default=str)
