@@ -102,6 +102,7 @@ nav:
   - User guide:
       - Relaxing a shell: guide/relax.md
       - Phase diagrams and the transition: guide/phase-diagrams.md
+      - Several processes and hosts: guide/distributed.md
       - Inverse fitting: guide/fitting.md
       - Stability and barriers: guide/stability.md
       - Scenes beyond the paper: guide/scenes.md
@@ -124,6 +125,7 @@ nav:
       - mesh: api/mesh.md
       - observables: api/observables.md
       - sweep: api/sweep.md
+      - parallel: api/parallel.md
       - transition: api/transition.md
       - paper: api/paper.md
       - fitting: api/fitting.md

@@ -138,6 +138,15 @@ def _add_chunks(p, workers_default=1):
                    help="do not check that every state is a minimum (the lowest Hessian "
                         "eigenvalues; saddles pushed off): faster, but a converged state "
                         "may then be a saddle")
+    p.add_argument("--distributed", action="store_true",
+                   help="run as one process of a job of several (jax.distributed: the rows "
+                        "divided between the processes, the outputs written by process 0); "
+                        "the job's layout detected from the cluster (SLURM, Open MPI) unless "
+                        "--coordinator, --num-processes and --process-id give it")
+    p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="address of the job's process 0 (implies --distributed)")
+    p.add_argument("--num-processes", type=int, default=None, help="processes in the job")
+    p.add_argument("--process-id", type=int, default=None, help="this process's index, 0 first")
 
 
 _EXPORT_HELP = ("also write the relaxed shape for a viewer to this file: .vtu, .ply or .obj "
@@ -301,6 +310,7 @@ def _setup(args):
 
     if args.dtype == "float64":
         jax.config.update("jax_enable_x64", True)
+    _join_job(args)
     from .mesh import icosphere
     from .optim import SolverConfig
     from .solve import default_tol, resolve_dtype
@@ -328,6 +338,31 @@ def _setup(args):
     options = dict(solver=args.solver, tol=tol, max_iterations=args.max_iterations,
                    dtype=args.dtype, precondition=args.precondition)
     return mesh, options
+
+
+def _join_job(args):
+    """--distributed / --coordinator: join the job before any JAX computation."""
+    layout = (getattr(args, "coordinator", None), getattr(args, "num_processes", None),
+              getattr(args, "process_id", None))
+    if not (getattr(args, "distributed", False) or any(v is not None for v in layout)):
+        return
+    from . import parallel
+
+    if any(v is not None for v in layout) and not all(v is not None for v in layout):
+        raise BadInput(f"--coordinator, --num-processes and --process-id go together (or none "
+                       f"of them, with --distributed, for the cluster's auto-detection), got "
+                       f"--coordinator={layout[0]} --num-processes={layout[1]} "
+                       f"--process-id={layout[2]}")
+    try:
+        parallel.initialize(*layout)
+    except ValueError as err:
+        raise BadInput(f"--coordinator/--num-processes/--process-id: {err}") from None
+
+
+def _main_process() -> bool:
+    from .parallel import is_main_process
+
+    return is_main_process()
 
 
 def _verdict(converged, message) -> str:
@@ -457,6 +492,10 @@ def _cmd_figure(args):
                                check_minima=args.check_minima, workers=args.workers,
                                **options)
     n = args.command[-1]
+    ok = all(study[p]["converged"].all() for p in ("down", "up"))
+    if not _main_process():
+        print(f"figure{n}: this process's rows done; process 0 writes {args.out}")
+        return EXIT_OK if ok else EXIT_NOT_CONVERGED
     draw = getattr(paper, f"draw_figure{n}")
     fig = draw(study, float(cs[0])) if n == "4" else draw(study, [float(v) for v in cs])
     plot.save_figure(fig, os.path.join(args.out, f"figure{n}.png"), dpi=130)
@@ -466,7 +505,6 @@ def _cmd_figure(args):
                 record if n != "4" else record["rows"][0])
     _print_transitions(study)
     print(f"wrote {args.out}/figure{n}.png, figure{n}.json")
-    ok = all(study[p]["converged"].all() for p in ("down", "up"))
     return EXIT_OK if ok else EXIT_NOT_CONVERGED
 
 
@@ -561,6 +599,10 @@ def _cmd_reproduce(args):
                         rows_per_chunk=args.rows_per_chunk, progress=args.progress,
                         check_minima=args.check_minima,
                         workers=args.workers, refine=args.refine, **options)
+    if not _main_process():
+        print(f"reproduce: this process's rows done; process 0 writes {args.out}")
+        return EXIT_OK if all(a == b for a, b in summary["converged"].values()) \
+            else EXIT_NOT_CONVERGED
     with open(os.path.join(args.out, "table.md")) as f:
         print(f.read())
     print(f"wrote {args.out}/figure2.png ... figure5.png, summary.json, table.md "
@@ -587,13 +629,16 @@ def _cmd_phase_diagram(args):
                             rows_per_chunk=args.rows_per_chunk, progress=args.progress,
                             check_minima=args.check_minima, workers=args.workers,
                             **options)
+    conv = diagram["converged"]
+    if not _main_process():
+        print(f"{args.protocol}: this process's rows done; process 0 writes {args.out}")
+        return EXIT_OK if conv.all() else EXIT_NOT_CONVERGED
     path = os.path.join(args.out, "phase.npz")
     save_phase(path, diagram, eps=args.eps, sigma=args.sigma, seed=args.seed, nu=args.nu,
                radius=args.radius, orientation=args.orientation, **options)
     for quantity, name in (("shape_class", "phase.png"), ("H_over_R", "phase_H_over_R.png")):
         plot.save_figure(plot.phase_map(diagram, quantity), os.path.join(args.out, name),
                          dpi=120)
-    conv = diagram["converged"]
     exported = ""
     if args.export:
         from .exporting import export

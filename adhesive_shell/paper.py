@@ -558,7 +558,13 @@ def reproduce(out_dir, cs_values=REPRODUCE_CS, cb_values=DEFAULT_CB, nu: int = 9
     step where a branch jumps is bisected ``refine`` times (default 2: a
     0.25 grid locates each jump to 0.0625); ``summary.json`` says which rows
     were refined, how many states were pushed off saddles, and which line
-    the critical point belongs to."""
+    the critical point belongs to.
+
+    In a job of several JAX processes (:func:`adhesive_shell.parallel.initialize`)
+    every process calls this with the same arguments and ``out_dir`` (shared
+    between hosts, for the chunk files to resume from); the rows are divided
+    between them, process 0 computes Figure 2 and writes every output, and
+    the others return the summary without Figure 2."""
     options["max_iterations"] = max_iterations
     check_minima = options.pop("check_minima", True)
     workers = options.pop("workers", 1)
@@ -584,10 +590,15 @@ def reproduce(out_dir, cs_values=REPRODUCE_CS, cb_values=DEFAULT_CB, nu: int = 9
     drawn5 = [v for v in FIGURE5_CS if v not in missing]
     os.makedirs(out_dir, exist_ok=True)
     timings = {}
+    # In a job of several processes (parallel.initialize) the rows are
+    # divided between them and process 0 alone computes Figure 2 and writes.
+    main = parallel.is_main_process()
     t0 = time.perf_counter()
-    panels, meshes = figure2(nu, radius, seed, orientation, **options)
+    panels = None
+    if main:
+        panels, meshes = figure2(nu, radius, seed, orientation, **options)
+        write_figure2(out_dir, panels, meshes)
     timings["figure2_s"] = time.perf_counter() - t0
-    write_figure2(out_dir, panels, meshes)
 
     t0 = time.perf_counter()
     study = branch_study(cs, cb_values, icosphere(nu, radius, orientation), out_dir=out_dir, seed=seed,
@@ -595,6 +606,10 @@ def reproduce(out_dir, cs_values=REPRODUCE_CS, cb_values=DEFAULT_CB, nu: int = 9
                          check_minima=check_minima, refine=refine if check_minima else 0,
                          workers=workers, **options)
     timings["branches_s"] = time.perf_counter() - t0
+    if not main:
+        summary = summarize(study)
+        summary["timings"] = json_safe(timings)
+        return summary
     for protocol in ("down", "up"):
         save_phase(os.path.join(out_dir, f"{protocol}.npz"), study[protocol], seed=seed, nu=nu,
                    radius=radius, orientation=orientation)

@@ -1,4 +1,6 @@
-"""Every core on one grid: independent chunks of work in worker processes.
+"""Every core on one grid, and every host of a job: independent chunks of
+work in worker processes, and divided between the processes of a
+``jax.distributed`` job.
 
 Contract
 --------
@@ -27,6 +29,14 @@ settings, 1.15 for 4 rows on 2 cores, is in benchmarks/results/RESULTS.md
 worker compiles its own programs once (seconds), which is why a single
 chunk is computed in this process. The measured speed-up is in benchmarks/results/RESULTS.md
 ("Workers").
+
+Jobs of several processes (docs/guide/distributed.md): after
+:func:`initialize` (``jax.distributed.initialize`` with CPU collectives),
+``run_chunks`` in process i of P computes the tasks i, i + P, ... and gathers
+every process's results to every process; :func:`agree` gives all processes
+process 0's list of the work left, and :func:`is_main_process` says which one
+writes the outputs. Static round-robin, because JAX's public collectives
+offer no shared queue; the local workers still balance dynamically.
 """
 
 from __future__ import annotations
@@ -34,10 +44,14 @@ from __future__ import annotations
 import concurrent.futures
 import multiprocessing
 import os
+import pickle
+
+import numpy as np
 
 from . import checks
 
-__all__ = ["available_cores", "resolve_workers", "run_chunks"]
+__all__ = ["available_cores", "initialize", "is_main_process", "process_group",
+           "resolve_workers", "run_chunks"]
 
 
 def available_cores() -> int:
@@ -65,12 +79,124 @@ def _init_worker(x64: bool):
     jax.config.update("jax_enable_x64", bool(x64))
 
 
-def run_chunks(fn, tasks, workers: int, on_done) -> None:
+def initialize(coordinator_address: str | None = None, num_processes: int | None = None,
+               process_id: int | None = None, **options) -> tuple[int, int]:
+    """Join a job of several JAX processes (this machine's or other hosts'):
+    :func:`jax.distributed.initialize` with the same arguments, after
+    choosing the CPU backend's collectives (gloo), which the gathering of the
+    results needs on CPU hosts. With no arguments JAX detects the cluster
+    (SLURM, Open MPI, ...); otherwise give all three (``coordinator_address``
+    "host:port" of process 0). Call it once per process, before any JAX
+    computation. Returns :func:`process_group`.
+
+    Example (two processes on this machine, each running)::
+
+        parallel.initialize("127.0.0.1:12345", num_processes=2, process_id=i)
+        study = a.branch_study(cs, cb, out_dir="shared/dir")  # rows split, results on both
+    """
+    import jax
+
+    given = [v is not None for v in (coordinator_address, num_processes, process_id)]
+    if any(given) and not all(given):
+        raise ValueError(f"give coordinator_address, num_processes and process_id together "
+                         f"(or none, for the cluster's auto-detection), got "
+                         f"coordinator_address={coordinator_address!r}, "
+                         f"num_processes={num_processes!r}, process_id={process_id!r}")
+    if all(given):
+        num_processes = checks.integer(num_processes, "num_processes", minimum=1)
+        process_id = checks.integer(process_id, "process_id", minimum=0,
+                                    maximum=num_processes - 1)
+        if not isinstance(coordinator_address, str) or ":" not in coordinator_address:
+            raise ValueError(f"coordinator_address must be 'host:port', got "
+                             f"coordinator_address={coordinator_address!r}")
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator_address, num_processes, process_id, **options)
+    return process_group()
+
+
+def process_group() -> tuple[int, int]:
+    """``(index, count)``: this process's place in its JAX job, ``(0, 1)`` for
+    a process on its own (:func:`initialize` not called)."""
+    import jax
+
+    return int(jax.process_index()), int(jax.process_count())
+
+
+def is_main_process() -> bool:
+    """True in process 0 of the job (the one that writes a job's outputs),
+    and in a process on its own."""
+    return process_group()[0] == 0
+
+
+def _allgather_bytes(payload: bytes) -> list:
+    """Every process's ``payload``, in process order, on every process (two
+    ``process_allgather`` calls: the lengths, then the padded bytes)."""
+    from jax.experimental import multihost_utils
+
+    sizes = np.asarray(multihost_utils.process_allgather(np.array([len(payload)], np.int32)))
+    buffer = np.zeros(int(sizes.max()), np.uint8)
+    buffer[:len(payload)] = np.frombuffer(payload, np.uint8)
+    gathered = np.asarray(multihost_utils.process_allgather(buffer))
+    return [gathered[i, :int(n)].tobytes() for i, n in enumerate(sizes.reshape(-1))]
+
+
+def agree(values):
+    """Process 0's ``values`` (a list of ints, e.g. the chunks still to
+    compute) on every process of the job, so that all divide the same work
+    (a process that looked at the chunk files later could see more of them
+    finished). Returns ``values`` unchanged for a process on its own."""
+    if process_group()[1] == 1:
+        return list(values)
+    payload = pickle.dumps([int(v) for v in values]) if is_main_process() else b""
+    return pickle.loads(_allgather_bytes(payload)[0])
+
+
+def run_chunks(fn, tasks, workers: int, on_done, on_gathered=None) -> None:
     """``on_done(k, fn(*tasks[k]))`` for every k, in ``workers`` processes
     (module docstring). ``fn`` and the tasks must be picklable (module-level
     functions, arrays, dataclasses). An exception in a task is raised here,
-    after the pool has been shut down."""
+    after the pool has been shut down.
+
+    In a job of several JAX processes (:func:`initialize`), every process
+    calls this with the same tasks; process i computes the tasks
+    k = i, i + P, i + 2P, ... (P processes; in ``workers`` local processes),
+    ``on_done`` is called for those as they finish, and then every process's
+    results are gathered to every process, ``on_gathered(k, result)`` (default
+    ``on_done``) called for the others' tasks. A task that raised in any
+    process is raised in all of them, after the gathering."""
     tasks = list(tasks)
+    index, count = process_group()
+    if count > 1:
+        mine = list(range(index, len(tasks), count))
+        results, error = {}, None
+
+        def own(i, result):
+            results[mine[i]] = result
+            on_done(mine[i], result)
+
+        try:
+            _run_local(fn, [tasks[k] for k in mine], workers, own)
+        except Exception as err:  # noqa: BLE001 - re-raised below, in every process
+            error = err
+        payload = pickle.dumps((results, None if error is None else
+                                f"{type(error).__name__}: {error}"))
+        others = [pickle.loads(b) for b in _allgather_bytes(payload)]
+        if error is not None:
+            raise error
+        failed = [f"process {i}: {e}" for i, (_, e) in enumerate(others) if e is not None]
+        if failed:
+            raise RuntimeError("a task failed in another process of the job: "
+                               + "; ".join(failed))
+        for i, (part, _) in enumerate(others):
+            if i != index:
+                for k in sorted(part):
+                    (on_gathered or on_done)(k, part[k])
+        return
+    _run_local(fn, tasks, workers, on_done)
+
+
+def _run_local(fn, tasks, workers: int, on_done) -> None:
+    """:func:`run_chunks` within this process and its own workers."""
     if workers <= 1 or len(tasks) <= 1:
         for k, task in enumerate(tasks):
             on_done(k, fn(*task))
@@ -79,7 +205,7 @@ def run_chunks(fn, tasks, workers: int, on_done) -> None:
 
     context = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(
-            max_workers=workers, mp_context=context, initializer=_init_worker,
+            max_workers=min(workers, len(tasks)), mp_context=context, initializer=_init_worker,
             initargs=(bool(jax.config.jax_enable_x64),)) as pool:
         futures = {pool.submit(fn, *task): k for k, task in enumerate(tasks)}
         try:

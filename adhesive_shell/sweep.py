@@ -226,10 +226,10 @@ def _shard_batch(tree, size):
     count and shard it across the devices (a no-op on one device).
 
     Padding repeats the last member; callers slice the result back to ``size``.
-    Multi-host: call ``jax.distributed.initialize()`` first, and
-    ``jax.devices()`` spans every host's devices.
+    This process's devices only (``jax.local_devices()``): in a job of several
+    processes each computes its own chunks (:mod:`adhesive_shell.parallel`).
     """
-    devices = jax.devices()
+    devices = jax.local_devices()
     if len(devices) == 1:
         return tree
     pad = (-size) % len(devices)
@@ -638,7 +638,11 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         depend on it (each chunk is computed alone either way). Use
         ``rows_per_chunk=1`` (the default) so that there are chunks to share
         out. Workers are spawned, so a script that uses them needs the
-        ``if __name__ == "__main__":`` guard.
+        ``if __name__ == "__main__":`` guard. In a job of several JAX
+        processes (:func:`adhesive_shell.parallel.initialize`, e.g. one per
+        host), the chunks are divided between the processes, each writes its
+        own chunk files, and every process returns the whole grid; the
+        ``workers`` are then each process's own.
       **solver_options: further :class:`~adhesive_shell.optim.SolverConfig` fields.
 
     Returns:
@@ -708,12 +712,13 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
                                     if n.startswith(p + ".")} for p in stored}
                     done[0] += 1
                     progress(done[0], len(chunks), f"{labels[k]} loaded from {path}")
-    todo = [k for k in range(len(chunks)) if parts[k] is None]
+    # In a job of several processes, all divide process 0's list.
+    todo = parallel.agree([k for k in range(len(chunks)) if parts[k] is None])
     workers = parallel.resolve_workers(workers, len(todo))
 
-    def finished(i, data):
+    def finished(i, data, write=True):
         k = todo[i]
-        if paths[k] is not None:
+        if write and paths[k] is not None:
             flat = {f"{p}.{n}": v for p, d in data.items() for n, v in d.items()}
             write_npz_atomic(paths[k], key=np.asarray(key), C_s=chunks[k], C_b=cb, **flat)
         parts[k] = data
@@ -727,7 +732,8 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
                  + (f" ({workers} workers)" if workers > 1 else ""))
     parallel.run_chunks(_compute_rows, [(chunks[k], cb, protocols, mesh, scene, eps, sigma, x0,
                                          dt, config, batched, check, seed, refine)
-                                        for k in todo], workers, finished)
+                                        for k in todo], workers, finished,
+                        lambda i, data: finished(i, data, write=False))
 
     settings = dict(mesh=mesh, scene=scene, eps=float(eps), sigma=float(sigma), dtype=dt,
                     config=config, check=check, seed=seed)
