@@ -126,6 +126,7 @@ nav:
       - observables: api/observables.md
       - sweep: api/sweep.md
       - parallel: api/parallel.md
+      - batching: api/batching.md
       - transition: api/transition.md
       - paper: api/paper.md
       - fitting: api/fitting.md

@@ -224,17 +224,28 @@ def relax_one(p: Params, x_start, mesh: Mesh, scene: Scene, config: SolverConfig
     Returns:
       :class:`Relaxation` with scalar fields.
     """
-    n = mesh.n_beads
+    fn, precondition = _problem(mesh, scene, config, x_start.dtype)
+    out = minimise(fn, x_start.reshape(-1), p, config=config, precondition=precondition)
+    return _relaxation(p, out, mesh, scene)
+
+
+def _problem(mesh: Mesh, scene: Scene, config: SolverConfig, dtype):
+    """What :func:`~adhesive_shell.optim.minimise` is given for one shell:
+    ``(fn, precondition)``, fn(flat (3N,) positions, params) -> (E, grad E)
+    and the preconditioner the config asks for (None for none)."""
     precondition = None
     degree = config.precondition_degree
     if config.precondition == "auto":
         degree = resolved_degree(mesh, degree) if config.solver == "lbfgs" else None
     if config.precondition == "laplacian" or (config.precondition == "auto" and degree):
-        precondition = laplacian_preconditioner(mesh, degree, config.precondition_shift,
-                                                x_start.dtype)
-    out = minimise(_flat_value_and_grad(mesh, scene), x_start.reshape(-1), p, config=config,
-                   precondition=precondition)
-    x = out.x.reshape(n, 3)
+        precondition = laplacian_preconditioner(mesh, degree, config.precondition_shift, dtype)
+    return _flat_value_and_grad(mesh, scene), precondition
+
+
+def _relaxation(p: Params, out, mesh: Mesh, scene: Scene) -> Relaxation:
+    """The :class:`Relaxation` of one shell from the solver's
+    :class:`~adhesive_shell.optim.OptimiseResult` ``out`` (traceable)."""
+    x = out.x.reshape(mesh.n_beads, 3)
     energies = scene.components(x, p, mesh)
     # Only a start the solver refused (status NONFINITE) can carry non-finite
     # numbers (accepted iterates are finite); report those as +inf, never NaN.

@@ -8,11 +8,11 @@ Contract
 protocols, each jitted over a chunk of C_s rows (``rows_per_chunk``):
 
 * ``"fresh"``: every point relaxed from the same perturbed sphere (the seed's
-  start): vmapped over the chunk on an accelerator, one relaxation per
-  point in a Python loop on a CPU (``batched``; on a 2-core CPU the loop is
-  several times faster, because a vmapped while_loop runs until its slowest
-  member has converged: docs/guide/speed-accuracy.md,
-  benchmarks/results/overhead.md).
+  start): a compacted batch over the chunk on an accelerator
+  (:mod:`adhesive_shell.batching`), one relaxation per point in a Python
+  loop on a CPU (``batched``; on a 2-core CPU the loop measured 1.23x faster
+  than the compacted batch and 17x faster than one vmapped call, which runs
+  until its slowest member has converged: docs/guide/speed-accuracy.md).
 * ``"down"``: continuation in decreasing C_b. The largest C_b starts from the
   perturbed sphere; each smaller C_b starts from the previous one's minimum
   (``lax.scan`` over C_b, ``vmap`` over C_s). Follows the spherical/disc branch.
@@ -72,6 +72,7 @@ import numpy as np
 
 from . import checks, parallel
 from .archive import write_npz_atomic
+from .batching import default_slots, relax_compacted
 from .energy import PAPER_SCENE, Params, Scene
 from .mesh import Mesh, icosphere
 from .observables import asphericity, classify, indentation, shape_distance, tilt
@@ -411,8 +412,9 @@ def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config,
                       sigma=np.full(S * B, sigma)).astype(dt)
         starts = jnp.broadcast_to(jnp.asarray(x0, dt), (S * B,) + x0.shape)
 
-        def run(params, x):
-            r = relax_batch(params, x, m, scene, config)
+        def run(params, x, compacted=False):
+            r = (relax_compacted(params, x, m, scene, config, slots=default_slots())[0]
+                 if compacted else relax_batch(params, x, m, scene, config))
             if check is None:
                 return r, None
             n = x.shape[0]
@@ -420,7 +422,11 @@ def _compute_rows(cs, cb, protocols, mesh, scene, eps, sigma, x0, dt, config,
                                           np.ones(n, bool), m, scene, config, check)
             return r, (res, pushes)
 
-        if batched:
+        if batched and len(jax.local_devices()) == 1:
+            # Converged members leave, waiting ones take their slots
+            # (adhesive_shell.batching).
+            parts = [run(grid, starts, compacted=True)]
+        elif batched:
             grid, starts = _shard_batch((grid, starts), S * B)
             parts = [run(grid, starts)]
         else:
@@ -605,12 +611,16 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         ``False`` for silence, or a callable ``progress(done, total, message)``;
         default (``None``): a bar when there is more than one chunk
         (:mod:`adhesive_shell.progress`).
-      batched: how "fresh" runs a chunk: ``True``, all its points in one
-        vmapped call; ``False``, one call per point (each point is then
+      batched: how "fresh" runs a chunk: ``True``, all its points as one
+        compacted batch (:func:`~adhesive_shell.batching.relax_compacted`:
+        converged points leave, waiting ones take their slots; one vmapped
+        call sharded across the devices where this process has several);
+        ``False``, one call per point (each point is then
         bitwise its single :func:`~adhesive_shell.solve.relax`). Default
-        (``None``): vmapped where ``jax.default_backend() != "cpu"``, a loop
+        (``None``): batched where ``jax.default_backend() != "cpu"``, a loop
         on a CPU, where it measured faster (docs/guide/speed-accuracy.md: 64 points at
-        N = 812 on 2 cores, 37 s looped against 1598 s vmapped). "down" and
+        N = 812 on 2 cores, 11.2 s looped, 13.8 s compacted, 187.8 s in one
+        vmapped call). "down" and
         "up" are vmapped over C_s either way.
       check_minima: ``True`` (default): every state is checked to be a
         minimum and saddles are pushed off

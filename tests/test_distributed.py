@@ -63,20 +63,12 @@ def _same(path, reference):
             np.testing.assert_array_equal(f[name], reference[name], err_msg=name)
 
 
-def test_two_processes_divide_the_rows_and_give_one_process_result(tmp_path, one_process):
-    outputs = _finish(_start(2, tmp_path))
-    _same(tmp_path / "phase.npz", one_process)
-    # Process 0 wrote the outputs, process 1 said it left them to process 0.
-    assert "wrote" in outputs[0] and "process 0 writes" in outputs[1]
-    assert len(os.listdir(tmp_path / "chunks")) == len(CS)
-
-
 def test_a_killed_job_of_three_is_finished_by_a_rerun_of_two(tmp_path, one_process):
     """Three processes; process 1 (rows 1 and 4) is killed as soon as its first
     chunk file exists, and the others with it (they would wait for it). A job
-    of two processes then computes only the chunks that are missing: the
-    chunk files that survived are not rewritten, and the result is one
-    process's."""
+    of two processes then divides the chunks that are missing between its
+    two processes: the chunk files that survived are not rewritten, and the
+    result is one process's."""
     procs = _start(3, tmp_path)
     chunks = tmp_path / "chunks"
     deadline = time.monotonic() + 300
@@ -95,11 +87,13 @@ def test_a_killed_job_of_three_is_finished_by_a_rerun_of_two(tmp_path, one_proce
     before = {n: os.stat(chunks / n).st_mtime_ns for n in os.listdir(chunks)
               if n.endswith(".npz")}
     assert any(n.endswith("-0001.npz") for n in before) and len(before) < len(CS)
-    _finish(_start(2, tmp_path))
+    outputs = _finish(_start(2, tmp_path))
     _same(tmp_path / "phase.npz", one_process)
     after = {n: os.stat(chunks / n).st_mtime_ns for n in os.listdir(chunks)}
     assert len(after) == len(CS)
     assert all(after[n] == t for n, t in before.items())   # loaded, not recomputed
+    # Process 0 wrote the outputs, process 1 said it left them to process 0.
+    assert "wrote" in outputs[0] and "process 0 writes" in outputs[1]
 
 
 @pytest.mark.parametrize("argv, match", [

@@ -12,6 +12,8 @@ Minimisation (pure JAX: inside jit, under vmap)
     never accepts an infeasible point; ``fn(x, args) -> (value, grad)``;
     returns an :class:`OptimiseResult`. ``SolverConfig`` holds the static
     settings, ``Status`` / ``STATUS_MESSAGES`` say why it stopped.
+    ``minimise_start`` / ``minimise_segment`` run the same iterations in
+    segments (a batch repacked between them: :mod:`adhesive_shell.batching`).
 
 Linear algebra (pure JAX)
   * ``linear_cg(matvec, rhs, args, tol=..., max_iterations=..., modes=...)``:
@@ -42,11 +44,13 @@ from ._lanczos import lanczos
 from ._lobpcg import Eigenpairs, lobpcg
 from ._levenberg_marquardt import LeastSquaresResult, levenberg_marquardt
 from ._linear_cg import LinearSolveResult, linear_cg
-from ._minimise import PRECONDITIONERS, SOLVERS, OptimiseResult, SolverConfig, minimise
+from ._minimise import (PRECONDITIONERS, SOLVERS, OptimiseResult, SolverConfig, minimise,
+                        minimise_segment, minimise_start)
 from ._newton import chord_newton, subspace_iteration
 from ._status import STATUS_MESSAGES, Status, message_reason
 
 __all__ = ["Status", "STATUS_MESSAGES", "message_reason", "SolverConfig", "OptimiseResult", "minimise",
+           "minimise_start", "minimise_segment",
            "SOLVERS", "PRECONDITIONERS", "LinearSolveResult", "linear_cg", "lanczos",
            "Eigenpairs", "lobpcg",
            "fire_step", "fire_refuse", "FIRE_N_MIN", "FIRE_F_INC", "FIRE_F_DEC", "FIRE_ALPHA0",

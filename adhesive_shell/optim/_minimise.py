@@ -318,6 +318,67 @@ def minimise(fn: Callable, x0, args=None, *, config: SolverConfig = SolverConfig
       >>> bool(out.converged)  # doctest: +SKIP
       True
     """
+    _validate(fn, x0, args, config, precondition)
+    x0 = jnp.asarray(x0)
+    body = _body(fn, args, config, precondition, x0.dtype, x0.shape[0])
+    state = lax.while_loop(lambda s: s.status < 0, body, _initial(fn, x0, args, config))
+    return _result(state)
+
+
+def minimise_start(fn: Callable, x0, args=None, *, config: SolverConfig = SolverConfig(),
+                   precondition: Callable | None = None):
+    """The state :func:`minimise` starts from (the value and gradient at
+    ``x0``, an empty memory), for running it in segments
+    (:func:`minimise_segment`).
+
+    Args:
+      fn, x0, args, config, precondition: as :func:`minimise` (``x0`` (n,)).
+
+    Returns:
+      the solver's state: a pytree of arrays (``x`` (n,), the memory (m, n),
+      counters ()), which crosses jit and vmap, so that a batch of states can
+      be packed and unpacked member by member between segments.
+    """
+    _validate(fn, x0, args, config, precondition)
+    return _initial(fn, jnp.asarray(x0), args, config)
+
+
+def minimise_segment(fn: Callable, state, args=None, *, config: SolverConfig = SolverConfig(),
+                     precondition: Callable | None = None, iterations: int = 100):
+    """Go on from a state for at most ``iterations`` more iterations, or
+    until the run stops. The iterates are those of one :func:`minimise` run
+    (the same loop body; only where the loop pauses differs).
+
+    Args:
+      fn, args, config, precondition: as :func:`minimise`, the same as for
+        the state's start.
+      state: :func:`minimise_start`'s state, or a previous segment's
+        (``x`` (n,)).
+      iterations: the most iterations this segment runs (static).
+
+    Returns:
+      ``(state, result)``: the state to go on from and the
+      :class:`OptimiseResult` so far, its status -1 while the run has not
+      stopped.
+    """
+    _validate(fn, state.x, args, config, precondition)
+    body = _body(fn, args, config, precondition, state.x.dtype, state.x.shape[0])
+    stop = state.iterations + iterations
+    state = lax.while_loop(lambda s: (s.status < 0) & (s.iterations < stop), body, state)
+    return state, _result(state)
+
+
+def _result(s) -> OptimiseResult:
+    # XLA's max reduction need not propagate NaN (on CPU it can return the
+    # largest finite entry), so a non-finite gradient (only possible at a
+    # refused start) is reported as inf explicitly.
+    max_grad = jnp.where(jnp.all(jnp.isfinite(s.g)), jnp.max(jnp.abs(s.g)), jnp.inf)
+    return OptimiseResult(x=s.x, value=s.f, grad=s.g, status=s.status,
+                          iterations=s.iterations, n_evals=s.n_evals,
+                          max_grad=max_grad.astype(s.x.dtype))
+
+
+def _validate(fn, x0, args, config, precondition):
     if not callable(fn):
         raise ValueError(f"fn must be callable, got {fn!r}")
     if isinstance(args, SolverConfig):
@@ -339,24 +400,19 @@ def minimise(fn: Callable, x0, args=None, *, config: SolverConfig = SolverConfig
         raise ValueError(f"x0 must be a non-empty 1-d float array, got shape {shape}, "
                          f"dtype {dtype}")
 
-    def value_and_grad(x):
-        return fn(x, args)
 
-    def apply_precondition(v):
-        return precondition(v, args)
 
-    cfg = config
-    x0 = jnp.asarray(x0)
+def _initial(fn, x0, args, cfg: SolverConfig) -> _State:
+    """The state at the start ``x0`` (n,): one evaluation, an empty memory."""
     dtype = x0.dtype
     m = cfg.history if cfg.solver == "lbfgs" else 1
     n = x0.shape[0]
-    stall = cfg.stall_iterations or (1000 if dtype == jnp.float32 else 5000)
-    f0, g0 = value_and_grad(x0)
+    f0, g0 = fn(x0, args)
     start_ok = jnp.isfinite(f0) & jnp.all(jnp.isfinite(g0))
     status0 = jnp.where(start_ok, -1, int(Status.NONFINITE))
     status0 = jnp.where(start_ok & (jnp.max(jnp.abs(g0)) <= cfg.tol),
                         int(Status.CONVERGED), status0)
-    init = _State(
+    return _State(
         x=x0, f=f0, g=g0, direction=-g0, step=jnp.zeros((), dtype),
         slope=jnp.zeros((), dtype),
         S=jnp.zeros((m, n), dtype), Y=jnp.zeros((m, n), dtype),
@@ -365,8 +421,19 @@ def minimise(fn: Callable, x0, args=None, *, config: SolverConfig = SolverConfig
         since_best=jnp.int32(0), iterations=jnp.int32(0), n_evals=jnp.int32(1),
         status=jnp.int32(status0))
 
-    def cond(s: _State):
-        return s.status < 0
+
+def _body(fn, args, cfg: SolverConfig, precondition, dtype, n):
+    """One iteration of the solver, ``state -> state`` (the loop body of
+    :func:`minimise` and :func:`minimise_segment`)."""
+
+    def value_and_grad(x):
+        return fn(x, args)
+
+    def apply_precondition(v):
+        return precondition(v, args)
+
+    m = cfg.history if cfg.solver == "lbfgs" else 1
+    stall = cfg.stall_iterations or (1000 if dtype == jnp.float32 else 5000)
 
     def body(s: _State):
         if cfg.solver == "lbfgs":
@@ -433,11 +500,4 @@ def minimise(fn: Callable, x0, args=None, *, config: SolverConfig = SolverConfig
             iterations=iterations, n_evals=s.n_evals + evals,
             status=jnp.int32(status))
 
-    s = lax.while_loop(cond, body, init)
-    # XLA's max reduction need not propagate NaN (on CPU it can return the
-    # largest finite entry), so a non-finite gradient (only possible at a
-    # refused start) is reported as inf explicitly.
-    max_grad = jnp.where(jnp.all(jnp.isfinite(s.g)), jnp.max(jnp.abs(s.g)), jnp.inf)
-    return OptimiseResult(x=s.x, value=s.f, grad=s.g, status=s.status,
-                          iterations=s.iterations, n_evals=s.n_evals,
-                          max_grad=max_grad.astype(dtype))
+    return body
