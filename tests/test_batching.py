@@ -56,10 +56,10 @@ def test_ladder():
     assert ladder(1) == (1,)
 
 
-@pytest.mark.parametrize("slots, segment", [(4, 8)])
+@pytest.mark.parametrize("slots, segment", [(2, 8)])
 def test_each_member_is_its_own_relaxation(slots, segment):
-    """11 shells of different cost through 4 slots (refilled 7 times, then
-    packed down the ladder; more slots than shells: test_sweep's batched
+    """11 shells of different cost through 2 slots (refilled 9 times, then
+    packed down the ladder to 1; more slots than shells: test_sweep's batched
     grid): every result is
     the single relaxation of its start (E_tot to 1e-10, the same shape to
     1e-6 sigma; the iteration counts of the slow ones differ, vmap changing
@@ -89,7 +89,7 @@ def test_a_member_that_does_not_converge_says_so():
     MAX_ITERATIONS after exactly that many, as relax_batch reports it."""
     p, x0 = _grid()
     cfg = solver_config(np.dtype("float64"), "lbfgs", None, 12)
-    r, stats = relax_compacted(p, x0, MESH, PAPER_SCENE, cfg, slots=4, segment=5)
+    r, stats = relax_compacted(p, x0, MESH, PAPER_SCENE, cfg, slots=2, segment=5)
     ref = relax_batch(p, x0, MESH, PAPER_SCENE, cfg)
     np.testing.assert_array_equal(np.asarray(r.status), np.asarray(ref.status))
     assert (np.asarray(r.status) == int(Status.MAX_ITERATIONS)).all()

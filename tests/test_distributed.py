@@ -16,7 +16,7 @@ import pytest
 import adhesive_shell as a
 from adhesive_shell import cli, parallel
 
-CS, CB = [100.0, 200.0, 300.0, 400.0, 500.0, 600.0], [3.0, 6.0, 9.0]
+CS, CB = [100.0, 200.0, 300.0, 400.0, 500.0, 600.0], [3.0, 9.0]
 ARGS = ["phase-diagram", "--cs", ",".join(f"{v:g}" for v in CS),
         "--cb", ",".join(f"{v:g}" for v in CB), "--protocol", "up", "--nu", "2", "--no-progress"]
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import adhesive_shell as a
-from adhesive_shell.sweep import phase_diagram, parse_values
+from adhesive_shell.sweep import phase_diagram, phase_diagrams, parse_values
 
 CS = [100.0, 300.0]
 CB = [9.0, 2.0, 5.0]  # deliberately unsorted: results follow the given order
@@ -178,10 +178,10 @@ from adhesive_shell import sweep
 assert len(jax.devices()) == 4
 placed = sweep._shard_batch(jnp.zeros((6, 3)), 6)
 assert placed.shape == (8, 3) and len(placed.sharding.device_set) == 4
-out = {}
-for protocol in ("fresh", "down", "up"):
-    pd = sweep.phase_diagram([100.0, 200.0, 300.0], [2.0, 6.0], protocol, mesh=a.icosphere(3, 0.75))
-    out[protocol] = {k: pd[k].tolist() for k in ("E_tot", "H_over_R", "converged")}
+runs = sweep.phase_diagrams([100.0, 200.0, 300.0], [2.0, 6.0], ("fresh", "down", "up"),
+                            mesh=a.icosphere(3, 0.75))
+out = {p: {k: pd[k].tolist() for k in ("E_tot", "H_over_R", "converged")}
+       for p, pd in runs.items()}
 print(json.dumps(out))
 """
 
@@ -197,8 +197,12 @@ def test_four_devices_shard_the_grid_and_agree_with_one(tiny):
                           text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     sharded = json.loads(proc.stdout.strip().splitlines()[-1])
+    # One device; the protocols computed together equal separate runs
+    # (test_joint_protocols_equal_separate_runs).
+    ones = phase_diagrams([100.0, 200.0, 300.0], [2.0, 6.0], ("fresh", "down", "up"), mesh=tiny)
+    assert set(sharded) == {"fresh", "down", "up"}
     for protocol, values in sharded.items():
-        single = phase_diagram([100.0, 200.0, 300.0], [2.0, 6.0], protocol, mesh=tiny)
+        single = ones[protocol]
         assert np.all(values["converged"]) and single["converged"].all()
         np.testing.assert_allclose(values["E_tot"], single["E_tot"], rtol=1e-10)
         np.testing.assert_allclose(values["H_over_R"], single["H_over_R"], atol=1e-7)
