@@ -162,8 +162,8 @@ def relax_compacted(params: Params, x0, mesh: Mesh, scene: Scene, config: Solver
     def starts(indices):
         """Start states of ``indices`` padded to the batch size."""
         pad = list(indices) + [indices[-1]] * (size - len(indices))
-        return _take(params, pad), _start(_take(params, pad), x0[jnp.asarray(pad)],
-                                          mesh, scene, config)
+        chosen = _take(params, pad)
+        return chosen, _start(chosen, x0[jnp.asarray(pad)], mesh, scene, config)
 
     first = waiting[:size]
     del waiting[:size]

@@ -813,7 +813,8 @@ def _states(settings, cs, cb, x):
     """Relax the (K, N, 3) starts ``x`` at (cs, cb) with the diagram's
     settings, check each is a minimum (pushing saddles off), and observe
     them: a dict of (K,) arrays (``transition.OBSERVABLES``, shape_class,
-    converged, which includes the check's verdict) and ``positions``."""
+    converged, which includes the check's verdict; the observables of
+    :func:`_observe_rows`) and ``positions``."""
     m, dt, check = settings["mesh"].astype(settings["dtype"]), settings["dtype"], settings["check"]
     k = x.shape[0]
     p = Params(C_s=np.full(k, cs), C_b=np.full(k, cb), eps=np.full(k, settings["eps"]),
@@ -822,12 +823,10 @@ def _states(settings, cs, cb, x):
     key = jax.random.PRNGKey(settings["seed"])
     r, res, pushes = verify_batch(p, r, random_start(key, k, m, check.block, dt), np.ones(k, bool),
                                   m, settings["scene"], settings["config"], check)
-    data = _unpack(r, (res, pushes, check.negative))
-    pos = data["positions"]
-    data["H_over_R"] = np.asarray(indentation(pos, float(np.asarray(m.radius)), m.rest_height))
-    data["Delta"] = np.asarray(asphericity(pos))
-    data["shape_class"] = np.asarray([classify(q, m, settings["sigma"])[0] for q in pos])
-    return data
+    # The grid's own observables (one row of K points).
+    data = _observe_rows({n: v[None] for n, v in _unpack(r, (res, pushes, check.negative)).items()},
+                         settings["mesh"], settings["sigma"])
+    return {n: v[0] for n, v in data.items()}
 
 
 def _crossing_end(cb, d, u, j0, k0):
