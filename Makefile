@@ -13,6 +13,11 @@ VENV_STAMP := $(VENV)/.created
 DEMO_STAMP := $(VENV)/.installed-demo
 TEST_STAMP := $(VENV)/.installed-test
 STAMP := $(TEST_STAMP)
+# `make test` runs the test files on this many pytest-xdist worker processes
+# (each file on one worker, so its module fixtures are computed once); each
+# worker holds a JAX runtime of up to ~4 GB. `make test TEST_WORKERS=1` runs
+# them one after the other.
+TEST_WORKERS ?= 2
 
 .PHONY: demo test install bench bench-quick bench-extra bench-deps clean
 
@@ -35,7 +40,7 @@ demo: $(DEMO_STAMP)
 	$(BIN)/adhesive-shell figure2 --out figures
 
 test: $(TEST_STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 bench-deps: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e ".[bench]"

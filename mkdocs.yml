@@ -130,6 +130,7 @@ nav:
       - transition: api/transition.md
       - paper: api/paper.md
       - fitting: api/fitting.md
+      - measurement: api/measurement.md
       - stability: api/stability.md
       - arclength: api/arclength.md
       - neb: api/neb.md

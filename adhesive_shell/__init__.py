@@ -22,7 +22,9 @@ The physics, here at the top level
   * phase diagrams: ``phase_diagram``, ``phase_diagrams`` (a ``PhaseDiagram``),
     ``branch_study``;
   * derivatives and fits: ``equilibrium``, ``sensitivity``, ``fit`` (a
-    ``FitResult``);
+    ``FitResult``) and its partial targets ``HeightMap`` (AFM) and
+    ``Silhouette`` (a side view), ``fit_many`` (a population of shapes, a
+    ``PopulationFit``);
   * stability and barriers: ``lowest_modes``, ``relax_to_minimum``, ``follow``
     (a branch of equilibria through its folds), ``minimum_energy_path`` (a
     ``Band``);
@@ -41,7 +43,8 @@ Everything else, from its submodule
   * ``.sweep`` (phase diagrams, branches, ``save_phase``), ``.transition``
     (C_b*, coexistence, the critical point), ``.paper`` (Figures 2-5 and
     ``reproduce``: everything the paper reports, with a paper-vs-ours table);
-  * ``.fitting`` (``loss_landscape``, ``sample_cloud``), ``.implicit``,
+  * ``.fitting`` (``loss_landscape``, ``sample_cloud``), ``.measurement``
+    (``height_map``, ``silhouette``: synthetic measurements), ``.implicit``,
     ``.stability`` (``screen``), ``.arclength`` (``Branch``,
     ``stability_changes``, ``barriers``), ``.neb`` (``nudged_elastic_band``,
     ``match_labels``), ``.compress``;
@@ -63,7 +66,8 @@ from .observables import bead_energies, observe
 from .solve import Relaxation, default_tol, initial_positions, relax
 from .sweep import PhaseDiagram, branch_study, phase_diagram, phase_diagrams
 from .implicit import equilibrium, sensitivity
-from .fitting import FitResult, fit
+from .fitting import FitResult, PopulationFit, fit, fit_many
+from .measurement import HeightMap, Silhouette
 from .stability import lowest_modes, relax_to_minimum
 from .arclength import follow
 from .neb import Band, minimum_energy_path
@@ -79,7 +83,8 @@ __all__ = [
     "Plate", "PointForce", "Pressure", "SelfAvoidance", "PAPER_SCENE", "initial_positions",
     "relax", "Relaxation", "default_tol", "observe", "bead_energies",
     "phase_diagram", "phase_diagrams", "PhaseDiagram", "branch_study",
-    "equilibrium", "sensitivity", "fit", "FitResult",
+    "equilibrium", "sensitivity", "fit", "FitResult", "fit_many", "PopulationFit", "HeightMap",
+    "Silhouette",
     "lowest_modes", "relax_to_minimum", "follow", "minimum_energy_path", "Band",
     "export", "__version__",
 ]

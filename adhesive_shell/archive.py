@@ -62,6 +62,7 @@ from . import checks
 from .checks import BadInput
 
 __all__ = ["FORMAT_VERSION", "save_shell", "load_shell", "load_phase", "load_points",
+           "load_height_map",
            "read_result", "mesh_of", "export_result", "write_npz_atomic"]
 
 FORMAT_VERSION = 1
@@ -250,17 +251,18 @@ def load_phase(path):
                          protocol=str(protocol), data=data, positions=positions), meta)
 
 
-def load_points(path) -> np.ndarray:
-    """A measured point cloud (M, 3), float64, sigma units, z from the substrate.
+def load_points(path, columns: int = 3) -> np.ndarray:
+    """A measured point cloud (M, 3) (or, with ``columns=2``, a silhouette's
+    (K, 2) outline points (u, z)), float64, sigma units, z from the substrate.
 
-    ``path``: an ``.npy`` file with one (M, 3) array, an ``.npz`` with one
-    array (or an array named ``points``), or text (``.csv``: comma separated;
-    anything else, e.g. ``.txt``: whitespace separated; ``#`` comments).
-    Loaded without pickle. A missing or malformed file, a pickled object
-    array, a shape other than (M, 3) with M >= 1, or a non-finite value
-    raises :class:`~adhesive_shell.checks.BadInput` naming the file."""
+    ``path``: an ``.npy`` file with one (M, columns) array, an ``.npz`` with
+    one array (or an array named ``points``), or text (``.csv``: comma
+    separated; anything else, e.g. ``.txt``: whitespace separated; ``#``
+    comments). Loaded without pickle. A missing or malformed file, a pickled
+    object array, another shape, or a non-finite value raises
+    :class:`~adhesive_shell.checks.BadInput` naming the file."""
     path = _readable(path, "shape file")
-    what = "an (M, 3) array of points"
+    what = f"an (M, {columns}) array of points"
     lower = path.lower()
     try:
         if lower.endswith(".npy"):
@@ -286,7 +288,7 @@ def load_points(path) -> np.ndarray:
         raise BadInput(f"cannot read {path!r} as {what}: it holds {type(data).__name__}")
     if data.dtype.kind not in "fiu":
         raise BadInput(f"cannot read {path!r} as {what}: dtype {data.dtype}, not numbers")
-    if data.ndim != 2 or data.shape[1] != 3 or data.shape[0] < 1:
+    if data.ndim != 2 or data.shape[1] != columns or data.shape[0] < 1:
         raise BadInput(f"cannot read {path!r} as {what}: got shape {data.shape}")
     data = data.astype(np.float64)
     bad = ~np.isfinite(data)
@@ -294,6 +296,28 @@ def load_points(path) -> np.ndarray:
         row = int(np.argwhere(bad)[0][0])
         raise BadInput(f"cannot read {path!r} as {what}: non-finite point: row {row}")
     return data
+
+
+def load_height_map(path):
+    """An AFM height map from an ``.npz`` with arrays ``x`` (nx,), ``y`` (ny,)
+    and ``z`` (ny, nx) (sigma; NaN where not measured) and optionally a scalar
+    ``floor``: a :class:`~adhesive_shell.measurement.HeightMap`. Loaded without
+    pickle; what is missing or malformed raises
+    :class:`~adhesive_shell.checks.BadInput` naming the file."""
+    from .measurement import HeightMap
+
+    what = "a height map (an .npz with x, y, z)"
+    arrays = _read_npz(path, what)
+    missing = [k for k in ("x", "y", "z") if k not in arrays]
+    if missing:
+        raise BadInput(f"cannot read {os.fspath(path)!r} as {what}: no {', '.join(missing)} "
+                       f"(it holds {', '.join(arrays) or 'nothing'})")
+    floor = arrays.get("floor")
+    try:
+        return HeightMap(arrays["x"], arrays["y"], arrays["z"],
+                         None if floor is None else float(np.asarray(floor)))
+    except (TypeError, ValueError) as err:
+        raise BadInput(f"cannot read {os.fspath(path)!r} as {what}: {err}") from None
 
 
 def read_result(path):

@@ -203,13 +203,23 @@ def _parser():
     p = _command(sub, "fit", "fit C_s and C_b to a measured shape or to observables", (
         "  standard output: C_s, C_b with standard errors, the loss, each start\n"
         "  FILE               with --json FILE: the fit record"),
-        description="Fit C_s and C_b (eps units) to a measured shape (a point cloud) or to "
-                    "measured observables. Give one of the two: a SHAPE file, or "
-                    "--observables.")
+        description="Fit C_s and C_b (eps units) to a measured shape or to measured "
+                    "observables. Give one target: a SHAPE file (a point cloud, e.g. a "
+                    "confocal stack, which may miss the contact region), --height-map (AFM), "
+                    "--silhouette (a side view) or --observables.")
     p.add_argument("shape", nargs="?", default=None,
                    help="an .npy, .npz (one array, or one named 'points'), .txt or .csv file "
                         "with an (M, 3) array of surface points, sigma units, z from the "
                         "substrate")
+    p.add_argument("--height-map", default=None, metavar="FILE",
+                   help="fit an AFM height map instead: an .npz with x (nx,), y (ny,) and z "
+                        "(ny, nx), the upper surface's height above the substrate (sigma, NaN "
+                        "where not measured), optionally a scalar floor (heights at or below "
+                        "it are the substrate; default half the well height)")
+    p.add_argument("--silhouette", default=None, metavar="FILE",
+                   help="fit a side view instead: a file as SHAPE with a (K, 2) array of "
+                        "outline points (u, z), u horizontal in the image (any offset), z "
+                        "above the substrate")
     p.add_argument("--observables", default=None,
                    help="fit observables instead: NAME=VALUE[+-UNCERTAINTY],... with NAME "
                         "one of H_R, Delta, contact_radius, e.g. H_R=0.2,Delta=0.01+-0.001")
@@ -222,6 +232,9 @@ def _parser():
     p.add_argument("--sigma", type=_finite_float, default=1.0, help="adhesion length")
     p.add_argument("--max-iterations", type=int, default=30,
                    help="Levenberg-Marquardt iterations per start")
+    p.add_argument("--start", action="append", default=None, metavar="C_S,C_B",
+                   help="a start of the fit (repeat for several); default Figure 2's four "
+                        "points, one per shape class")
     p.add_argument("--no-profile", dest="profile", action="store_false",
                    help="skip the profile intervals of the constants (faster; the standard "
                         "errors are then the Gauss-Newton ones, unchecked)")
@@ -530,20 +543,50 @@ def _parse_observables(text):
     return out
 
 
+def _parse_start(text):
+    """--start C_S,C_B -> (C_s, C_b), both positive and finite."""
+    parts = text.split(",")
+    try:
+        values = tuple(float(v) for v in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 2 or not all(np.isfinite(v) and v > 0 for v in values):
+        raise BadInput(f"--start must be two positive numbers C_S,C_B, got {text!r}")
+    return values
+
+
 def _cmd_fit(args):
     with _validating():
-        if args.shape is None and args.observables is None:
+        given = [name for name, v in (("a shape file", args.shape),
+                                      ("--height-map", args.height_map),
+                                      ("--silhouette", args.silhouette),
+                                      ("--observables", args.observables)) if v is not None]
+        if not given:
             raise BadInput("fit needs a target: give a shape file (an .npy/.npz/.txt/.csv of "
-                           "(M, 3) surface points) or --observables NAME=VALUE,... (e.g. "
-                           "--observables H_R=0.2,Delta=0.01)")
-        if args.shape is not None and args.observables is not None:
-            raise BadInput("fit takes one target: give a shape file or --observables, not both")
-        from .archive import load_points
+                           "(M, 3) surface points), --height-map FILE, --silhouette FILE or "
+                           "--observables NAME=VALUE,... (e.g. --observables H_R=0.2,"
+                           "Delta=0.01)")
+        if len(given) > 1:
+            raise BadInput(f"fit takes one target, got {' and '.join(given)}")
+        from .archive import load_height_map, load_points
+        from .measurement import Silhouette
 
-        target = (_parse_observables(args.observables) if args.observables is not None
-                  else load_points(args.shape))
+        if args.observables is not None:
+            target = _parse_observables(args.observables)
+        elif args.height_map is not None:
+            target = load_height_map(args.height_map)
+        elif args.silhouette is not None:
+            try:
+                target = Silhouette(load_points(args.silhouette, columns=2))
+            except BadInput:
+                raise
+            except ValueError as err:
+                raise BadInput(f"{args.silhouette}: {err}") from None
+        else:
+            target = load_points(args.shape)
         if args.max_iterations < 1:
             raise BadInput(f"--max-iterations must be >= 1, got {args.max_iterations}")
+        starts = None if args.start is None else [_parse_start(s) for s in args.start]
         if args.json:
             checks.writable_directory(os.path.dirname(os.path.abspath(args.json)),
                                       "--json directory")
@@ -563,7 +606,7 @@ def _cmd_fit(args):
     from .paper import json_safe
 
     mesh = icosphere(args.nu, args.radius)
-    result = fit(target, mesh, eps=args.eps, sigma=args.sigma,
+    result = fit(target, mesh, starts=starts, eps=args.eps, sigma=args.sigma,
                  max_iterations=args.max_iterations, progress=args.progress,
                  profile=args.profile)
     print(f"C_s = {result.C_s:.6g} +- {result.C_s_std:.2g}, C_b = {result.C_b:.6g} +- "
@@ -575,6 +618,9 @@ def _cmd_fit(args):
             ok = getattr(result, f"{name}_identified")
             print(f"  {name}: 95% profile interval [{lo:.4g}, {hi:.4g}], "
                   f"{'identified' if ok else 'NOT identified by this target'}")
+    if result.misfit_correlation is not None:
+        print(f"  residuals: neighbour correlation {result.misfit_correlation:.2f}, "
+              f"{'the noise' if result.model_fits else 'the model misses the data'}")
     for s in result.starts:
         print(f"  start ({s['start_C_s']:g}, {s['start_C_b']:g}) -> ({s['C_s']:.4g}, "
               f"{s['C_b']:.4g}), loss {s['loss']:.3g}{'' if s['converged'] else ' (not converged)'}")

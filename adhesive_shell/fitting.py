@@ -6,7 +6,7 @@ Contract
 ``fit(target, mesh, ...)`` returns a :class:`FitResult`: the fitted C_s and
 C_b (in units of eps) with standard errors, the loss, the loss history,
 whether the fit converged, and the result of every start. ``target`` is
-either
+a height map or a silhouette (below, "Shapes seen in part"), or
 
 * a point cloud: an (M, 3) array of measured surface points in sigma units,
   z measured from the substrate, with any M, any translation in x and y, any
@@ -28,23 +28,37 @@ uncertainties. The Jacobian J comes from implicit differentiation
 iteration), never from back-propagating through the solver.
 
 * Point cloud residuals: the signed distance of each measured point to the
-  plane of its nearest model triangle (point-to-plane, as in ICP), over
-  sqrt(M), after moving the points by a pose: a rotation phi about z and a
-  translation (tx, ty). The pose is fitted together with the constants (q =
-  (log C_s, log C_b, phi, tx, ty)), starting from matched x/y centroids and
-  the best of 72 angles; nearest triangles are recomputed at every
-  iteration. Only measured-to-model distances enter, so a cloud that covers
-  part of the shell (the top surface an AFM sees) is fitted as it is. The
-  substrate is z = 0 in both, so there is no z translation.
+  plane of its nearest model triangle (point-to-plane, as in ICP; nearest by
+  point-to-triangle distance), over sqrt(M), after moving the points by a
+  pose: a rotation phi about z and a translation (tx, ty). The pose is
+  fitted together with the constants (q = (log C_s, log C_b, phi, tx, ty)),
+  starting from the best of 72 angles with matched x/y centroids, each
+  refined by Gauss-Newton in the pose alone (:func:`_start_pose`); nearest
+  triangles are recomputed at every iteration. Only measured-to-model
+  distances enter, so a cloud that covers part of the shell (a confocal
+  stack without its contact region) is fitted as it is. The substrate is
+  z = 0 in both, so there is no z translation.
 * Observable residuals: (model - target) / uncertainty; default uncertainty
   1e-3 for H/R, 1e-2 Delta (relative) and 1e-2 sigma for the contact radius.
 
-Uncertainties: cov(q) = s^2 (J^T J)^-1 at the optimum (the pose included, so
-the constants' errors account for it), with s^2 the residual variance per
-degree of freedom for a point cloud, s^2 = 1 for observables with given
-uncertainties; C_std = C * std(log C). Where J^T J is
-singular (fewer informative observables than parameters; a class (a) sphere
-that barely deforms) the standard errors are infinite and the result says so.
+Uncertainties: the covariance of (log C_s, log C_b) is s^2 (J_c^T (1 - P)
+J_c)^-1 at the optimum, J_c the constants' columns of J and P the projection
+onto the span of the pose's columns: the constants' block of s^2 (J^T J)^-1
+(the pose marginalised, so the constants' errors account for it), and defined
+also where the pose is not (a silhouette of an axisymmetric shell does not
+fix its viewing angle). s^2 is the residual variance per degree of freedom
+for a measured shape (point cloud, height map, silhouette), 1 for observables
+with given uncertainties; C_std = C * std(log C). Where that block is
+singular (fewer informative observables than parameters) the standard errors
+are infinite and the result says so.
+
+Shapes seen in part (:mod:`~adhesive_shell.measurement`): a
+:class:`~adhesive_shell.measurement.HeightMap` (AFM: the upper surface on a
+grid; vertical residuals of its pixels against the model's topmost triangles)
+and a :class:`~adhesive_shell.measurement.Silhouette` (a side view: outline
+points against the model's projected contour edges, pose the viewing angle
+and the image offset) are targets too; a confocal stack without the contact
+region is a point cloud, whose residuals are measured-to-model already.
 
 Starts: the loss is not convex across the buckling transition, so the fit
 starts from one point in each shape class (Figure 2's four points by
@@ -87,16 +101,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import checks
+from . import checks, measurement
 from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
 from .implicit import equilibrium, sensitivity
+from .measurement import HeightMap, Silhouette
 from .mesh import Mesh, icosphere
 from .observables import asphericity, indentation
 from .optim import Status, levenberg_marquardt
 from .paper import FIGURE2_POINTS
 from .progress import resolve_progress
 
-__all__ = ["FitResult", "fit", "check_target", "contact_radius", "OBSERVABLES",
+__all__ = ["FitResult", "fit", "fit_many", "PopulationFit", "check_target", "contact_radius", "OBSERVABLES",
+           "MISFIT_CORRELATION", "misfit_correlation",
            "PROFILE_LEVEL", "PROFILE_DCHI2", "PROFILE_RANGE", "PROFILE_IDENTIFIED",
            "DEFAULT_UNCERTAINTY", "observable_values", "sample_cloud", "loss_landscape"]
 
@@ -153,7 +169,18 @@ class FitResult:
     not (``cov_log`` keeps the Gauss-Newton covariance as computed).
     ``profile``: the scan, per constant a list of (value, loss) pairs, with
     the threshold ``delta_loss`` (loss units) and whether each side was
-    bounded; None where no profile was computed."""
+    bounded; None where no profile was computed.
+
+    ``misfit_correlation``: the correlation of each measured point's residual
+    with its nearest measured neighbour's (None for observables): near 0
+    (within a few 1/sqrt(M)) where the residuals are the measurement's noise,
+    towards 1 where the model misses the data by a smooth misfit (another
+    minimum of the energy, or a mesh coarser than the measured shape).
+    ``model_fits``: it is at most ``MISFIT_CORRELATION`` (or 5/sqrt(M), five
+    spreads of noise, for fewer than 278 points); where not, the
+    intervals, which count noise only, are too narrow, so no constant is
+    reported identified, the standard errors are ``inf`` (``cov_log`` keeps
+    the noise-only covariance) and the message says so."""
 
     C_s: float
     C_b: float
@@ -173,6 +200,8 @@ class FitResult:
     C_s_identified: bool = False
     C_b_identified: bool = False
     profile: dict | None = None
+    misfit_correlation: float | None = None
+    model_fits: bool = True
 
     def as_dict(self) -> dict:
         out = dataclasses.asdict(self)
@@ -185,6 +214,9 @@ def check_target(target):
     compiled: returns ("cloud", (M, 3) float64 array, sigma) or
     ("observables", dict name -> (value, uncertainty)); raises ValueError
     naming what is wrong."""
+    if isinstance(target, (HeightMap, Silhouette)):
+        # Checked when constructed.
+        return ("height_map" if isinstance(target, HeightMap) else "silhouette"), target
     if isinstance(target, dict):
         if not target:
             raise ValueError("observable target is empty; give any of " + ", ".join(OBSERVABLES))
@@ -275,7 +307,7 @@ def loss_landscape(target, mesh: Mesh, cs_values, cb_values, *, pose=None,
       cs_values: (S,), cb_values: (B,) constants, eps units.
       pose: start of the pose search, (phi, tx, ty) in radians and sigma,
         e.g. ``FitResult.pose``; default: at every grid point the start pose
-        of ``fit`` (centroids matched, the best of 72 angles).
+        search of ``fit`` (72 angles with matched centroids, refined).
       optimise_pose: False holds the pose at ``pose`` (which must then be
         given): for a cloud whose pose is known, with the caveat above.
       tol, progress, **options: as :func:`~adhesive_shell.sweep.phase_diagrams`
@@ -306,8 +338,12 @@ def loss_landscape(target, mesh: Mesh, cs_values, cb_values, *, pose=None,
     loss = np.full(pd["converged"].shape, np.nan)
     for i, j in np.argwhere(pd["converged"]):
         y = jnp.asarray(pd.positions[i, j])
-        q = problem.pose0(y) if pose is None else pose
-        loss[i, j] = _best_pose(problem, res, pose_jac, y, q, 20 if optimise_pose else 0)[1]
+        if pose is None:
+            loss[i, j] = _best_pose(problem, res, pose_jac, y,
+                                    _start_pose(problem, res, pose_jac, y), 20)[1]
+        else:
+            loss[i, j] = _best_pose(problem, res, pose_jac, y, pose,
+                                    20 if optimise_pose else 0)[1]
     return dict(C_s=pd.C_s, C_b=pd.C_b, loss=loss, converged=pd["converged"],
                 shape_class=pd["shape_class"])
 
@@ -337,12 +373,16 @@ class _Problem:
 
     ``residuals(x, pose, corr)``: the residual vector for shape x (N, 3);
     ``correspond(x, pose)``: the correspondences held fixed for one step;
-    ``pose0(x)``: the initial pose; ``n_pose``: its length."""
+    ``pose_candidates(x)``: poses to start the pose search from
+    (:func:`_start_pose`); ``n_pose``: the pose's length."""
 
     n_pose = 0
+    #: The measured points, one per residual (None: residuals without
+    #: neighbours, as observables).
+    measured = None
 
-    def pose0(self, x):
-        return np.zeros(0)
+    def pose_candidates(self, x):
+        return [np.zeros(0)]
 
     def correspond(self, x, pose):
         return None
@@ -368,6 +408,7 @@ class _Cloud(_Problem):
 
     def __init__(self, cloud, mesh):
         self.cloud = jnp.asarray(cloud)
+        self.measured = np.asarray(cloud)
         self.faces = np.asarray(mesh.faces)
         self.scale = 1.0 / np.sqrt(len(cloud))
 
@@ -384,48 +425,127 @@ class _Cloud(_Problem):
         return jnp.sum(normal * (self.moved(pose) - jnp.mean(tri, axis=1)), axis=1) * self.scale
 
     def correspond(self, x, pose):
-        centres = np.asarray(jnp.mean(x[self.faces], axis=1))
+        """The nearest triangle of each moved point, by point-to-triangle
+        distance. (Not the triangle with the nearest centre: near a
+        triangle's edge it picks the neighbour, whose plane there is off by
+        the chord sag, ~0.01 sigma on icosphere(5), ten times a 1e-3 noise.)"""
         pts = np.asarray(self.moved(jnp.asarray(pose)))
-        d2 = np.sum((pts[:, None, :] - centres[None, :, :]) ** 2, axis=-1)
-        return np.argmin(d2, axis=1)
+        return measurement.nearest_triangle(np.asarray(x), self.faces, pts)
 
-    def shape_start(self, x, pose):
-        """A start in the measured shape's basin: each bead of the model shape
-        x moved along its normal onto the plane through its nearest measured
-        point (moved by pose), when that point is within two springs; other
-        beads stay (a cloud may cover only part of the shell)."""
-        x = np.asarray(x, dtype=np.float64)
-        tri = x[self.faces]
-        fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        vn = np.zeros_like(x)
-        for k in range(3):
-            np.add.at(vn, self.faces[:, k], fn)
-        vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
-        pts = np.asarray(self.moved(jnp.asarray(pose)))
-        d2 = np.sum((x[:, None, :] - pts[None, :, :]) ** 2, axis=-1)
-        nn = np.argmin(d2, axis=1)
-        reach = 2 * np.mean(np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1))
-        near = np.sqrt(d2[np.arange(len(x)), nn]) < reach
-        offset = np.sum(vn * (pts[nn] - x), axis=1) * near
-        start = x + offset[:, None] * vn
-        return start if np.all(start[:, 2] > 0) else x
-
-    def pose0(self, x):
-        """Centroids matched in x and y; the angle from a scan of 72 angles
-        (by mean squared distance to the nearest face centre)."""
-        centres = np.asarray(jnp.mean(x[self.faces], axis=1))
-        cloud = np.asarray(self.cloud)
-        best = None
+    def pose_candidates(self, x):
+        """72 angles about z, each with the x/y centroids matched."""
+        centre = np.asarray(jnp.mean(x[self.faces], axis=1))[:, :2].mean(axis=0)
+        cloud = np.asarray(self.cloud)[:, :2]
+        out = []
         for phi in np.linspace(0, 2 * np.pi, 72, endpoint=False):
             c, s = np.cos(phi), np.sin(phi)
-            rot = cloud[:, :2] @ np.array([[c, s], [-s, c]])
-            t = centres[:, :2].mean(axis=0) - rot.mean(axis=0)
-            pts = np.concatenate([rot + t, cloud[:, 2:]], axis=1)
-            d2 = np.min(np.sum((pts[:, None, :] - centres[None, :, :]) ** 2, axis=-1), axis=1)
-            score = float(d2.mean())
-            if best is None or score < best[0]:
-                best = (score, np.array([phi, t[0], t[1]]))
-        return best[1]
+            t = centre - (cloud @ np.array([[c, s], [-s, c]])).mean(axis=0)
+            out.append(np.array([phi, t[0], t[1]]))
+        return out
+
+
+class _HeightMap(_Cloud):
+    """Vertical residuals of a height map's pixels
+    (:mod:`~adhesive_shell.measurement`): the height of the topmost model
+    triangle over each moved pixel minus the pixel's height; a pixel beyond
+    the model's outline gets its point-to-plane distance to the nearest
+    triangle. The pose and its start are the point cloud's, the pixels being
+    the cloud."""
+
+    def __init__(self, data, mesh):
+        super().__init__(data.points, mesh)
+
+    def residuals(self, x, pose, corr):
+        face, over = corr
+        tri = x[jnp.asarray(self.faces)[face]]
+        p = self.moved(pose)
+        a = tri[:, 0]
+        ab, ac, ap = tri[:, 1] - a, tri[:, 2] - a, p - a
+        d = jnp.where(over, ab[:, 0] * ac[:, 1] - ac[:, 0] * ab[:, 1], 1.0)
+        l1 = (ap[:, 0] * ac[:, 1] - ap[:, 1] * ac[:, 0]) / d
+        l2 = (ap[:, 1] * ab[:, 0] - ap[:, 0] * ab[:, 1]) / d
+        vertical = a[:, 2] + l1 * ab[:, 2] + l2 * ac[:, 2] - p[:, 2]
+        return jnp.where(over, vertical * self.scale, super().residuals(x, pose, face))
+
+    def correspond(self, x, pose):
+        top, _ = measurement.top_surface(x, self.faces, *np.asarray(
+            self.moved(jnp.asarray(pose)))[:, :2].T)
+        near = super().correspond(x, pose)
+        over = top >= 0
+        return np.where(over, top, near), over
+
+
+class _Silhouette(_Problem):
+    """Signed distances of the outline points, shifted by t, to the model's
+    nearest contour edge (a segment) seen at the angle phi, projected to the
+    image plane (:mod:`~adhesive_shell.measurement`). Pose (phi, t)."""
+
+    n_pose = 2
+
+    def __init__(self, data, mesh):
+        self.points = jnp.asarray(data.points)
+        self.measured = np.asarray(data.points)
+        self.edges, self.edge_faces = measurement.edges(mesh.faces)
+        self.faces = np.asarray(mesh.faces)
+        self.scale = 1.0 / np.sqrt(len(data.points))
+
+    def residuals(self, x, pose, corr):
+        u = x[:, 0] * jnp.cos(pose[0]) + x[:, 1] * jnp.sin(pose[0])
+        q = jnp.stack([u, x[:, 2]], axis=1)
+        e = jnp.asarray(self.edges)[corr]
+        a, b = q[e[:, 0]], q[e[:, 1]]
+        ab = b - a
+        p = self.points + jnp.stack([pose[1], jnp.zeros_like(pose[1])])
+        # Point-to-segment, not point-to-line: a triangulated outline zig-zags,
+        # and the line of an edge across the outline passes near points that
+        # are far from the outline.
+        t = jnp.clip(jnp.sum((p - a) * ab, axis=1) / (jnp.sum(ab ** 2, axis=1) + 1e-300),
+                     0.0, 1.0)
+        d = p - (a + t[:, None] * ab)
+        # Signed by the side of the edge's line the point is on (outside the
+        # outline or in), so that residuals of noise average to zero.
+        side = jnp.sign(ab[:, 0] * (p[:, 1] - a[:, 1]) - ab[:, 1] * (p[:, 0] - a[:, 0]))
+        return side * jnp.sqrt(jnp.sum(d ** 2, axis=1) + 1e-30) * self.scale
+
+    def _outline(self, x, phi):
+        return measurement.contour(np.asarray(x, dtype=np.float64), self.faces, self.edges,
+                                   self.edge_faces, phi)
+
+    def correspond(self, x, pose):
+        contour, seg = self._outline(x, float(pose[0]))
+        pts = np.asarray(self.points) + np.array([float(pose[1]), 0.0])
+        return contour[measurement.nearest_segment(seg, pts)[0]]
+
+    def pose_candidates(self, x):
+        """72 viewing angles, each with the offset that centres the points' u
+        range on the outline's."""
+        pts = np.asarray(self.points)
+        out = []
+        for phi in np.linspace(0, 2 * np.pi, 72, endpoint=False):
+            _, seg = self._outline(x, phi)
+            t = float(seg[:, :, 0].min() + seg[:, :, 0].max()
+                      - pts[:, 0].min() - pts[:, 0].max()) / 2
+            out.append(np.array([phi, t]))
+        return out
+
+
+def _start_pose(problem, res, pose_jac, x, keep: int = 4, coarse: int = 2, fine: int = 20):
+    """The pose a fit starts from, for shape x: from each of
+    ``problem.pose_candidates(x)`` a few Gauss-Newton steps in the pose alone
+    (``coarse``), then the ``keep`` lowest refined (``fine`` steps); the lowest
+    loss wins. Several refined, not the best-scoring candidate alone: on a
+    faceted, nearly axisymmetric shell the loss in the angle has a basin a
+    few degrees wide at the measured pose (and its copies under the mesh's
+    symmetry) and plateaus elsewhere (measured on a class (b) disc of
+    icosphere(5): 1.0e-6 sigma^2 in the basin, the noise, against 5e-6 on
+    the plateaus; a start 15 degrees off stays on a plateau)."""
+    if not problem.n_pose:
+        return np.zeros(0)
+    x = jnp.asarray(x)
+    tried = sorted((_best_pose(problem, res, pose_jac, x, p, coarse)[::-1]
+                    for p in problem.pose_candidates(x)), key=lambda t: t[0])
+    refined = [_best_pose(problem, res, pose_jac, x, p, fine) for _, p in tried[:keep]]
+    return min(refined, key=lambda t: t[1])[0]
 
 
 def _best_candidate(candidates, pose, problem, res):
@@ -441,7 +561,50 @@ def _best_candidate(candidates, pose, problem, res):
     return best
 
 
-def _fit_start(q0, problem, res, relax_at, jacobian, max_iterations, rtol):
+#: The largest correlation of neighbouring residuals for which the model is
+#: taken to fit the data at the level of their noise (with fewer than 278
+#: measured points, 5/sqrt(M) instead: five spreads). For independent noise
+#: the statistic is 0 with a spread of about 1/sqrt(M) (0.05 for 400
+#: points); measured (icosphere(5) fits, 400 points): 0.007 for a ring
+#: measured on the fit's own mesh, 0.60-0.70 for a disc, a ring and a stiff
+#: sphere measured on icosphere(7), 0.86 for a polygon fitted on another
+#: minimum (docs/guide/fitting.md).
+MISFIT_CORRELATION = 0.3
+
+
+def misfit_correlation(points, r) -> float:
+    """sum_i r_i r_nn(i) / sum_i r_i^2, nn(i) the measured point nearest to
+    point i (points (M, d), residuals r (M,)): the lag-one correlation of the
+    residuals over the measured surface."""
+    points = np.asarray(points, dtype=np.float64)
+    r = np.asarray(r, dtype=np.float64)
+    nn = np.empty(len(points), dtype=int)
+    for s in range(0, len(points), 1024):  # (block, M) distances at a time
+        d2 = np.sum((points[s:s + 1024, None] - points[None]) ** 2, axis=-1)
+        d2[np.arange(len(d2)), np.arange(s, s + len(d2))] = np.inf
+        nn[s:s + 1024] = np.argmin(d2, axis=1)
+    total = float(r @ r)
+    return float(r @ r[nn]) / total if total > 0 else 0.0
+
+
+def _constants_covariance(J, s2, cond_max: float = 1e12):
+    """The (2, 2) covariance of (log C_s, log C_b) with the pose marginalised,
+    s^2 (J_c^T (1 - P) J_c)^-1, P the projection onto the span of the pose
+    columns (J = [J_c | J_pose]): the constants' block of s^2 (J^T J)^-1 where
+    that exists, and still defined when the pose itself is not determined (a
+    silhouette of a shell symmetric about its axis: its viewing angle is a
+    zero mode). None where the constants' block is singular (condition number
+    beyond ``cond_max``)."""
+    Jc, Jp = J[:, :2], J[:, 2:]
+    if Jp.shape[1]:
+        Jc = Jc - Jp @ np.linalg.lstsq(Jp, Jc, rcond=1e-10)[0]
+    A = Jc.T @ Jc
+    if not np.isfinite(A).all() or np.linalg.cond(A) >= cond_max:
+        return None
+    return s2 * np.linalg.inv(A)
+
+
+def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, rtol):
     """One start of the fit: relax at q0 = (log C_s, log C_b), add the initial
     pose, then Levenberg-Marquardt in q = (log C_s, log C_b, *pose)
     (:func:`~adhesive_shell.optim.levenberg_marquardt`); ``res`` is the jitted
@@ -454,7 +617,7 @@ def _fit_start(q0, problem, res, relax_at, jacobian, max_iterations, rtol):
                     status=int(Status.SUBSOLVE_FAILED),
                     message="the relaxation at the start did not converge")
     if problem.n_pose and q.size == 2:
-        q = np.concatenate([q, problem.pose0(np.asarray(x))])
+        q = np.concatenate([q, _start_pose(problem, res, pose_jac, x)])
 
     def evaluate(candidates, pose):
         return _best_candidate(candidates, pose, problem, res)
@@ -478,7 +641,8 @@ def _fit_start(q0, problem, res, relax_at, jacobian, max_iterations, rtol):
                               n_bounded=2, step_tol=1e-5)
     x, corr = out.aux
     return dict(q=out.q, x=x, loss=out.loss, history=out.history, converged=out.converged,
-                status=out.status, message=out.message, n_res=len(out.residuals), corr=corr)
+                status=out.status, message=out.message, n_res=len(out.residuals), corr=corr,
+                r=np.asarray(out.residuals))
 
 
 #: Confidence level of the profile intervals, and its Delta chi^2 for one
@@ -618,8 +782,10 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     """Fit (C_s, C_b) to a point cloud or to observables (module docstring).
 
     Args:
-      target: (M, 3) points, or a dict with any of "H_over_R", "Delta",
-        "contact_radius" (value or (value, uncertainty)).
+      target: (M, 3) points; a :class:`~adhesive_shell.measurement.HeightMap`
+        or :class:`~adhesive_shell.measurement.Silhouette`; or a dict with any
+        of "H_over_R", "Delta", "contact_radius" (value or (value,
+        uncertainty)).
       mesh: the model shell; default ``icosphere(9, 0.75)``.
       starts: initial (C_s, C_b) pairs; default Figure 2's four points.
       eps, sigma: the adhesion constants, held fixed.
@@ -666,7 +832,9 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     for cs, cb in starts:
         Params.create(cs, cb, eps, sigma)  # validates
     report = resolve_progress(progress, len(starts), "fit")
-    problem = _Observables(data, mesh, sigma) if kind == "observables" else _Cloud(data, mesh)
+    problem = {"observables": lambda: _Observables(data, mesh, sigma),
+               "cloud": lambda: _Cloud(data, mesh), "height_map": lambda: _HeightMap(data, mesh),
+               "silhouette": lambda: _Silhouette(data, mesh)}[kind]()
 
     def params_at(theta):
         return Params.create(float(np.exp(theta[0])), float(np.exp(theta[1])), eps, sigma)
@@ -718,8 +886,8 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     runs = []
     for k, (cs, cb) in enumerate(starts):
         report(k, len(starts), f"start ({cs:g}, {cb:g})")
-        out = _fit_start(np.log([cs, cb]), problem, res, relax_at, jacobian, max_iterations,
-                         rtol)
+        out = _fit_start(np.log([cs, cb]), problem, res, pose_jac, relax_at, jacobian,
+                         max_iterations, rtol)
         out["start"] = (float(cs), float(cb))
         runs.append(out)
         C = np.exp(out["q"][:2])
@@ -730,15 +898,14 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     std = (float("inf"), float("inf"))
     cov_log = None
     # Residual variance per degree of freedom: the noise level of a cloud.
-    s2 = best["loss"] / max(best["n_res"] - len(best["q"]), 1) if kind == "cloud" else 1.0
+    s2 = (best["loss"] / max(best["n_res"] - len(best["q"]), 1) if kind != "observables"
+          else 1.0)
     if np.isfinite(best["loss"]):
         J = jacobian(best["q"], best["x"], best["corr"])  # at the optimum itself
         if J is not None:
-            JTJ = J.T @ J
-            if np.linalg.cond(JTJ) < 1e12:
-                cov = s2 * np.linalg.inv(JTJ)
-                cov_log = cov[:2, :2]
-                std = (C_s * float(np.sqrt(cov[0, 0])), C_b * float(np.sqrt(cov[1, 1])))
+            cov_log = _constants_covariance(J, s2)
+            if cov_log is not None:
+                std = (C_s * float(np.sqrt(cov_log[0, 0])), C_b * float(np.sqrt(cov_log[1, 1])))
     message = best["message"]
     if not np.isfinite(std[0]):
         message += "; C_s and C_b are not both determined by this target (J^T J singular)"
@@ -759,6 +926,18 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                          f"{lo:.3g} <= {name} <= {hi:.3g}")
                 message += (f"; {name} is not determined by this target (95% profile: "
                             f"{bound})")
+    rho, fits = None, True
+    if problem.measured is not None and np.isfinite(best["loss"]):
+        rho = misfit_correlation(problem.measured, best["r"])
+        limit = max(MISFIT_CORRELATION, 5.0 / np.sqrt(len(problem.measured)))
+        fits = rho <= limit
+        if not fits:
+            identified, std = [False, False], (float("inf"), float("inf"))
+            message += (f"; the model misses the data by more than their noise (neighbouring "
+                        f"residuals correlated, {rho:.2f} > {limit:.2f}: another "
+                        "minimum, or a mesh coarser than the measured shape), so the intervals, "
+                        "which count noise only, are too narrow and no constant is reported "
+                        "identified")
     return FitResult(C_s=C_s, C_b=C_b, C_s_std=std[0], C_b_std=std[1], loss=best["loss"],
                      converged=bool(best["converged"]), message=message,
                      status=int(best["status"]),
@@ -772,4 +951,108 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                      pose=np.asarray(best["q"][2:], dtype=float),
                      C_s_interval=tuple(intervals[0]), C_b_interval=tuple(intervals[1]),
                      C_s_identified=bool(identified[0]), C_b_identified=bool(identified[1]),
-                     profile=record)
+                     profile=record, misfit_correlation=rho, model_fits=bool(fits))
+
+
+@dataclasses.dataclass
+class PopulationFit:
+    """:func:`fit_many`'s result: ``results``, one :class:`FitResult` per
+    shape, in order; ``C_s``, ``C_b``: (S,) the fitted constants; ``used``:
+    (S,) bool, the shapes that enter the population's statistics (the model
+    fits the data and both standard errors are finite).
+
+    Over the used shapes, per constant (eps units): ``*_mean``, the mean;
+    ``*_spread``, the sample standard deviation between shapes (ddof 1);
+    ``*_intrinsic``, the spread with the measurement error taken out,
+    sqrt(max(spread^2 - mean(std^2), 0)) (0 where the shapes differ by no
+    more than their error bars); None where fewer than two shapes are used
+    (none, for the mean)."""
+
+    results: list
+    C_s: np.ndarray
+    C_b: np.ndarray
+    used: np.ndarray
+    C_s_mean: float | None
+    C_b_mean: float | None
+    C_s_spread: float | None
+    C_b_spread: float | None
+    C_s_intrinsic: float | None
+    C_b_intrinsic: float | None
+
+    def as_dict(self) -> dict:
+        out = {k: v for k, v in dataclasses.asdict(self).items() if k != "results"}
+        out["results"] = [r.as_dict() for r in self.results]
+        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in out.items()}
+
+
+def _fit_one(target, mesh, options):
+    """One shape of :func:`fit_many` (module level: a worker process runs it)."""
+    return fit(target, mesh, progress=False, **options)
+
+
+def fit_many(targets, mesh: Mesh | None = None, *, workers=1, progress=None,
+             **options) -> PopulationFit:
+    """Fit each of several measured shapes (a population of capsules) and the
+    population's spread.
+
+    Args:
+      targets: a sequence of targets, each as :func:`fit` takes (point
+        clouds, height maps, silhouettes, observables; kinds may be mixed).
+      mesh: the model shell for all; default ``icosphere(9, 0.75)``.
+      workers: processes (default 1, in this process, as the package's other
+        Python functions; None: every available core; at most one per shape;
+        :mod:`~adhesive_shell.parallel`); each shape is one task, handed to
+        whichever worker is free. More than one spawns processes, so a script
+        needs the ``if __name__ == "__main__":`` guard.
+      progress: ``True``/``False``/a callable, one step per shape.
+      **options: :func:`fit`'s keyword arguments (``starts``, ``profile``,
+        ``eps``, ...), the same for every shape.
+
+    Returns:
+      :class:`PopulationFit`. Each shape's result equals ``fit(target, mesh,
+      **options)`` run on its own.
+
+    Every target is checked before any fit starts, and a bad one is named by
+    its index.
+    """
+    from . import parallel
+
+    targets = list(targets)
+    if not targets:
+        raise ValueError("fit_many needs at least one target, got none")
+    for k, target in enumerate(targets):
+        try:
+            check_target(target)
+        except ValueError as err:
+            raise type(err)(f"target {k}: {err}") from None
+    mesh = checks.instance(icosphere(9, 0.75) if mesh is None else mesh, Mesh, "mesh")
+    unknown = set(options) - {"starts", "eps", "sigma", "scene", "tol", "max_iterations", "rtol",
+                              "seed", "profile", "profile_iterations"}
+    if unknown:
+        raise ValueError(f"fit_many got unknown fit options: {', '.join(sorted(unknown))}")
+    workers = parallel.resolve_workers(workers, len(targets))
+    report = resolve_progress(progress, len(targets), "fit_many")
+    results = [None] * len(targets)
+
+    def done(k, result):
+        results[k] = result
+        report(sum(r is not None for r in results), len(targets),
+               f"shape {k}: C_s {result.C_s:.4g}, C_b {result.C_b:.4g}")
+
+    report(0, len(targets), f"{len(targets)} shapes, {workers} worker(s)")
+    parallel.run_chunks(_fit_one, [(t, mesh, options) for t in targets], workers, done)
+    C_s = np.array([r.C_s for r in results])
+    C_b = np.array([r.C_b for r in results])
+    used = np.array([r.model_fits and np.isfinite(r.C_s_std) and np.isfinite(r.C_b_std)
+                     for r in results])
+    stats = {}
+    for name, values in (("C_s", C_s), ("C_b", C_b)):
+        v = values[used]
+        err2 = np.array([getattr(r, f"{name}_std") ** 2 for r, u in zip(results, used) if u])
+        mean = float(v.mean()) if len(v) else None
+        spread = float(v.std(ddof=1)) if len(v) > 1 else None
+        intrinsic = (float(np.sqrt(max(spread ** 2 - err2.mean(), 0.0))) if len(v) > 1
+                     else None)
+        stats.update({f"{name}_mean": mean, f"{name}_spread": spread,
+                      f"{name}_intrinsic": intrinsic})
+    return PopulationFit(results=results, C_s=C_s, C_b=C_b, used=used, **stats)

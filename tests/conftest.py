@@ -8,7 +8,23 @@ modules additionally request the ``strict_promotion`` fixture, so they stay
 strict even if the global setting below has to be relaxed for other modules.
 """
 
-import jax
+import os
+import shutil
+import tempfile
+
+# One persistent compilation cache for the whole run, shared by every process
+# the tests start (command-line runs, notebook kernels, the processes of a
+# distributed job, pytest-xdist workers): they compile the same programs, and
+# a cache hit skips XLA. A fresh directory per run (set before jax is
+# imported, so that this process and its children read it), removed at the
+# end; a directory already given in JAX_COMPILATION_CACHE_DIR is used as it is
+# and kept.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="adhesive-shell-jax-cache-")
+    os.environ["ADHESIVE_SHELL_TEST_CACHE_OWNER"] = str(os.getpid())
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
@@ -42,3 +58,9 @@ def strict_promotion():
     """Run the test under jax_numpy_dtype_promotion='strict'."""
     with jax.numpy_dtype_promotion("strict"):
         yield
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """The process that made the compilation cache removes it."""
+    if os.environ.get("ADHESIVE_SHELL_TEST_CACHE_OWNER") == str(os.getpid()):
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)

@@ -146,3 +146,48 @@ def test_loss_landscape_is_lowest_at_the_true_constants_whatever_the_pose():
         loss_landscape(cloud, mesh, [cs], [cb], pose=[0.0, 1.0])
     with pytest.raises(ValueError, match="optimise_pose=False needs the pose"):
         loss_landscape(cloud, mesh, [cs], [cb], optimise_pose=False)
+
+
+def test_misfit_correlation_is_zero_for_noise_and_near_one_for_a_smooth_misfit():
+    """Neighbouring residuals: independent noise gives about 0 (spread
+    1/sqrt(M)), a misfit smooth over the surface gives near 1."""
+    from adhesive_shell.fitting import misfit_correlation
+
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(2000, 3))
+    pts /= np.linalg.norm(pts, axis=1, keepdims=True)
+    noise = misfit_correlation(pts, rng.normal(size=len(pts)))
+    assert abs(noise) < 4 / np.sqrt(len(pts)), noise
+    smooth = misfit_correlation(pts, pts[:, 2] + 0.5 * pts[:, 0])
+    assert smooth > 0.9, smooth
+    assert misfit_correlation(pts, np.zeros(len(pts))) == 0.0
+
+
+def test_fit_many_fits_each_shape_and_measures_the_population(mesh):
+    """Two discs at C_s = 90 and 110 (C_b = 4), measured with fresh noise:
+    the population's C_s spread is the truths' (14.1) and its C_b spread is
+    within the error bars (intrinsic spread near 0). One worker (the
+    processes' pool is tests/test_parallel.py's; a fit in a worker is the
+    same computation)."""
+    from adhesive_shell.fitting import fit_many
+    from adhesive_shell.paper import json_safe
+
+    clouds = []
+    for k, cs in enumerate((90.0, 110.0)):
+        x, ok = equilibrium(a.Params.create(cs, 4.0), mesh, tol=1e-9, precondition="none")
+        assert bool(ok)
+        clouds.append(_measured(np.asarray(x), np.asarray(mesh.faces), np.random.default_rng(k)))
+    options = dict(starts=[(120.0, 3.3)], profile=False)
+    pop = fit_many(clouds, mesh, workers=1, progress=False, **options)
+    assert pop.used.all()
+    assert np.allclose(pop.C_s, [90.0, 110.0], rtol=0.03)
+    assert pop.C_s_mean == pytest.approx(100.0, rel=0.02)
+    assert pop.C_s_spread == pytest.approx(np.sqrt(200.0), rel=0.15)
+    assert pop.C_s_intrinsic == pytest.approx(np.sqrt(200.0), rel=0.15)
+    assert pop.C_b_intrinsic < 0.1 * 4.0
+    record = json.loads(json.dumps(json_safe(pop.as_dict())))
+    assert len(record["results"]) == 2 and record["used"] == [True, True]
+    with pytest.raises(ValueError, match="at least one target"):
+        fit_many([], mesh)
+    with pytest.raises(ValueError, match="target 1: .*shape"):
+        fit_many([clouds[0], np.ones((4, 2))], mesh)

@@ -96,13 +96,14 @@ def test_fit_recovers_constants_of_a_finer_independent_shell(meshes, C_s, C_b, s
     committed scaling study at C_s = 200, and -0.64 in C_b between its ring
     states at C_s = 100), so a constant absorbs at most twice that gap.
 
-    Reported error: the truth within 3 of fit()'s standard errors. They come
-    from the residual variance, which here is the faceting misfit between the
-    meshes (RMS 3.3e-3 sigma, three times the noise) more than noise, and
-    treat the residuals as independent. Measured: disc C_s +2.1% (1.3 std),
-    C_b -2.2% (0.4 std); ring C_s -1.9% (2.8 std), C_b +0.8% (1.9 std): the
-    ring's error bars (0.7% and 0.4%) are tighter than its bias, close to
-    the 3-std limit.
+    Reported error: none it can vouch for. The residuals here are the
+    faceting misfit between the meshes (RMS 3.3e-3 sigma, three times the
+    noise) more than noise, smooth over the surface, so neighbouring
+    residuals are correlated (measured 0.69 for the disc, 0.70 for the ring,
+    against 0.007 for the ring measured on the fit's own mesh:
+    studies/fit_independent) and error bars
+    that count noise only would be too narrow. The fit must say so:
+    ``model_fits`` False, neither constant identified, standard errors inf.
     """
     fit_mesh, target_mesh = meshes
     target = scipy_target(C_s, C_b, fit_mesh, target_mesh)
@@ -117,10 +118,12 @@ def test_fit_recovers_constants_of_a_finer_independent_shell(meshes, C_s, C_b, s
     result = fit(cloud, fit_mesh, starts=[(C_s * 1.3, C_b / 1.2)], progress=False)
     assert result.converged, result.message
     for name, true in (("C_s", C_s), ("C_b", C_b)):
-        got, std = getattr(result, name), getattr(result, f"{name}_std")
-        assert math.isfinite(std) and std > 0, (name, std)
+        got = getattr(result, name)
         assert abs(got / true - 1) <= 0.10, (name, got, true)
-        assert abs(got - true) <= 3 * std, (name, got, true, std)
+        assert not getattr(result, f"{name}_identified"), name
+        assert getattr(result, f"{name}_std") == math.inf, name
+    assert not result.model_fits and result.misfit_correlation > a.fitting.MISFIT_CORRELATION
+    assert "misses the data by more than their noise" in result.message, result.message
 
 
 #: A stiff, thick shell: h = (8 C_b L0^2 / C_s)^(1/2) = 2.8 L0 on icosphere(5),
@@ -159,12 +162,14 @@ def test_fit_flags_constants_the_data_do_not_determine(meshes):
     or error bars that cover the truth: each true constant within 3 standard
     errors of log C (the fit's own parameters, ``cov_log``).
 
-    Measured: C_b is reported not determined (95% profile C_b < 135, std
-    inf). C_s's interval, (2768, 8879) about 4132, does not contain 1000: on
+    Measured: C_b is reported not determined (95% profile 17.6-651, std
+    inf). C_s's interval, (1841, 5154) about 2987, does not contain 1000: on
     a mesh coarser than the measured shell the faceting misfit (residual RMS
     3.3e-3 sigma, three times the noise) pulls the fit, and the profile's
-    threshold counts only the noise (docs/guide/fitting.md); the same target
-    on the fit's own mesh is the next test."""
+    threshold counts only the noise; the fit says so (neighbouring residuals
+    correlated, 0.66: model_fits False, nothing identified;
+    docs/guide/fitting.md). The same target on the fit's own mesh is the
+    next test."""
     fit_mesh, target_mesh = meshes
     target = scipy_target(*STIFF, fit_mesh, target_mesh)
     assert target["converged"], target["max_grad"]
@@ -178,6 +183,8 @@ def test_fit_flags_constants_the_data_do_not_determine(meshes):
         std_log = np.sqrt(np.diag(result.cov_log))
         off = np.abs(np.log([result.C_s / STIFF[0], result.C_b / STIFF[1]]))
         covered = bool(np.all(np.isfinite(std_log)) and np.all(off <= 3 * std_log))
+    # The faceting misfit is seen in the residuals, so nothing is claimed.
+    assert not result.model_fits and not (result.C_s_identified or result.C_b_identified)
     assert flagged or covered, (result.C_s, result.C_s_std, result.C_b, result.C_b_std,
                                 result.message)
 
@@ -196,8 +203,8 @@ def test_profile_of_a_stiff_sphere_contains_the_truth_and_says_it_is_not_determi
     """The stiff shell on the fit's own mesh: each 95% profile interval
     contains the truth, and neither constant is reported identified (each
     interval reaches beyond a factor 2 of the fit, or is open), so neither
-    gets a Gauss-Newton error bar. Measured: C_s 2443 in (335, 3680), C_b 167
-    in (29, 1739)."""
+    gets a Gauss-Newton error bar. Measured: C_s 1114 in (479, 1768), C_b 991
+    in (453, 2300)."""
     fit_mesh, _ = meshes
     result = _same_mesh_fit(*STIFF, fit_mesh, seed=1)
     assert result.converged, result.message
@@ -213,8 +220,10 @@ def test_profile_of_a_stiff_sphere_contains_the_truth_and_says_it_is_not_determi
 def test_profile_of_a_ring_is_tight_identified_and_contains_the_truth(meshes):
     """A ring (50, 2) on the fit's own mesh: both constants identified, each
     interval a few percent wide and containing the truth, and the
-    Gauss-Newton error bar kept (it agrees with the profile). Measured:
-    C_s 50.02 in (49.83, 50.21), C_b 1.9989 in (1.9947, 2.0033)."""
+    Gauss-Newton error bar kept (it agrees with the profile), and the
+    residuals are the noise (neighbouring ones uncorrelated). Measured:
+    C_s 50.01 in (49.82, 50.20), C_b 1.9990 in (1.9948, 2.0033), neighbour
+    correlation 0.007."""
     fit_mesh, _ = meshes
     result = _same_mesh_fit(50.0, 2.0, fit_mesh, seed=20240613)
     assert result.converged, result.message
@@ -223,6 +232,7 @@ def test_profile_of_a_ring_is_tight_identified_and_contains_the_truth(meshes):
         assert lo <= true <= hi, (name, lo, true, hi)
         assert hi / lo < 1.05, (name, lo, hi)
         assert getattr(result, f"{name}_identified"), (name, lo, hi)
+        assert result.model_fits and abs(result.misfit_correlation) < 0.15
         std = getattr(result, f"{name}_std")
         assert math.isfinite(std) and std > 0, name
         # The profile's half-widths and 1.96 std agree within the factor used.

@@ -2,8 +2,8 @@
 
     python studies/fit_recovery/run.py      # writes studies/fit_recovery/report.md
 
-Run time: the six fits took 320 s together (report.md, 2 shared cores), plus
-the target relaxations.
+Run time: the six fits' wall times are in report.md (2 cores), plus the
+target relaxations. Each fit computes the profile intervals (fit's default).
 
 For one point in each of the classes (b), (c), (d), on a coarse mesh (nu = 5,
 N = 252, where the classes sit at other constants) and on the paper's mesh
@@ -11,7 +11,10 @@ N = 252, where the classes sit at other constants) and on the paper's mesh
 points uniformly on the triangles, rotate them about z by a random angle,
 shift them in x and y, add Gaussian noise (1e-3 sigma), and fit from a start
 off by factors (1.3, 1/1.2). Reports the fitted constants, their standard
-errors, the errors in units of those, the loss and the wall time.
+errors, the errors in units of those, the 95% profile intervals (and whether
+each constant is identified), the loss, the correlation of neighbouring
+residuals (fitting.misfit_correlation: whether the model fits the data to
+their noise) and the wall time.
 """
 
 import os
@@ -29,6 +32,11 @@ from adhesive_shell.implicit import equilibrium
 CASES = {5: [(100.0, 4.0), (50.0, 2.0), (150.0, 0.6)], 9: [(150.0, 9.0), (150.0, 2.0), (100.0, 1.1)]}
 
 
+def interval(bounds, identified):
+    lo, hi = bounds
+    return f"({lo:.4g}, {hi:.4g}){'' if identified else ' not identified'}"
+
+
 def main():
     lines = ["# Fit recovery from a point cloud", "",
              "Question: how well does `fit` recover known constants from a measured point cloud?",
@@ -36,12 +44,15 @@ def main():
              "triangles, random rotation about z and x/y shift, noise 1e-3 sigma; start at "
              "(1.3 C_s, C_b / 1.2); float64.", "",
              "| mesh | class | true (C_s, C_b) | fitted C_s | fitted C_b | error / std (C_s, C_b) "
-             "| loss | converged | wall s |", "|---|---|---|---|---|---|---|---|---|"]
+             "| 95% profile C_s | 95% profile C_b | loss | neighbour correlation | converged "
+             "| wall s |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for nu, cases in CASES.items():
         mesh = a.icosphere(nu, 0.75)
         for cs, cb in cases:
             rng = np.random.default_rng(int(cs * cb))
-            x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9)
+            # Plain L-BFGS, as the fit's own relaxations and tests/test_fit.py: from the
+            # seeded start it reaches the polygon at (150, 0.6) on nu = 5.
+            x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9, precondition="none")
             cls = a.observables.classify(np.asarray(x), mesh)
             cloud = sample_cloud(np.asarray(x), np.asarray(mesh.faces), rng)
             t = time.perf_counter()
@@ -50,7 +61,10 @@ def main():
             lines.append(
                 f"| nu={nu} N={mesh.n_beads} | {cls[0]}{'' if cls[0] != 'd' else f' k={cls[1]}'} | "
                 f"({cs:g}, {cb:g}) | {r.C_s:.4g} ± {r.C_s_std:.2g} | {r.C_b:.4g} ± {r.C_b_std:.2g} | "
-                f"{(r.C_s - cs) / r.C_s_std:+.2f}, {(r.C_b - cb) / r.C_b_std:+.2f} | {r.loss:.3g} | "
+                f"{(r.C_s - cs) / r.C_s_std:+.2f}, {(r.C_b - cb) / r.C_b_std:+.2f} | "
+                f"{interval(r.C_s_interval, r.C_s_identified)} | "
+                f"{interval(r.C_b_interval, r.C_b_identified)} | {r.loss:.3g} | "
+                f"{r.misfit_correlation:.2f}{'' if r.model_fits else ' (model misses data)'} | "
                 f"{r.converged} | {wall:.1f} |")
             print(lines[-1], flush=True)
     common.write_markdown(os.path.join(os.path.dirname(os.path.abspath(__file__)), "report.md"),

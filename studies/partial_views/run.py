@@ -1,0 +1,110 @@
+"""Are the error bars of fits to shapes seen in part right?
+
+    python studies/partial_views/run.py [SEEDS]     # writes studies/partial_views/report.md
+
+Run time: about 4 minutes on 2 cores with SEEDS = 6 (report.md records each
+part's wall time).
+
+One class (b) disc, relaxed at (C_s, C_b) = (100, 4) on icosphere(5) (the
+mesh of tests/test_measurement.py), measured in three partial ways, each
+SEEDS times with fresh noise, pose and sampling:
+
+* an AFM height map (fitting.HeightMap; measurement.height_map, pixels
+  0.08 sigma, z noise 2e-3 sigma);
+* a side view (measurement.silhouette: 60 heights, the outline's two points
+  at each, noise 2e-3 sigma on u and z);
+* a confocal stack without its contact region (fitting.sample_cloud, 500
+  points, noise 1e-3 sigma, only those above z = 1.6 sigma kept).
+
+Each measurement is fitted from one start, (130, 3.3), without the profile;
+the report gives each fit's error in units of its Gauss-Newton standard
+error, and their root mean square per kind: near 1 where the error bars are
+right, well above 1 where they are too tight. Then one measurement of each
+kind is fitted as a user would, from the default starts with the profile,
+and the report says whether each 95% interval contains the truth.
+"""
+
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+import common  # noqa: E402  (float64, the package on sys.path, shared helpers)
+import numpy as np
+
+import adhesive_shell as a
+from adhesive_shell.fitting import sample_cloud
+from adhesive_shell.implicit import equilibrium
+from adhesive_shell.measurement import height_map, silhouette
+
+TRUTH = (100.0, 4.0)
+
+
+def measure(kind, x, faces, rng):
+    if kind == "height map":
+        return height_map(x, faces, rng, spacing=0.08, noise=2e-3)
+    if kind == "side view":
+        return silhouette(x, faces, rng, levels=60, noise=2e-3)
+    cloud = sample_cloud(x, faces, rng, 500, 1e-3)
+    return cloud[cloud[:, 2] > 1.6]
+
+
+def size(data):
+    return len(data) if isinstance(data, np.ndarray) else len(data.points)
+
+
+def main():
+    seeds = int(sys.argv[1]) if len(sys.argv) > 1 else 6
+    mesh = a.icosphere(5, 0.75)
+    x, ok = equilibrium(a.Params.create(*TRUTH), mesh, tol=1e-9, precondition="none")
+    assert bool(ok)
+    x = np.asarray(x)
+    faces = np.asarray(mesh.faces)
+    kinds = ("height map", "side view", "confocal without contact")
+    lines = ["# Error bars of fits to shapes seen in part", "",
+             "Question: are the error bars of fits to a height map, a side view and a confocal "
+             "stack without its contact region right?", "",
+             f"Command: `python studies/partial_views/run.py {seeds}`. A class (b) disc at "
+             f"(C_s, C_b) = {TRUTH} on icosphere(5), measured {seeds} times per kind (run.py's "
+             "docstring has the settings); fitted from (130, 3.3) without the profile.", "",
+             "| kind | points | seed | C_s | C_b | error / std (C_s, C_b) | loss |",
+             "|---|---|---|---|---|---|---|"]
+    rms = {}
+    for kind in kinds:
+        t0 = time.perf_counter()
+        z = []
+        for seed in range(seeds):
+            data = measure(kind, x, faces, np.random.default_rng(100 + seed))
+            r = a.fit(data, mesh, starts=[(130.0, 3.3)], progress=False, profile=False)
+            e = ((r.C_s - TRUTH[0]) / r.C_s_std, (r.C_b - TRUTH[1]) / r.C_b_std)
+            z.append(e)
+            lines.append(f"| {kind} | {size(data)} | {seed} | {r.C_s:.2f} ± {r.C_s_std:.2f} | "
+                         f"{r.C_b:.3f} ± {r.C_b_std:.3f} | {e[0]:+.2f}, {e[1]:+.2f} | "
+                         f"{r.loss:.3g} |")
+            print(lines[-1], flush=True)
+        rms[kind] = (np.sqrt(np.mean(np.square(z), axis=0)), time.perf_counter() - t0)
+    lines += ["", "| kind | rms error / std (C_s, C_b) | wall s |", "|---|---|---|"]
+    lines += [f"| {k} | {v[0][0]:.2f}, {v[0][1]:.2f} | {v[1]:.0f} |" for k, v in rms.items()]
+    lines += ["", "As a user would: the default starts (Figure 2's four points) and the profile, "
+              "one measurement per kind (seed 0).", "",
+              "| kind | C_s, 95% interval, identified | C_b, 95% interval, identified | "
+              "contains the truth | neighbour correlation | converged | wall s |",
+              "|---|---|---|---|---|---|---|"]
+    for kind in kinds:
+        data = measure(kind, x, faces, np.random.default_rng(100))
+        t0 = time.perf_counter()
+        r = a.fit(data, mesh, progress=False)
+        wall = time.perf_counter() - t0
+        inside = all(lo <= t <= hi for (lo, hi), t in zip((r.C_s_interval, r.C_b_interval), TRUTH))
+        lines.append(f"| {kind} | {r.C_s:.2f}, ({r.C_s_interval[0]:.2f}, {r.C_s_interval[1]:.2f}),"
+                     f" {'yes' if r.C_s_identified else 'no'} | {r.C_b:.3f}, "
+                     f"({r.C_b_interval[0]:.3f}, {r.C_b_interval[1]:.3f}), "
+                     f"{'yes' if r.C_b_identified else 'no'} | {'yes' if inside else 'no'} | "
+                     f"{r.misfit_correlation:.3f} | {r.converged} | {wall:.0f} |")
+        print(lines[-1], flush=True)
+    common.write_markdown(os.path.join(os.path.dirname(os.path.abspath(__file__)), "report.md"),
+                          lines)
+
+
+if __name__ == "__main__":
+    main()
