@@ -60,6 +60,23 @@ def strict_promotion():
         yield
 
 
+# The test files that take longest, heaviest first (ranked roughly, from the
+# slowest tests of a `pytest --durations=40` run). `make test` hands each file whole to the next
+# free pytest-xdist worker in collection order (`--dist loadfile`); starting
+# the long files first keeps one worker from running the last of them while
+# the other idles. Within a file the order is unchanged, and the rest follow
+# in their usual (alphabetical) order.
+_HEAVY_FIRST = ("test_sweep.py", "test_notebooks.py", "test_reproduce.py", "test_fit.py",
+                "test_science.py", "test_minima.py", "test_fit_independent.py",
+                "test_precondition.py", "test_distributed.py", "test_implicit.py",
+                "test_measurement.py", "test_docs.py", "test_arclength.py", "test_neb.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(_HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable
+
+
 def pytest_sessionfinish(session, exitstatus):
     """The process that made the compilation cache removes it."""
     if os.environ.get("ADHESIVE_SHELL_TEST_CACHE_OWNER") == str(os.getpid()):
