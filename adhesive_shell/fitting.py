@@ -96,6 +96,7 @@ fit beyond the interval (docs/guide/fitting.md has the measured cases).
 from __future__ import annotations
 
 import dataclasses
+import inspect
 
 import jax
 import jax.numpy as jnp
@@ -565,10 +566,11 @@ def _best_candidate(candidates, pose, problem, res):
 #: taken to fit the data at the level of their noise (with fewer than 278
 #: measured points, 5/sqrt(M) instead: five spreads). For independent noise
 #: the statistic is 0 with a spread of about 1/sqrt(M) (0.05 for 400
-#: points); measured (icosphere(5) fits, 400 points): 0.007 for a ring
-#: measured on the fit's own mesh, 0.60-0.70 for a disc, a ring and a stiff
-#: sphere measured on icosphere(7), 0.86 for a polygon fitted on another
-#: minimum (docs/guide/fitting.md).
+#: points); measured (400 points): 0.007 for a ring measured on the fit's own
+#: mesh, 0.66-0.70 for a disc, a ring and a stiff sphere measured on
+#: icosphere(7) and fitted on icosphere(5) (studies/fit_independent), 0.73 and
+#: 0.89 for paper-mesh fits that ended on another minimum
+#: (studies/fit_recovery; docs/guide/fitting.md).
 MISFIT_CORRELATION = 0.3
 
 
@@ -1026,8 +1028,8 @@ def fit_many(targets, mesh: Mesh | None = None, *, workers=1, progress=None,
         except ValueError as err:
             raise type(err)(f"target {k}: {err}") from None
     mesh = checks.instance(icosphere(9, 0.75) if mesh is None else mesh, Mesh, "mesh")
-    unknown = set(options) - {"starts", "eps", "sigma", "scene", "tol", "max_iterations", "rtol",
-                              "seed", "profile", "profile_iterations"}
+    unknown = set(options) - (set(inspect.signature(fit).parameters) - {"target", "mesh",
+                                                                        "progress"})
     if unknown:
         raise ValueError(f"fit_many got unknown fit options: {', '.join(sorted(unknown))}")
     workers = parallel.resolve_workers(workers, len(targets))

@@ -72,12 +72,12 @@ _HEAVY_FIRST = ("test_sweep.py", "test_notebooks.py", "test_reproduce.py", "test
                 "test_measurement.py", "test_docs.py", "test_arclength.py", "test_neb.py")
 
 
-def pytest_collection_modifyitems(session, config, items):
+def pytest_collection_modifyitems(items):
     rank = {name: i for i, name in enumerate(_HEAVY_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable
 
 
-def pytest_sessionfinish(session, exitstatus):
+def pytest_sessionfinish():
     """The process that made the compilation cache removes it."""
     if os.environ.get("ADHESIVE_SHELL_TEST_CACHE_OWNER") == str(os.getpid()):
         shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
