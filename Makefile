@@ -1,6 +1,8 @@
 # make demo: create .venv, install the package, compute the paper's Figure 2 into ./figures
 # make test: the test suite (what CI runs)
-# make bench: speed against accuracy, SciPy and LAMMPS baselines -> benchmarks/results/ (RESULTS.md, pareto.png);
+# make bench: the whole machine against the whole machine: the 64-point grid by the package, LAMMPS
+#   and SciPy, each on every core, and the wall time of `reproduce` -> benchmarks/results/RESULTS.md;
+#   `make bench-accuracy` speed against accuracy and the one-core baselines (pareto.png),
 #   `make bench-quick` a short smoke run of it; `make bench-extra` speed.py, solvers.py, batch.py.
 #   What each measures and how long it runs: benchmarks/README.md.
 PYTHON ?= python3
@@ -19,7 +21,7 @@ STAMP := $(TEST_STAMP)
 # them one after the other.
 TEST_WORKERS ?= 2
 
-.PHONY: demo test install bench bench-quick bench-extra bench-deps clean
+.PHONY: demo test install bench bench-accuracy bench-quick bench-extra bench-deps clean
 
 $(VENV_STAMP):
 	$(PYTHON) -m venv $(VENV) || { echo "make: '$(PYTHON) -m venv' failed: install Python's venv module (e.g. apt install python3-venv)" >&2; exit 1; }
@@ -46,6 +48,9 @@ bench-deps: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e ".[bench]"
 
 bench: bench-deps
+	$(BIN)/python benchmarks/machine.py
+
+bench-accuracy: bench-deps
 	$(BIN)/python benchmarks/speed_accuracy.py
 
 bench-quick: bench-deps

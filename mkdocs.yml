@@ -127,6 +127,7 @@ nav:
       - sweep: api/sweep.md
       - parallel: api/parallel.md
       - batching: api/batching.md
+      - memory: api/memory.md
       - transition: api/transition.md
       - paper: api/paper.md
       - fitting: api/fitting.md

@@ -235,6 +235,9 @@ def _parser():
     p.add_argument("--start", action="append", default=None, metavar="C_S,C_B",
                    help="a start of the fit (repeat for several); default Figure 2's four "
                         "points, one per shape class")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes running the starts at once (default: every available "
+                        "core, at most one per start; 1: in this process)")
     p.add_argument("--no-profile", dest="profile", action="store_false",
                    help="skip the profile intervals of the constants (faster; the standard "
                         "errors are then the Gauss-Newton ones, unchecked)")
@@ -586,6 +589,8 @@ def _cmd_fit(args):
             target = load_points(args.shape)
         if args.max_iterations < 1:
             raise BadInput(f"--max-iterations must be >= 1, got {args.max_iterations}")
+        if args.workers is not None and args.workers < 1:
+            raise BadInput(f"--workers must be >= 1, got {args.workers}")
         starts = None if args.start is None else [_parse_start(s) for s in args.start]
         if args.json:
             checks.writable_directory(os.path.dirname(os.path.abspath(args.json)),
@@ -608,7 +613,7 @@ def _cmd_fit(args):
     mesh = icosphere(args.nu, args.radius)
     result = fit(target, mesh, starts=starts, eps=args.eps, sigma=args.sigma,
                  max_iterations=args.max_iterations, progress=args.progress,
-                 profile=args.profile)
+                 profile=args.profile, workers=args.workers)
     print(f"C_s = {result.C_s:.6g} +- {result.C_s_std:.2g}, C_b = {result.C_b:.6g} +- "
           f"{result.C_b_std:.2g} (eps units); loss {result.loss:.3g}; "
           f"{_verdict(result.converged, result.message)}")

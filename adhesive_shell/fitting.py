@@ -64,6 +64,32 @@ Starts: the loss is not convex across the buckling transition, so the fit
 starts from one point in each shape class (Figure 2's four points by
 default) and reports the best, with every start's final loss.
 
+Buckled targets: a buckled shell has many minima close together, and near a
+buckled target the relaxations from the seeded start reach the target's
+state only within a few percent of its constants (at (195, 1.67), 30% from a
+ring at (150, 2), five of six seeds reach a 6-ridge polygon:
+studies/fit_basins). A start farther away converges on another minimum,
+whose residuals are correlated over the surface (:data:`MISFIT_CORRELATION`).
+Then the fit *hops* (at most ``hops`` times): the model shell is pulled onto
+the data, minimising E(x) + k/2 sum_i d_i^2 (:data:`TETHER_STIFFNESS` k per
+measured point, d_i the residuals as distances, correspondences renewed
+:data:`TETHER_ROUNDS` times), so that it takes the measured shape with the
+beads where the elastic energy puts them; that shape is released (relaxed
+without the tether) at the fit's constants times 1/1.2, 1 and 1.2 in each
+(:data:`HOP_FACTORS`), and from the best fitting candidate of each shape
+class (up to :data:`HOP_STARTS`) a fit starts again, warm. Each class, not
+the lowest loss alone: the right state fits best only within a few percent
+of the true constants (ring at (150, 2): loss 1.0e-6 at the truth, 2.1e-4 at
+(150, 2.2), against 4.5e-5 for the polygon the fit had converged on:
+studies/fit_hop). The runs of the hops are in ``starts`` (``hop: True``).
+Chosen over the linear least-squares estimate of (C_s, C_b) from the
+equilibrium condition at the tethered shape, which was tried first: on the
+ring of the paper's mesh its estimates drifted away from the truth (C_s/C_b
+from 119 to 282 in eight rounds, for 75: studies/fit_hop) because the
+tangential placement of the beads and the data's noise enter its forces;
+and over a coarse scan of the plane, which needs a grid point within a few
+percent of the truth.
+
 Honest uncertainty: the Gauss-Newton errors assume the loss is quadratic in
 log C over the error bar, which fails where the data barely depend on a
 constant (a stiff, nearly spherical shell hardly feels C_b): there J^T J is
@@ -97,18 +123,19 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import types
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import checks, measurement
+from . import checks, measurement, parallel
 from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
 from .implicit import equilibrium, sensitivity
 from .measurement import HeightMap, Silhouette
 from .mesh import Mesh, icosphere
-from .observables import asphericity, indentation
-from .optim import Status, levenberg_marquardt
+from .observables import asphericity, classify, indentation
+from .optim import SolverConfig, Status, levenberg_marquardt, minimise
 from .paper import FIGURE2_POINTS
 from .progress import resolve_progress
 
@@ -152,8 +179,9 @@ class FitResult:
     ``converged``; ``message``; ``status``: a
     :class:`~adhesive_shell.optim.Status` code (CONVERGED, MAX_ITERATIONS, or
     SUBSOLVE_FAILED: a relaxation or Hessian solve failed); ``starts``: per
-    start its initial and final constants, loss, convergence and status;
-    ``positions``: the fitted shape (N, 3),
+    start its initial and final constants, loss, convergence and status,
+    and ``hop``: whether a hop started it (the hop's starting constants are
+    its initial ones; module docstring, "Buckled targets"); ``positions``: the fitted shape (N, 3),
     sigma; ``cov_log``: the (2, 2) covariance of (log C_s, log C_b), pose
     marginalised (None where J^T J is singular); ``pose``: for a point cloud,
     (phi, tx, ty) (radians, sigma) that moves the measured points onto the
@@ -589,6 +617,14 @@ def misfit_correlation(points, r) -> float:
     return float(r @ r[nn]) / total if total > 0 else 0.0
 
 
+def _model_fits(problem, r):
+    """(misfit_correlation, whether the model fits the data to their noise,
+    the limit used) for residuals r of a measured shape."""
+    rho = misfit_correlation(problem.measured, r)
+    limit = max(MISFIT_CORRELATION, 5.0 / np.sqrt(len(problem.measured)))
+    return rho, bool(rho <= limit), limit
+
+
 def _constants_covariance(J, s2, cond_max: float = 1e12):
     """The (2, 2) covariance of (log C_s, log C_b) with the pose marginalised,
     s^2 (J_c^T (1 - P) J_c)^-1, P the projection onto the span of the pose
@@ -606,14 +642,15 @@ def _constants_covariance(J, s2, cond_max: float = 1e12):
     return s2 * np.linalg.inv(A)
 
 
-def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, rtol):
+def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, rtol, x0=None):
     """One start of the fit: relax at q0 = (log C_s, log C_b), add the initial
     pose, then Levenberg-Marquardt in q = (log C_s, log C_b, *pose)
     (:func:`~adhesive_shell.optim.levenberg_marquardt`); ``res`` is the jitted
     ``problem.residuals``, ``jacobian(q, x, corr)`` the Jacobian or None.
-    Returns a dict."""
+    ``x0``: a shape already relaxed at q0, which then holds the pose too
+    (the start of a hop, :func:`_hop`). Returns a dict."""
     q = np.asarray(q0, float)
-    x, ok = relax_at(q[:2], None, None)[0]
+    x, ok = (x0, True) if x0 is not None else relax_at(q[:2], None, None)[0]
     if not ok:
         return dict(q=q, x=x, loss=np.inf, history=[], converged=False, n_res=0,
                     status=int(Status.SUBSOLVE_FAILED),
@@ -645,6 +682,81 @@ def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, r
     return dict(q=out.q, x=x, loss=out.loss, history=out.history, converged=out.converged,
                 status=out.status, message=out.message, n_res=len(out.residuals), corr=corr,
                 r=np.asarray(out.residuals))
+
+
+#: Stiffness of the tether that pulls the model shell onto the measured
+#: points in a hop (:func:`_tethered`), eps/sigma^2 per point: stiff enough
+#: that the tethered shell takes the measured shape, soft enough for L-BFGS
+#: (chosen by trial on the paper's ring and polygon; studies/fit_hop
+#: releases shapes tethered with it).
+TETHER_STIFFNESS = 1e4
+#: Correspondences renewed this many times while tethering.
+TETHER_ROUNDS = 4
+#: max |grad| of the tethered minimisation, eps/sigma (a start for the
+#: relaxations that follow, which converge to the fit's own tol).
+TETHER_TOL = 1e-6
+#: Iterations of each tethered minimisation at most.
+TETHER_ITERATIONS = 5000
+#: A hop relaxes the tethered shell at the fit's constants times each
+#: combination of these factors.
+HOP_FACTORS = (1 / 1.2, 1.0, 1.2)
+#: Hops at most per fit (default of ``fit(hops=)``), each only while the
+#: model misses the data. One: in studies/fit_recovery a second hop never
+#: found what the first had missed (the paper's (100, 1.1) polygon, a ring's
+#: height map), and each costs one to three minutes there.
+MAX_HOPS = 1
+#: Fits started per hop at most (the best candidate of each shape class).
+HOP_STARTS = 2
+
+
+def _tethered(problem, x, pose, params, tether):
+    """The model shell pulled onto the measured points: E(x) + k/2 sum_i d_i^2
+    minimised from x (``tether``, jitted per fit), d_i the residuals of
+    ``problem`` (distances in sigma), correspondences renewed
+    TETHER_ROUNDS times. Returns the tethered shape, or None where it is not
+    finite. The shape is only a start for the relaxations of a hop, so a
+    minimisation that stopped at its iteration limit still serves (a height
+    map's vertical residuals, steep over the outline's near-vertical
+    triangles, condition the tethered problem badly: measured, max |grad|
+    1.3 eps/sigma after 20000 iterations on the paper's ring)."""
+    x = jnp.asarray(x)
+    for _ in range(TETHER_ROUNDS):
+        corr = problem.correspond(x, pose)
+        out = tether(x.reshape(-1), params, corr, jnp.asarray(pose))
+        if int(out.status) == int(Status.NONFINITE) or not bool(jnp.all(jnp.isfinite(out.x))):
+            return None
+        x = out.x.reshape(x.shape)
+    return x
+
+
+def _hop(best, problem, res, pose_jac, relax_at, params_at, tether, mesh):
+    """Starts for a fit whose model misses the data (module docstring,
+    "Buckled targets"): the best fit's shape tethered to the data, released
+    at the best constants times HOP_FACTORS in each, each candidate's pose
+    refined. Near a buckled target the loss of the right state is the lowest
+    only within a few percent of the true constants, so the candidates are
+    not ranked by loss alone: the best of each shape class (class and ridge
+    count, the best fit's own class included: a ring next to another ring)
+    is a start. Returns up to HOP_STARTS ``(q, x, loss)``, q = (log C,
+    *pose), lowest loss first."""
+    q = np.asarray(best["q"], float)
+    pose = q[2:]
+    x_data = _tethered(problem, best["x"], pose, params_at(q[:2]), tether)
+    if x_data is None:
+        return []
+    found = {}
+    for fs in HOP_FACTORS:
+        for fb in HOP_FACTORS:
+            theta = q[:2] + np.log([fs, fb])
+            x, ok = relax_at(theta, x_data, pose, fresh=False)[0]
+            if not ok:
+                continue
+            p, loss = _best_pose(problem, res, pose_jac, x, pose, 20)
+            cls = classify(np.asarray(x), mesh)[:2]
+            if cls in found and found[cls][2] <= loss:
+                continue
+            found[cls] = (np.concatenate([theta, p]), x, loss)
+    return sorted(found.values(), key=lambda t: t[2])[:HOP_STARTS]
 
 
 #: Confidence level of the profile intervals, and its Delta chi^2 for one
@@ -777,63 +889,11 @@ def _profile(best, runs, problem, res, relax_at, jacobian, threshold, std_log, m
     return intervals, identified, agree, record
 
 
-def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigma: float = 1.0,
-        scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_iterations: int = 30,
-        rtol: float = 1e-6, seed: int = 0, progress=None, profile: bool = True,
-        profile_iterations: int = 8) -> FitResult:
-    """Fit (C_s, C_b) to a point cloud or to observables (module docstring).
-
-    Args:
-      target: (M, 3) points; a :class:`~adhesive_shell.measurement.HeightMap`
-        or :class:`~adhesive_shell.measurement.Silhouette`; or a dict with any
-        of "H_over_R", "Delta", "contact_radius" (value or (value,
-        uncertainty)).
-      mesh: the model shell; default ``icosphere(9, 0.75)``.
-      starts: initial (C_s, C_b) pairs; default Figure 2's four points.
-      eps, sigma: the adhesion constants, held fixed.
-      scene: the energy terms (default the paper's).
-      tol: max |grad E| of each relaxation, eps/sigma (tight: the Jacobian
-        assumes a minimum).
-      max_iterations: Levenberg-Marquardt iterations per start.
-      rtol: stop when the loss falls by less than this fraction and the step
-        in log C is below 1e-5.
-      seed: of the fresh start each trial step also relaxes from.
-      progress: ``True``/``False``/a callable ``progress(done, total, message)``;
-        default: a bar on stderr, one step per start, when there are several
-        starts (:mod:`adhesive_shell.progress`).
-      profile: compute the profile intervals and identification flags
-        (default; each profile point is a re-fit of the other constant and
-        the pose, warm-started along the scan); ``False`` skips them (the
-        intervals are then (0, inf), nothing identified, and the standard
-        errors are the Gauss-Newton ones unchecked).
-      profile_iterations: Levenberg-Marquardt iterations per profile point.
-
-    Returns:
-      :class:`FitResult`. Units: C_s, C_b and their standard errors in eps;
-      ``loss`` in sigma^2 for a point cloud (mean squared distance),
-      dimensionless for observables.
-    """
-    kind, data = check_target(target)
-    mesh = checks.instance(icosphere(9, 0.75) if mesh is None else mesh, Mesh, "mesh")
-    checks.instance(scene, Scene, "scene")
-    tol = checks.real(tol, "tol", minimum=0)
-    max_iterations = checks.integer(max_iterations, "max_iterations", minimum=1)
-    rtol = checks.real(rtol, "rtol", minimum=0)
-    seed = checks.integer(seed, "seed", minimum=0)
-    if not isinstance(profile, (bool, np.bool_)):
-        raise ValueError(f"profile must be True or False, got profile={profile!r}")
-    profile_iterations = checks.integer(profile_iterations, "profile_iterations", minimum=1)
-    if starts is None:
-        starts = [(p[1], p[2]) for p in FIGURE2_POINTS]
-    else:
-        starts = checks.real_array(starts, "starts", finite=False)
-        if starts.ndim != 2 or starts.shape[1] != 2 or len(starts) == 0:
-            raise ValueError("starts must be a non-empty sequence of (C_s, C_b) pairs, got "
-                             f"shape {starts.shape}")
-        starts = [tuple(float(v) for v in row) for row in starts]
-    for cs, cb in starts:
-        Params.create(cs, cb, eps, sigma)  # validates
-    report = resolve_progress(progress, len(starts), "fit")
+def _setup(kind, data, mesh, eps, sigma, scene, tol, seed, hops):
+    """What every start, hop and profile point of one fit uses: the problem,
+    the relaxations at given constants, the jitted residuals, the Jacobian
+    and the tether (None without hops, or for observables). Module level, so
+    that a worker process builds the same for its start (:func:`_start_task`)."""
     problem = {"observables": lambda: _Observables(data, mesh, sigma),
                "cloud": lambda: _Cloud(data, mesh), "height_map": lambda: _HeightMap(data, mesh),
                "silhouette": lambda: _Silhouette(data, mesh)}[kind]()
@@ -885,16 +945,163 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
             J = np.concatenate([J, np.asarray(pose_jac(x, pose, corr))], axis=1)
         return J
 
-    runs = []
-    for k, (cs, cb) in enumerate(starts):
-        report(k, len(starts), f"start ({cs:g}, {cb:g})")
-        out = _fit_start(np.log([cs, cb]), problem, res, pose_jac, relax_at, jacobian,
-                         max_iterations, rtol)
+    tether = None
+    if problem.measured is not None and hops:
+        tether_config = SolverConfig(tol=TETHER_TOL, max_iterations=TETHER_ITERATIONS)
+        weight = 0.5 * TETHER_STIFFNESS / problem.scale ** 2  # residuals are d_i * scale
+
+        def tethered_value_and_grad(flat, args):
+            p, corr, pose = args
+
+            def total(y):
+                y = y.reshape(-1, 3)
+                r = problem.residuals(y, pose, corr)
+                return scene.energy(y, p, mesh) + weight * jnp.sum(r * r)
+
+            v, g = jax.value_and_grad(total)(flat)
+            ok = jnp.isfinite(v) & scene.feasible(flat.reshape(-1, 3), p, mesh)
+            return jnp.where(ok, v, jnp.inf), g
+
+        tether = jax.jit(lambda flat, p, corr, pose: minimise(
+            tethered_value_and_grad, flat, (p, corr, pose), config=tether_config))
+
+    return types.SimpleNamespace(problem=problem, params_at=params_at, relax_at=relax_at,
+                                 res=res, pose_jac=pose_jac, jacobian=jacobian, tether=tether)
+
+
+def _start_task(target, mesh, settings, start, max_iterations, rtol):
+    """One start of :func:`fit` in a worker process: its run, as
+    :func:`_fit_start` returns it, with the arrays as NumPy."""
+    kind, data = check_target(target)
+    ctx = _setup(kind, data, mesh, *settings)
+    out = _fit_start(np.log(start), ctx.problem, ctx.res, ctx.pose_jac, ctx.relax_at,
+                     ctx.jacobian, max_iterations, rtol)
+    return jax.tree_util.tree_map(lambda v: np.asarray(v) if isinstance(v, jax.Array) else v,
+                                  out)
+
+
+def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigma: float = 1.0,
+        scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_iterations: int = 30,
+        rtol: float = 1e-6, seed: int = 0, progress=None, profile: bool = True,
+        profile_iterations: int = 8, hops: int = MAX_HOPS,
+        workers: int | None = 1) -> FitResult:
+    """Fit (C_s, C_b) to a point cloud or to observables (module docstring).
+
+    Args:
+      target: (M, 3) points; a :class:`~adhesive_shell.measurement.HeightMap`
+        or :class:`~adhesive_shell.measurement.Silhouette`; or a dict with any
+        of "H_over_R", "Delta", "contact_radius" (value or (value,
+        uncertainty)).
+      mesh: the model shell; default ``icosphere(9, 0.75)``.
+      starts: initial (C_s, C_b) pairs; default Figure 2's four points.
+      eps, sigma: the adhesion constants, held fixed.
+      scene: the energy terms (default the paper's).
+      tol: max |grad E| of each relaxation, eps/sigma (tight: the Jacobian
+        assumes a minimum).
+      max_iterations: Levenberg-Marquardt iterations per start.
+      rtol: stop when the loss falls by less than this fraction and the step
+        in log C is below 1e-5.
+      seed: of the fresh start each trial step also relaxes from.
+      progress: ``True``/``False``/a callable ``progress(done, total, message)``;
+        default: a bar on stderr, one step per start, when there are several
+        starts (:mod:`adhesive_shell.progress`).
+      profile: compute the profile intervals and identification flags
+        (default; each profile point is a re-fit of the other constant and
+        the pose, warm-started along the scan); ``False`` skips them (the
+        intervals are then (0, inf), nothing identified, and the standard
+        errors are the Gauss-Newton ones unchecked).
+      profile_iterations: Levenberg-Marquardt iterations per profile point.
+      hops: for a measured shape that the best start's model misses (its
+        neighbouring residuals correlated, :data:`MISFIT_CORRELATION`), the
+        searches from the model pulled onto the data at most (module
+        docstring, "Buckled targets"); 0 for none.
+      workers: processes the starts run in (default 1, in this process, as
+        the package's other Python functions; None: every available core; at
+        most one per start; :mod:`~adhesive_shell.parallel`), each start a
+        task handed to whichever worker is free; the hops and the profile
+        then run here. The result is the same as with one worker. More than
+        one spawns processes, so a script needs the ``if __name__ ==
+        "__main__":`` guard; each worker compiles its own programs (seconds),
+        which pays where the starts take longer than that.
+
+    Returns:
+      :class:`FitResult`. Units: C_s, C_b and their standard errors in eps;
+      ``loss`` in sigma^2 for a point cloud (mean squared distance),
+      dimensionless for observables.
+    """
+    kind, data = check_target(target)
+    mesh = checks.instance(icosphere(9, 0.75) if mesh is None else mesh, Mesh, "mesh")
+    checks.instance(scene, Scene, "scene")
+    tol = checks.real(tol, "tol", minimum=0)
+    max_iterations = checks.integer(max_iterations, "max_iterations", minimum=1)
+    rtol = checks.real(rtol, "rtol", minimum=0)
+    seed = checks.integer(seed, "seed", minimum=0)
+    if not isinstance(profile, (bool, np.bool_)):
+        raise ValueError(f"profile must be True or False, got profile={profile!r}")
+    profile_iterations = checks.integer(profile_iterations, "profile_iterations", minimum=1)
+    hops = checks.integer(hops, "hops", minimum=0)
+    if workers is not None:
+        workers = checks.integer(workers, "workers", minimum=1)
+    if starts is None:
+        starts = [(p[1], p[2]) for p in FIGURE2_POINTS]
+    else:
+        starts = checks.real_array(starts, "starts", finite=False)
+        if starts.ndim != 2 or starts.shape[1] != 2 or len(starts) == 0:
+            raise ValueError("starts must be a non-empty sequence of (C_s, C_b) pairs, got "
+                             f"shape {starts.shape}")
+        starts = [tuple(float(v) for v in row) for row in starts]
+    for cs, cb in starts:
+        Params.create(cs, cb, eps, sigma)  # validates
+    report = resolve_progress(progress, len(starts), "fit")
+    ctx = _setup(kind, data, mesh, eps, sigma, scene, tol, seed, hops)
+    problem, params_at, relax_at = ctx.problem, ctx.params_at, ctx.relax_at
+    res, pose_jac, jacobian, tether = ctx.res, ctx.pose_jac, ctx.jacobian, ctx.tether
+
+    runs = [None] * len(starts)
+
+    def started(k, out):
+        cs, cb = starts[k]
         out["start"] = (float(cs), float(cb))
-        runs.append(out)
+        runs[k] = out
         C = np.exp(out["q"][:2])
-        report(k + 1, len(starts), f"start ({cs:g}, {cb:g}) -> ({C[0]:.4g}, {C[1]:.4g}), "
-               f"loss {out['loss']:.3g}")
+        report(sum(o is not None for o in runs), len(starts), f"start ({cs:g}, {cb:g}) -> "
+               f"({C[0]:.4g}, {C[1]:.4g}), loss {out['loss']:.3g}")
+
+    workers = parallel.resolve_workers(workers, len(starts))
+    if workers > 1:
+        report(0, len(starts), f"{len(starts)} starts, {workers} workers")
+        settings = (eps, sigma, scene, tol, seed, 0)
+        parallel.run_chunks(_start_task, [(target, mesh, settings, start, max_iterations, rtol)
+                                          for start in starts], workers, started)
+    else:
+        for k, (cs, cb) in enumerate(starts):
+            report(k, len(starts), f"start ({cs:g}, {cb:g})")
+            started(k, _fit_start(np.log([cs, cb]), problem, res, pose_jac, relax_at, jacobian,
+                                  max_iterations, rtol))
+    # Buckled targets: while the best fit misses the data, hop from the model
+    # pulled onto the data (_hop) and fit again from the best state found.
+    for _ in range(hops if tether is not None else 0):
+        best = min(runs, key=lambda o: o["loss"])
+        if not np.isfinite(best["loss"]) or _model_fits(problem, best["r"])[1]:
+            break
+        C = np.exp(best["q"][:2])
+        report(len(starts), len(starts), f"the model misses the data at ({C[0]:.4g}, "
+               f"{C[1]:.4g}): a search from the shape pulled onto the data")
+        found = _hop(best, problem, res, pose_jac, relax_at, params_at, tether, mesh)
+        for q_h, x_h, _ in found:
+            out = _fit_start(q_h, problem, res, pose_jac, relax_at, jacobian, max_iterations,
+                             rtol, x0=x_h)
+            out["start"] = tuple(float(v) for v in np.exp(q_h[:2]))
+            out["hop"] = True
+            runs.append(out)
+            C = np.exp(out["q"][:2])
+            report(len(starts), len(starts), f"hop from ({out['start'][0]:.4g}, "
+                   f"{out['start'][1]:.4g}) -> ({C[0]:.4g}, {C[1]:.4g}), loss {out['loss']:.3g}")
+            if (np.isfinite(out["loss"]) and out["loss"] < best["loss"]
+                    and _model_fits(problem, out["r"])[1]):
+                break  # found a state the model fits: the other candidates need no fit
+        if not found or min(o["loss"] for o in runs) >= best["loss"]:
+            break
     best = min(runs, key=lambda o: o["loss"])
     C_s, C_b = (float(v) for v in np.exp(best["q"][:2]))
     std = (float("inf"), float("inf"))
@@ -930,9 +1137,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                             f"{bound})")
     rho, fits = None, True
     if problem.measured is not None and np.isfinite(best["loss"]):
-        rho = misfit_correlation(problem.measured, best["r"])
-        limit = max(MISFIT_CORRELATION, 5.0 / np.sqrt(len(problem.measured)))
-        fits = rho <= limit
+        rho, fits, limit = _model_fits(problem, best["r"])
         if not fits:
             identified, std = [False, False], (float("inf"), float("inf"))
             message += (f"; the model misses the data by more than their noise (neighbouring "
@@ -947,7 +1152,8 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                      starts=[dict(start_C_s=o["start"][0], start_C_b=o["start"][1],
                                   C_s=float(np.exp(o["q"][0])), C_b=float(np.exp(o["q"][1])),
                                   loss=o["loss"], converged=bool(o["converged"]),
-                                  status=int(o["status"]), message=o["message"])
+                                  status=int(o["status"]), message=o["message"],
+                                  hop=bool(o.get("hop", False)))
                              for o in runs],
                      positions=np.asarray(best["x"]), cov_log=cov_log,
                      pose=np.asarray(best["q"][2:], dtype=float),
@@ -1017,8 +1223,6 @@ def fit_many(targets, mesh: Mesh | None = None, *, workers=1, progress=None,
     Every target is checked before any fit starts, and a bad one is named by
     its index.
     """
-    from . import parallel
-
     targets = list(targets)
     if not targets:
         raise ValueError("fit_many needs at least one target, got none")

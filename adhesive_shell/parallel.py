@@ -27,8 +27,14 @@ share the cores with XLA's threads: the speed-up measured with these
 settings, 1.15 for 4 rows on 2 cores, is in benchmarks/results/RESULTS.md
 ("Workers"). Each
 worker compiles its own programs once (seconds), which is why a single
-chunk is computed in this process. The measured speed-up is in benchmarks/results/RESULTS.md
-("Workers").
+chunk is computed in this process.
+
+This process works too: ``workers`` = K spawns K - 1 processes, and this
+process takes tasks from the same queue while they start, so that no core
+waits for the spawned interpreters to import and compile, and this
+process's own compiled programs serve. Its results are a worker's bit for
+bit (the same programs and XLA flags). The measured speed-ups are in
+benchmarks/results/RESULTS.md ("Workers", "Whole machine").
 
 Jobs of several processes (docs/guide/distributed.md): after
 :func:`initialize` (``jax.distributed.initialize`` with CPU collectives),
@@ -45,6 +51,8 @@ import concurrent.futures
 import multiprocessing
 import os
 import pickle
+import queue
+import threading
 
 import numpy as np
 
@@ -196,22 +204,65 @@ def run_chunks(fn, tasks, workers: int, on_done, on_gathered=None) -> None:
 
 
 def _run_local(fn, tasks, workers: int, on_done) -> None:
-    """:func:`run_chunks` within this process and its own workers."""
+    """:func:`run_chunks` within this process and its own workers: this
+    process is one of the ``workers`` (a thread of it takes tasks from the
+    queue), beside ``workers - 1`` spawned ones (module docstring)."""
     if workers <= 1 or len(tasks) <= 1:
         for k, task in enumerate(tasks):
             on_done(k, fn(*task))
         return
     import jax
 
+    pending = list(range(len(tasks)))
+    lock = threading.Lock()
+    finished = queue.Queue()   # (k, result, error), from the thread and the workers
+
+    def take():
+        with lock:
+            return pending.pop(0) if pending else None
+
+    def here():
+        # JAX releases the interpreter lock while a program runs, so this
+        # thread computes while the main thread hands tasks to the workers.
+        while (k := take()) is not None:
+            try:
+                finished.put((k, fn(*tasks[k]), None))
+            except BaseException as err:  # noqa: BLE001 - raised in the main thread
+                finished.put((k, None, err))
+                return
+
+    helpers = min(workers, len(tasks)) - 1
     context = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(
-            max_workers=min(workers, len(tasks)), mp_context=context, initializer=_init_worker,
+            max_workers=helpers, mp_context=context, initializer=_init_worker,
             initargs=(bool(jax.config.jax_enable_x64),)) as pool:
-        futures = {pool.submit(fn, *task): k for k, task in enumerate(tasks)}
+        running = set()
+
+        def submit():
+            # Two tasks queued per spawned worker, so that none waits for
+            # the next while the main thread is busy in on_done.
+            while len(running) < 2 * helpers and (k := take()) is not None:
+                future = pool.submit(fn, *tasks[k])
+                running.add(future)
+                future.add_done_callback(lambda f, k=k: finished.put(
+                    (k, None, f.exception()) if f.exception() else (k, f.result(), None)))
+
+        thread = threading.Thread(target=here, name="adhesive_shell-chunks", daemon=True)
+        thread.start()
         try:
-            for future in concurrent.futures.as_completed(futures):
-                on_done(futures[future], future.result())
+            submit()
+            for _ in range(len(tasks)):
+                k, result, error = finished.get()
+                if error is not None:
+                    raise error
+                running = {f for f in running if not f.done()}
+                on_done(k, result)
+                submit()
         except BaseException:
-            for future in futures:
+            with lock:
+                pending.clear()
+            for future in running:
                 future.cancel()
             raise
+        finally:
+            thread.join()

@@ -10,8 +10,16 @@ result says whether it converged (max |grad E| <= tol), after how many
 iterations and gradient evaluations, and why not when it did not.
 
 Bad input (constants out of range, a start of the wrong shape, beads at or
-below the substrate, an unknown solver) raises ValueError naming the value
-before anything is compiled.
+below the substrate, an unknown solver, a ``max_batch`` that is not a positive
+integer) raises ValueError naming the value before anything is compiled.
+
+Memory: a batch too large for the memory available runs in chunks (of at most
+``max_batch`` members when given), results in order, each member's the same
+to round-off as in one call (a vmapped batch of another size: E_tot to
+~1e-10); a batch of which not even one member fits raises MemoryError with
+XLA's estimate and the memory available, before it runs
+(:func:`memory_estimate`, :mod:`~adhesive_shell.memory`; ``relax``'s
+docstring, "Splitting").
 
 Start (docs/model.md): the undeformed sphere plus a seeded Gaussian
 perturbation of every coordinate, standard deviation ``perturbation`` (default
@@ -41,15 +49,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import checks
+from . import checks, memory
 from .energy import PAPER_SCENE, WELL_HEIGHT, Params, Scene
 from .mesh import Mesh, icosphere
 from .optim import STATUS_MESSAGES, SolverConfig, Status, minimise
 from .precondition import laplacian_preconditioner, resolved_degree
 
 __all__ = ["Relaxation", "relax", "relax_one", "relax_batch", "initial_positions",
-           "default_tol", "resolve_dtype", "solver_config", "shape_at", "DEFAULT_PERTURBATION",
-           "ROUND_ITERATIONS"]
+           "default_tol", "resolve_dtype", "solver_config", "shape_at", "memory_estimate",
+           "DEFAULT_PERTURBATION", "ROUND_ITERATIONS"]
 
 DEFAULT_PERTURBATION = 1e-3
 _DEFAULT_TOL = {"float64": 1e-6, "float32": 1e-2}
@@ -272,8 +280,9 @@ def relax_batch(params: Params, x0, mesh: Mesh, scene: Scene, config: SolverConf
 def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCENE,
           x0=None, seed: int = 0, perturbation: float = DEFAULT_PERTURBATION,
           solver: str = "lbfgs", tol: float | None = None, max_iterations: int = 20000,
-          dtype=None, **solver_options) -> Relaxation:
-    """Relax one shell, or a batch of them in one vmapped call.
+          dtype=None, max_batch: int | None = None, **solver_options) -> Relaxation:
+    """Relax one shell, or a batch of them in one vmapped call (or in chunks,
+    when the batch does not fit in memory).
 
     Args:
       params: :class:`Params` (scalars, or arrays of a common batch shape B).
@@ -286,10 +295,35 @@ def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCEN
         :func:`default_tol` of the dtype.
       max_iterations: iteration limit.
       dtype: "float64" (default when x64 is on) or "float32".
+      max_batch: at most this many shells per vmapped call (a positive
+        integer; default None: as many as fit, below).
       **solver_options: further :class:`~adhesive_shell.optim.SolverConfig` fields.
 
     Returns:
       :class:`Relaxation` with every field of batch shape B.
+
+    Splitting: a batch of more than
+    :data:`~adhesive_shell.memory.ESTIMATE_MIN_BATCH` (64) shells per call is
+    first estimated (:func:`memory_estimate`: XLA's plan of the compiled
+    program at batch sizes 1 and 2, a fixed part plus a per-shell slope;
+    compiled once per mesh, scene, solver settings and dtype, then cached:
+    about 20 s at N = 812 on a 2-core CPU, benchmarks/results/RESULTS.md,
+    "Memory").
+    When its estimated peak exceeds
+    :data:`~adhesive_shell.memory.MEMORY_FRACTION` (half) of the memory
+    available (:func:`~adhesive_shell.memory.available_bytes`: the device's
+    free memory on an accelerator, MemAvailable on a CPU), the batch runs in
+    chunks of the largest power of two that fits; ``max_batch`` caps the
+    chunk explicitly (and a batch of at most 64 per call is never
+    estimated). Chunks run one after another and their results are
+    concatenated in the order of ``params``; the last chunk is padded with
+    copies of its last shell, so that every chunk runs the same compiled
+    program. Each shell's relaxation is its own, so the result means the
+    same as one call: a vmapped batch of another size agrees to round-off
+    (E_tot to ~1e-10), not bit for bit (:mod:`adhesive_shell.optim`). When
+    not even one shell fits, MemoryError says the estimate and what is
+    available, before anything runs. Where the backend gives no memory
+    analysis, only ``max_batch`` splits.
 
     Example:
       >>> import jax; jax.config.update("jax_enable_x64", True)
@@ -297,6 +331,8 @@ def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCEN
       >>> bool(r.converged), float(r.E_tot)  # doctest: +SKIP
     """
     checks.instance(params, Params, "params").validate()
+    if max_batch is not None:
+        max_batch = checks.integer(max_batch, "max_batch", minimum=1)
     dt = resolve_dtype(dtype)
     mesh = checks.instance(icosphere(9, 0.75) if mesh is None else mesh, Mesh, "mesh")
     checks.instance(scene, Scene, "scene")
@@ -329,11 +365,120 @@ def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCEN
         lambda a: jnp.asarray(a).reshape((size,) + np.shape(a)[len(batch):]),
         params).astype(dt)
     scene.check_start(starts, flat_params)
-    if scene.rebuilds:
-        out = _relax_rebuilding(flat_params, starts, mesh, scene, config, dt)
-    else:
-        out = relax_batch(flat_params, jnp.asarray(starts, dt), mesh.astype(dt), scene, config)
+    chunk = size if max_batch is None else min(size, max_batch)
+    if chunk > memory.ESTIMATE_MIN_BATCH:
+        estimate = _estimate(flat_params, starts[0], mesh, scene, config, dt)
+        chunk = memory.chunk_size(size, estimate, memory.available_bytes(), max_batch,
+                                  what=f"relax of {size} shells of {mesh.n_beads} beads "
+                                       f"in {dt.name}")
+    out = _relax_chunks(flat_params, starts, mesh, scene, config, dt, chunk)
     return jax.tree_util.tree_map(lambda a: a.reshape(batch + a.shape[1:]), out)
+
+
+def _relax_flat(flat_params, starts, mesh, scene, config, dt):
+    """One vmapped relaxation of a flat batch (B,) from NumPy ``starts`` (B, N, 3)."""
+    if scene.rebuilds:
+        return _relax_rebuilding(flat_params, starts, mesh, scene, config, dt)
+    return relax_batch(flat_params, jnp.asarray(starts, dt), mesh.astype(dt), scene, config)
+
+
+def _relax_chunks(flat_params, starts, mesh, scene, config, dt, chunk):
+    """:func:`_relax_flat` in chunks of ``chunk`` members, concatenated in
+    order (one call when the batch fits in one chunk). The last chunk is
+    padded with copies of its last member, so every chunk is the same
+    compiled program; the chunks' results are gathered on the host, which
+    frees the device between chunks."""
+    size = starts.shape[0]
+    if chunk >= size:
+        return _relax_flat(flat_params, starts, mesh, scene, config, dt)
+    host_params = jax.tree_util.tree_map(np.asarray, flat_params)
+    pieces = []
+    for lo in range(0, size, chunk):
+        count = min(chunk, size - lo)
+        index = np.minimum(np.arange(lo, lo + chunk), size - 1)
+        part = _relax_flat(jax.tree_util.tree_map(lambda a: jnp.asarray(a[index]), host_params),
+                           starts[index], mesh, scene, config, dt)
+        pieces.append(jax.tree_util.tree_map(lambda a: np.asarray(a)[:count], part))
+    return jax.tree_util.tree_map(lambda *a: jnp.asarray(np.concatenate(a)), *pieces)
+
+
+def _member_spec(flat_params, start, mesh: Mesh, scene: Scene, dt):
+    """One member's params as abstract arrays, flattened and hashable:
+    ``(treedef, ((shape, dtype name), ...))``; a rebuilding scene's
+    neighbour list with the capacity built at ``start`` (N, 3) (lists grow
+    in later rounds; the estimate takes the first)."""
+    member = jax.tree_util.tree_map(
+        lambda a: jax.ShapeDtypeStruct(np.shape(a)[1:], np.dtype(a.dtype)), flat_params)
+    for t in scene.rebuilds:
+        _, cap = t.build(np.asarray(start, dtype=np.float64), mesh)
+        member = member.with_extra(sa_pairs=jax.ShapeDtypeStruct((cap, 2), np.dtype(np.int32)),
+                                   sa_reference=jax.ShapeDtypeStruct((mesh.n_beads, 3), dt))
+    leaves, treedef = jax.tree_util.tree_flatten(member)
+    return treedef, tuple((tuple(a.shape), np.dtype(a.dtype).name) for a in leaves)
+
+
+@functools.lru_cache(maxsize=64)
+def _memory_line(mesh: Mesh, scene: Scene, config: SolverConfig, dtype: str, treedef,
+                 leaves: tuple):
+    """:func:`~adhesive_shell.memory.fit_line` of :func:`relax_batch` for
+    members of the given abstract params (cached: two compilations)."""
+    dt = np.dtype(dtype)
+    m = mesh.astype(dt)
+
+    def lower(b):
+        params = jax.tree_util.tree_unflatten(
+            treedef, [jax.ShapeDtypeStruct((b,) + shape, np.dtype(d)) for shape, d in leaves])
+        x = jax.ShapeDtypeStruct((b, mesh.n_beads, 3), dt)
+        return relax_batch.lower(params, x, m, scene, config)
+
+    return memory.fit_line(lower)
+
+
+def _estimate(flat_params, start, mesh, scene, config, dt):
+    """The cached :class:`~adhesive_shell.memory.MemoryEstimate` of
+    :func:`relax_batch` on members like ``flat_params``'s (a rebuilding
+    scene: of one round's program, the one that runs)."""
+    if scene.rebuilds:
+        config = dataclasses.replace(config, max_iterations=min(ROUND_ITERATIONS,
+                                                                config.max_iterations))
+    return _memory_line(mesh, scene, config, np.dtype(dt).name,
+                        *_member_spec(flat_params, start, mesh, scene, dt))
+
+
+def memory_estimate(params: Params | None = None, mesh: Mesh | None = None, *,
+                    scene: Scene = PAPER_SCENE, dtype=None, solver: str = "lbfgs",
+                    tol: float | None = None, max_iterations: int = 20000,
+                    **solver_options) -> memory.MemoryEstimate | None:
+    """XLA's estimate of the peak memory of :func:`relax`'s vmapped call on a
+    batch of shells like ``params``'s (arguments + outputs + temporaries of
+    the compiled program, from ``Compiled.memory_analysis()`` at batch sizes
+    1 and 2): ``memory_estimate(...).peak(B)`` bytes for B shells.
+
+    Args:
+      params: a :class:`Params` whose members the batch has (only their
+        shapes matter, the batch shape does not; default one paper shell);
+        mesh, scene, dtype, solver, tol, max_iterations, **solver_options:
+        as :func:`relax`.
+
+    Returns:
+      :class:`~adhesive_shell.memory.MemoryEstimate`, or None where the
+      backend gives no memory analysis. Cached per mesh, scene, solver
+      settings, dtype and member shapes (the first call compiles two
+      programs: seconds at N = 812).
+    """
+    params = Params.create(150.0, 9.0) if params is None else params
+    checks.instance(params, Params, "params").validate()
+    dt = resolve_dtype(dtype)
+    mesh = checks.instance(icosphere(9, 0.75) if mesh is None else mesh, Mesh, "mesh")
+    checks.instance(scene, Scene, "scene")
+    config = solver_config(dt, solver, tol, max_iterations, **solver_options)
+    batch = np.shape(params.C_s)
+    flat = jax.tree_util.tree_map(
+        lambda a: np.asarray(a).reshape((math.prod(batch),) + np.shape(a)[len(batch):])[:1],
+        params)
+    flat = jax.tree_util.tree_map(
+        lambda a: a if np.issubdtype(a.dtype, np.integer) else a.astype(dt), flat)
+    return _estimate(flat, initial_positions(mesh), mesh, scene, config, dt)
 
 
 #: Solver iterations per neighbour-list round of a self-avoiding relaxation.

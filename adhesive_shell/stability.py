@@ -48,7 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import checks
+from . import checks, parallel
 from .energy import PAPER_SCENE, Params, Scene
 from .implicit import zero_modes
 from .mesh import Mesh
@@ -140,7 +140,7 @@ def lowest_modes(params: Params, mesh: Mesh, positions, k: int = 6, *,
 
 def screen(diagram, mesh: Mesh, *, k: int = 2, eps: float = 1.0, sigma: float = 1.0,
            scene: Scene = PAPER_SCENE, iterations: int | None = None, seed: int = 0,
-           chunk: int = 16) -> dict:
+           chunk: int = 16, workers: int | None = 1) -> dict:
     """Stability of every converged state of a phase diagram, batched.
 
     A sweep's "converged" means max |grad E| <= tol: an equilibrium, which can
@@ -154,6 +154,13 @@ def screen(diagram, mesh: Mesh, *, k: int = 2, eps: float = 1.0, sigma: float = 
       diagram: the phase diagram (S, B) with positions (S, B, N, 3).
       mesh: its shell; eps, sigma: the adhesion constants it was computed with.
       k, iterations, seed, scene: as for :func:`lowest_modes`.
+      chunk: points per vmapped call.
+      workers: processes computing chunks at once (default 1, in this
+        process; None: every available core; :mod:`~adhesive_shell.parallel`),
+        each chunk a task handed to whichever worker is free; the same
+        numbers as one worker (the same program on the same chunks). More
+        than one spawns processes, so a script needs the ``if __name__ ==
+        "__main__":`` guard.
 
     Returns:
       dict of arrays over the grid: ``eigenvalues`` (S, B, k) and ``residuals``
@@ -178,28 +185,46 @@ def screen(diagram, mesh: Mesh, *, k: int = 2, eps: float = 1.0, sigma: float = 
                   checks.integer(iterations, "iterations", minimum=1, maximum=free))
     k = checks.integer(k, "k", minimum=1, maximum=iterations)
     seed = checks.integer(seed, "seed", minimum=0)
+    if workers is not None:
+        workers = checks.integer(workers, "workers", minimum=1)
     cs, cb = np.meshgrid(diagram.C_s, diagram.C_b, indexing="ij")
     Params.create(cs, cb, eps, sigma)  # validates the constants
     done = np.asarray(diagram.data["converged"], dtype=bool)
     todo = np.argwhere(done)
     eig = np.full((S, B, k), np.nan)
     res = np.full((S, B, k), np.nan)
-    key = jax.random.PRNGKey(seed)
-    m = mesh.astype(jnp.float64)
-    batched = jax.vmap(lambda p, x: _modes(p, x, key, m, scene, k, iterations))
+    parts, tasks = [], []
     for start in range(0, len(todo), chunk):
         part = todo[start:start + chunk]
         pad = np.concatenate([part, np.repeat(part[-1:], chunk - len(part), axis=0)])
-        p = Params(C_s=jnp.asarray(cs[pad[:, 0], pad[:, 1]]),
-                   C_b=jnp.asarray(cb[pad[:, 0], pad[:, 1]]),
-                   eps=jnp.full(chunk, float(eps)), sigma=jnp.full(chunk, float(sigma)))
-        out = batched(p, jnp.asarray(positions[pad[:, 0], pad[:, 1]]))
-        w, r = np.asarray(out.eigenvalues)[:len(part)], np.asarray(out.residuals)[:len(part)]
-        eig[part[:, 0], part[:, 1]] = w
-        res[part[:, 0], part[:, 1]] = r
+        parts.append(part)
+        tasks.append((cs[pad[:, 0], pad[:, 1]], cb[pad[:, 0], pad[:, 1]], float(eps),
+                      float(sigma), positions[pad[:, 0], pad[:, 1]], seed, mesh, scene, k,
+                      iterations))
+
+    def done_chunk(i, out):
+        part = parts[i]
+        eig[part[:, 0], part[:, 1]] = out[0][:len(part)]
+        res[part[:, 0], part[:, 1]] = out[1][:len(part)]
+
+    parallel.run_chunks(_screen_chunk, tasks, parallel.resolve_workers(workers, len(tasks)),
+                        done_chunk)
     index = np.where(done, np.sum(np.nan_to_num(eig, nan=1.0) < 0, axis=2), -1)
     return {"eigenvalues": eig, "residuals": res, "index": index,
             "minimum": done & (index == 0)}
+
+
+def _screen_chunk(cs, cb, eps, sigma, x, seed, mesh, scene, k, iterations):
+    """:func:`lowest_modes` of one chunk of :func:`screen`, vmapped (module
+    level: a worker process runs it). Returns (eigenvalues, residuals) as
+    NumPy, (chunk, k) each."""
+    n = len(cs)
+    p = Params(C_s=jnp.asarray(cs), C_b=jnp.asarray(cb), eps=jnp.full(n, eps),
+               sigma=jnp.full(n, sigma))
+    key = jax.random.PRNGKey(seed)
+    m = mesh.astype(jnp.float64)
+    out = jax.vmap(lambda q, y: _modes(q, y, key, m, scene, k, iterations))(p, jnp.asarray(x))
+    return np.asarray(out.eigenvalues), np.asarray(out.residuals)
 
 
 @dataclasses.dataclass(frozen=True)

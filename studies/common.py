@@ -25,6 +25,7 @@ Contents:
   :data:`MEP_SWEEP_CB`, :func:`relaxed`, :func:`run_band`, :func:`fmt_band`,
   :func:`draw_transition_states`, :func:`continuation_path`,
   :func:`run_continued`.
+* shapes seen in part (partial_views, fit_recovery): :func:`measure_partial`.
 * meshes at the paper's spring length (size_effect, size_large):
   :func:`paper_spacing_mesh`, :func:`relax_cached`, :func:`far_share`.
 * the scaling grid (scaling, self_intersection): :data:`SCALING_CS`,
@@ -326,3 +327,20 @@ SCALING_CS = (100.0, 200.0, 400.0, 800.0, 1600.0)
 SCALING_CB = (1.5, 2.2, 3.3, 5.0, 7.5, 11.0, 16.0, 24.0, 35.0, 50.0)
 #: The chunk cache of the scaling grid's sweeps (down and fresh), read by self_intersection.
 SCALING_CACHE = os.path.join(CACHE_DIR, "scaling")
+
+
+def measure_partial(kind, x, faces, rng):
+    """Shape x (N, 3) measured in part, as studies/partial_views defines each
+    kind: "height map" (measurement.height_map, pixels 0.08 sigma, z noise
+    2e-3 sigma), "side view" (measurement.silhouette, 60 heights, noise 2e-3
+    sigma) or "confocal without contact" (fitting.sample_cloud, 500 points,
+    noise 1e-3 sigma, those above z = 1.6 sigma)."""
+    from adhesive_shell.fitting import sample_cloud
+    from adhesive_shell.measurement import height_map, silhouette
+
+    if kind == "height map":
+        return height_map(x, faces, rng, spacing=0.08, noise=2e-3)
+    if kind == "side view":
+        return silhouette(x, faces, rng, levels=60, noise=2e-3)
+    cloud = sample_cloud(x, faces, rng, 500, 1e-3)
+    return cloud[cloud[:, 2] > 1.6]

@@ -69,7 +69,8 @@ def strict_promotion():
 _HEAVY_FIRST = ("test_sweep.py", "test_notebooks.py", "test_reproduce.py", "test_fit.py",
                 "test_science.py", "test_minima.py", "test_fit_independent.py",
                 "test_precondition.py", "test_distributed.py", "test_implicit.py",
-                "test_measurement.py", "test_docs.py", "test_arclength.py", "test_neb.py")
+                "test_measurement.py", "test_gpu_script.py", "test_docs.py", "test_memory.py",
+                "test_arclength.py", "test_neb.py")
 
 
 def pytest_collection_modifyitems(items):

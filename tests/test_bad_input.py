@@ -624,6 +624,7 @@ CLI_CASES = [
     (["fit", "--observables", "H_R=3"], "H_over_R=3.0"),
     (["fit", "--observables", ","], "empty"),
     (["fit", "--observables", "H_R=0.2", "--max-iterations", "0"], "max-iterations"),
+    (["fit", "--observables", "H_R=0.2", "--workers", "0"], "--workers must be >= 1, got 0"),
     (["fit", "--observables", "H_R=0.2", "--nu", "0"], "nu=0"),
     (["fit", "--observables", "H_R=0.2", "--eps", "-1"], "eps=-1.0"),
     (["fit", "--observables", "H_R=0.2", "--json", "{dir}"], "--json is a directory"),

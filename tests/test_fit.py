@@ -191,3 +191,23 @@ def test_fit_many_fits_each_shape_and_measures_the_population(mesh):
         fit_many([], mesh)
     with pytest.raises(ValueError, match="target 1: .*shape"):
         fit_many([clouds[0], np.ones((4, 2))], mesh)
+
+
+def test_starts_in_worker_processes_give_the_one_worker_result():
+    """fit(workers=2) runs the starts in two processes (a spawned one and
+    this one): the same result as one process, to the bit (icosphere(4), two
+    starts, no profile: the profile and the hops run here either way)."""
+    small = a.icosphere(4, 0.75)
+    x, ok = equilibrium(a.Params.create(100.0, 4.0), small, tol=1e-9, precondition="none")
+    assert bool(ok)
+    cloud = _measured(np.asarray(x), np.asarray(small.faces), np.random.default_rng(1))
+    options = dict(starts=[(130.0, 3.3), (80.0, 5.0)], progress=False, profile=False)
+    one = a.fit(cloud, small, workers=1, **options)
+    two = a.fit(cloud, small, workers=2, **options)
+    assert one.converged and two.converged
+    assert (two.C_s, two.C_b, two.loss) == (one.C_s, one.C_b, one.loss)
+    assert (two.C_s_std, two.C_b_std) == (one.C_s_std, one.C_b_std)
+    assert [s["loss"] for s in two.starts] == [s["loss"] for s in one.starts]
+    np.testing.assert_array_equal(two.positions, one.positions)
+    with pytest.raises(ValueError, match="workers"):
+        a.fit(cloud, small, workers=0)

@@ -2,6 +2,7 @@
 the same numbers as one process, every chunk written, errors raised."""
 
 import os
+import time
 
 import numpy as np
 import pytest
@@ -24,13 +25,29 @@ def _fail_one(x):
     return x
 
 
+def _slow_square(x):
+    time.sleep(0.5)
+    return x * x, os.getpid()
+
+
 def test_run_chunks_hands_every_result_back_once():
     got = {}
     parallel.run_chunks(_square, [(k,) for k in range(5)], 2,
                         lambda k, r: got.setdefault(k, r))
     assert sorted(got) == list(range(5))
     assert [got[k][0] for k in range(5)] == [k * k for k in range(5)]
-    assert os.getpid() not in {pid for _, pid in got.values()}   # computed in workers
+
+
+def test_this_process_and_the_spawned_worker_share_the_tasks():
+    """workers=2: one spawned process and this one (while the other starts,
+    this one computes), every task once."""
+    got = []
+    parallel.run_chunks(_slow_square, [(k,) for k in range(12)], 2,
+                        lambda k, r: got.append((k, r)))
+    assert sorted(k for k, _ in got) == list(range(12))
+    assert all(r[0] == k * k for k, r in got)
+    pids = {r[1] for _, r in got}
+    assert os.getpid() in pids and len(pids) == 2
 
 
 def test_one_worker_runs_in_this_process_in_order():

@@ -106,5 +106,11 @@ def test_screen_of_a_phase_diagram_equals_single_calls():
         np.testing.assert_allclose(out["eigenvalues"][i, j], m.eigenvalues, rtol=1e-8, atol=1e-10)
         assert out["index"][i, j] == int(np.sum(np.asarray(m.eigenvalues) < 0))
         assert out["minimum"][i, j] == bool(np.all(np.asarray(m.eigenvalues) > 0))
+    # Chunks in two worker processes: the same numbers as one process.
+    two = screen(pd, mesh, k=3, chunk=2, workers=2)
+    for name in ("eigenvalues", "residuals", "index", "minimum"):
+        np.testing.assert_array_equal(two[name], out[name])
+    with pytest.raises(ValueError, match="workers=0"):
+        screen(pd, mesh, workers=0)
     with pytest.raises(ValueError, match="keep_positions"):
         screen(dataclasses.replace(pd, positions=None), mesh)

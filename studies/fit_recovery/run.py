@@ -1,4 +1,5 @@
-"""How well does ``fit`` recover known constants from a measured point cloud?
+"""How well does ``fit`` recover known constants from a measured point cloud,
+and from shapes seen in part on the paper's mesh?
 
     python studies/fit_recovery/run.py      # writes studies/fit_recovery/report.md
 
@@ -12,9 +13,13 @@ points uniformly on the triangles, rotate them about z by a random angle,
 shift them in x and y, add Gaussian noise (1e-3 sigma), and fit from a start
 off by factors (1.3, 1/1.2). Reports the fitted constants, their standard
 errors, the errors in units of those, the 95% profile intervals (and whether
-each constant is identified), the loss, the correlation of neighbouring
-residuals (fitting.misfit_correlation: whether the model fits the data to
-their noise) and the wall time.
+each constant is identified, and whether both contain the truth), the loss,
+the correlation of neighbouring residuals (fitting.misfit_correlation:
+whether the model fits the data to their noise), how many fits the hops
+started (fit's docstring, "Buckled targets") and the wall time. Then the
+shapes seen in part (PARTIAL) on the paper's mesh: a disc as a height map, a
+side view and a confocal stack without its contact region, and a ring as a
+height map.
 """
 
 import os
@@ -30,6 +35,16 @@ from adhesive_shell.fitting import fit, sample_cloud
 from adhesive_shell.implicit import equilibrium
 
 CASES = {5: [(100.0, 4.0), (50.0, 2.0), (150.0, 0.6)], 9: [(150.0, 9.0), (150.0, 2.0), (100.0, 1.1)]}
+#: Shapes seen in part on the paper's mesh: (kind, C_s, C_b). The settings of
+#: each kind are studies/partial_views's (pixels 0.08 sigma and z noise
+#: 2e-3 sigma; 60 heights of a side view, noise 2e-3 sigma; 500 points of
+#: noise 1e-3 sigma above z = 1.6 sigma).
+PARTIAL = [("height map", 150.0, 9.0), ("side view", 150.0, 9.0),
+           ("confocal without contact", 150.0, 9.0), ("height map", 150.0, 2.0)]
+
+
+def measure(kind, x, faces, rng):
+    return common.measure_partial(kind, x, faces, rng)
 
 
 def interval(bounds, identified):
@@ -37,15 +52,30 @@ def interval(bounds, identified):
     return f"({lo:.4g}, {hi:.4g}){'' if identified else ' not identified'}"
 
 
+def row(label, cls, cs, cb, r, wall):
+    ok = all(lo <= t <= hi for (lo, hi), t in zip((r.C_s_interval, r.C_b_interval), (cs, cb)))
+    hops = sum(s["hop"] for s in r.starts)
+    return (f"| {label} | {cls} | ({cs:g}, {cb:g}) | {r.C_s:.4g} ± {r.C_s_std:.2g} | "
+            f"{r.C_b:.4g} ± {r.C_b_std:.2g} | "
+            f"{(r.C_s - cs) / r.C_s_std:+.2f}, {(r.C_b - cb) / r.C_b_std:+.2f} | "
+            f"{interval(r.C_s_interval, r.C_s_identified)} | "
+            f"{interval(r.C_b_interval, r.C_b_identified)} | {'yes' if ok else 'no'} | "
+            f"{r.loss:.3g} | "
+            f"{r.misfit_correlation:.2f}{'' if r.model_fits else ' (model misses data)'} | "
+            f"{hops} | {r.converged} | {wall:.1f} |")
+
+
 def main():
-    lines = ["# Fit recovery from a point cloud", "",
-             "Question: how well does `fit` recover known constants from a measured point cloud?",
+    lines = ["# Fit recovery from a measured shape", "",
+             "Question: how well does `fit` recover known constants from a measured point cloud, "
+             "and from shapes seen in part on the paper's mesh?",
              "", "Command: `python studies/fit_recovery/run.py`. M = 400 points sampled on the "
              "triangles, random rotation about z and x/y shift, noise 1e-3 sigma; start at "
              "(1.3 C_s, C_b / 1.2); float64.", "",
              "| mesh | class | true (C_s, C_b) | fitted C_s | fitted C_b | error / std (C_s, C_b) "
-             "| 95% profile C_s | 95% profile C_b | loss | neighbour correlation | converged "
-             "| wall s |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| 95% profile C_s | 95% profile C_b | intervals contain the truth | loss | "
+             "neighbour correlation | hop fits | converged | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for nu, cases in CASES.items():
         mesh = a.icosphere(nu, 0.75)
         for cs, cb in cases:
@@ -58,15 +88,27 @@ def main():
             t = time.perf_counter()
             r = fit(cloud, mesh, starts=[(cs * 1.3, cb / 1.2)])
             wall = time.perf_counter() - t
-            lines.append(
-                f"| nu={nu} N={mesh.n_beads} | {cls[0]}{'' if cls[0] != 'd' else f' k={cls[1]}'} | "
-                f"({cs:g}, {cb:g}) | {r.C_s:.4g} ± {r.C_s_std:.2g} | {r.C_b:.4g} ± {r.C_b_std:.2g} | "
-                f"{(r.C_s - cs) / r.C_s_std:+.2f}, {(r.C_b - cb) / r.C_b_std:+.2f} | "
-                f"{interval(r.C_s_interval, r.C_s_identified)} | "
-                f"{interval(r.C_b_interval, r.C_b_identified)} | {r.loss:.3g} | "
-                f"{r.misfit_correlation:.2f}{'' if r.model_fits else ' (model misses data)'} | "
-                f"{r.converged} | {wall:.1f} |")
+            lines.append(row(f"nu={nu} N={mesh.n_beads}",
+                             f"{cls[0]}{'' if cls[0] != 'd' else f' k={cls[1]}'}", cs, cb, r, wall))
             print(lines[-1], flush=True)
+    lines += ["", "Shapes seen in part on the paper's mesh (nu = 9, N = 812), fitted from the "
+              "same start (1.3 C_s, C_b / 1.2) with the profile; the settings of each kind are "
+              "studies/partial_views's (run.py's PARTIAL).", "",
+              lines[6].replace("| mesh | class |", "| kind | class |"), lines[7]]
+    mesh = a.icosphere(9, 0.75)
+    faces = np.asarray(mesh.faces)
+    for kind, cs, cb in PARTIAL:
+        x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9, precondition="none")
+        cls = a.observables.classify(np.asarray(x), mesh)
+        data = measure(kind, np.asarray(x), faces, np.random.default_rng(int(cs * cb) + 7))
+        t = time.perf_counter()
+        r = fit(data, mesh, starts=[(cs * 1.3, cb / 1.2)], progress=False)
+        wall = time.perf_counter() - t
+        lines.append(row(kind, f"{cls[0]}{'' if cls[0] != 'd' else f' k={cls[1]}'}", cs, cb,
+                         r, wall))
+        print(lines[-1], flush=True)
+        common.write_markdown(os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                                           "report.md"), lines)
     common.write_markdown(os.path.join(os.path.dirname(os.path.abspath(__file__)), "report.md"),
                           lines)
 

@@ -33,20 +33,13 @@ import common  # noqa: E402  (float64, the package on sys.path, shared helpers)
 import numpy as np
 
 import adhesive_shell as a
-from adhesive_shell.fitting import sample_cloud
 from adhesive_shell.implicit import equilibrium
-from adhesive_shell.measurement import height_map, silhouette
 
 TRUTH = (100.0, 4.0)
 
 
 def measure(kind, x, faces, rng):
-    if kind == "height map":
-        return height_map(x, faces, rng, spacing=0.08, noise=2e-3)
-    if kind == "side view":
-        return silhouette(x, faces, rng, levels=60, noise=2e-3)
-    cloud = sample_cloud(x, faces, rng, 500, 1e-3)
-    return cloud[cloud[:, 2] > 1.6]
+    return common.measure_partial(kind, x, faces, rng)
 
 
 def size(data):
