@@ -66,10 +66,10 @@ def strict_promotion():
 # the long files first keeps one worker from running the last of them while
 # the other idles. Within a file the order is unchanged, and the rest follow
 # in their usual (alphabetical) order.
-_HEAVY_FIRST = ("test_sweep.py", "test_notebooks.py", "test_reproduce.py", "test_fit.py",
+_HEAVY_FIRST = ("test_sweep.py", "test_gpu_script.py", "test_notebooks.py", "test_reproduce.py", "test_fit.py",
                 "test_science.py", "test_minima.py", "test_fit_independent.py",
                 "test_precondition.py", "test_distributed.py", "test_implicit.py",
-                "test_measurement.py", "test_gpu_script.py", "test_docs.py", "test_memory.py",
+                "test_measurement.py", "test_docs.py", "test_memory.py",
                 "test_arclength.py", "test_neb.py")
 
 

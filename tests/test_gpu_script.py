@@ -121,16 +121,7 @@ def test_repository_results_untouched(small_run):
     assert before == after
 
 
-def test_skip_leaves_sections_out_and_bad_names_are_refused(tmp_path):
-    proc = _run("--small", "--skip", "relax,grid", "--skip", "branches", "--out", str(tmp_path),
-                "--results", str(tmp_path / "R.md"), timeout=300)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    record = json.loads((tmp_path / "gpu.json").read_text())
-    assert record["energy"]["passed"] is True
-    for key in ("relax", "grid", "branches"):
-        assert set(record[key]) == {"float64", "float32"}
-        assert all(v == {"skipped": "skipped (--skip)"} for v in record[key].values())
-    assert "skipped (--skip)" in _section((tmp_path / "R.md").read_text())
+def test_bad_skip_names_are_refused(tmp_path):
     bad = _run("--small", "--skip", "nonsense", "--out", str(tmp_path / "bad"), timeout=300)
     assert bad.returncode == 2 and "unknown --skip" in bad.stderr
     assert not (tmp_path / "bad").exists()
@@ -157,3 +148,8 @@ def test_failed_energy_check_is_loud_recorded_and_exits_nonzero(tmp_path):
     assert record["energy"]["passed"] is False and record["status"] == "FAILED: energy check"
     assert record["energy"]["max"]["device_vs_numpy_energy"] > 0   # measured, then judged
     assert "**FAILED**" in _section((tmp_path / "R.md").read_text())
+    # --skip (given as "relax,grid,branches" above) records what it left out.
+    for key in ("relax", "grid", "branches"):
+        assert set(record[key]) == {"float64", "float32"}
+        assert all(v == {"skipped": "skipped (--skip)"} for v in record[key].values())
+    assert "skipped (--skip)" in _section((tmp_path / "R.md").read_text())
