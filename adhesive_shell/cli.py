@@ -241,6 +241,10 @@ def _parser():
     p.add_argument("--no-profile", dest="profile", action="store_false",
                    help="skip the profile intervals of the constants (faster; the standard "
                         "errors are then the Gauss-Newton ones, unchecked)")
+    p.add_argument("--no-race", dest="race", action="store_false",
+                   help="run every start to its end (default: after 3 iterations the starts "
+                        "over 10 times the best start's loss stop, once the best start's model "
+                        "fits the data)")
     _add_progress(p)
 
     p = _command(sub, "reproduce", "Figures 2-5, summary.json and table.md (paper vs ours)", (
@@ -613,7 +617,7 @@ def _cmd_fit(args):
     mesh = icosphere(args.nu, args.radius)
     result = fit(target, mesh, starts=starts, eps=args.eps, sigma=args.sigma,
                  max_iterations=args.max_iterations, progress=args.progress,
-                 profile=args.profile, workers=args.workers)
+                 profile=args.profile, workers=args.workers, race=args.race)
     print(f"C_s = {result.C_s:.6g} +- {result.C_s_std:.2g}, C_b = {result.C_b:.6g} +- "
           f"{result.C_b_std:.2g} (eps units); loss {result.loss:.3g}; "
           f"{_verdict(result.converged, result.message)}")
@@ -627,8 +631,10 @@ def _cmd_fit(args):
         print(f"  residuals: neighbour correlation {result.misfit_correlation:.2f}, "
               f"{'the noise' if result.model_fits else 'the model misses the data'}")
     for s in result.starts:
+        note = (" (stopped by the race)" if s["retired"] else
+                "" if s["converged"] else " (not converged)")
         print(f"  start ({s['start_C_s']:g}, {s['start_C_b']:g}) -> ({s['C_s']:.4g}, "
-              f"{s['C_b']:.4g}), loss {s['loss']:.3g}{'' if s['converged'] else ' (not converged)'}")
+              f"{s['C_b']:.4g}), loss {s['loss']:.3g}{note}")
     if args.json:
         _write_json(args.json, json_safe(result.as_dict()))
         print(f"wrote {args.json}")

@@ -64,6 +64,17 @@ Starts: the loss is not convex across the buckling transition, so the fit
 starts from one point in each shape class (Figure 2's four points by
 default) and reports the best, with every start's final loss.
 
+The race between the starts: every start first runs :data:`RACE_ITERATIONS`
+Levenberg-Marquardt iterations; if the best start's model then fits the
+data (residuals uncorrelated, :func:`model_fits`), the starts over
+:data:`RACE_FACTOR` times its loss stop there (``retired: True`` in
+``starts``) and the others go on from where they stopped, exactly as if
+they had not (the iteration carries its damping). A start that far behind a
+state fitting the data to its noise would have to lower its loss tenfold to
+matter; a start that matters for the uncertainty (one ending within the
+noise of the best, below) is within the factor. Where no start fits yet,
+all go on. ``race=False`` runs every start to its end.
+
 Buckled targets: a buckled shell has many minima close together, and near a
 buckled target the relaxations from the seeded start reach the target's
 state only within a few percent of its constants (at (195, 1.67), 30% from a
@@ -617,6 +628,14 @@ def misfit_correlation(points, r) -> float:
     return float(r @ r[nn]) / total if total > 0 else 0.0
 
 
+def _run_fits(problem, run):
+    """:func:`_model_fits` of a run's residuals, computed once per run (the
+    race, the hops and the result all ask)."""
+    if "model_fits" not in run:
+        run["model_fits"] = _model_fits(problem, run["r"])
+    return run["model_fits"]
+
+
 def _model_fits(problem, r):
     """(misfit_correlation, whether the model fits the data to their noise,
     the limit used) for residuals r of a measured shape."""
@@ -645,28 +664,42 @@ def _constants_covariance(J, s2, cond_max: float = 1e12):
 def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, rtol, x0=None):
     """One start of the fit: relax at q0 = (log C_s, log C_b), add the initial
     pose, then Levenberg-Marquardt in q = (log C_s, log C_b, *pose)
-    (:func:`~adhesive_shell.optim.levenberg_marquardt`); ``res`` is the jitted
-    ``problem.residuals``, ``jacobian(q, x, corr)`` the Jacobian or None.
-    ``x0``: a shape already relaxed at q0, which then holds the pose too
-    (the start of a hop, :func:`_hop`). Returns a dict."""
+    (:func:`~adhesive_shell.optim.levenberg_marquardt`, :func:`_run_lm`);
+    ``res`` is the jitted ``problem.residuals``, ``jacobian(q, x, corr)`` the
+    Jacobian or None. ``x0``: a shape already relaxed at q0, which then holds
+    the pose too (the start of a hop, :func:`_hop`). Returns a dict."""
     q = np.asarray(q0, float)
     x, ok = (x0, True) if x0 is not None else relax_at(q[:2], None, None)[0]
     if not ok:
         return dict(q=q, x=x, loss=np.inf, history=[], converged=False, n_res=0,
-                    status=int(Status.SUBSOLVE_FAILED),
+                    status=int(Status.SUBSOLVE_FAILED), iterations=0,
                     message="the relaxation at the start did not converge")
     if problem.n_pose and q.size == 2:
         q = np.concatenate([q, _start_pose(problem, res, pose_jac, x)])
+    x, corr, r, _ = _best_candidate([(x, ok)], q[2:], problem, res)
+    run = dict(q=q, x=x, corr=corr, r=np.asarray(r), lam=LM_DAMPING, history=[],
+               iterations=0)
+    return _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol)
 
-    def evaluate(candidates, pose):
-        return _best_candidate(candidates, pose, problem, res)
+
+#: Levenberg-Marquardt's initial damping in a fit.
+LM_DAMPING = 1e-3
+
+
+def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol):
+    """Levenberg-Marquardt from a run's state (q, x, corr, r, lam: a start's,
+    or a run stopped at an iteration limit) for at most ``max_iterations``
+    more iterations. The state is all the iteration carries, so a run
+    continued from where it stopped is the uninterrupted run (the race of
+    :func:`fit`). Returns the run's dict, its history and iterations
+    accumulated."""
 
     def residuals(y, args):
         """The best fitting candidate at q, warm-started from the accepted
         shape: ``((r, (x, corr)) or None, failed relaxations)``."""
         q, (x_prev, _) = y
         candidates = relax_at(q[:2], x_prev, q[2:])
-        best = evaluate(candidates, q[2:])
+        best = _best_candidate(candidates, q[2:], problem, res)
         failed = sum(not ok_try for _, ok_try in candidates)
         return (None if best is None else (best[2], (best[0], best[1]))), failed
 
@@ -674,14 +707,15 @@ def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, r
         q, (x, corr) = y
         return jacobian(q, x, corr)
 
-    x, corr, r, _ = evaluate([(x, ok)], q[2:])
-    out = levenberg_marquardt(residuals, jacobian_at, q, (x, corr), r,
-                              max_iterations=max_iterations, rtol=rtol, max_step=1.0,
-                              n_bounded=2, step_tol=1e-5)
+    out = levenberg_marquardt(residuals, jacobian_at, run["q"], (run["x"], run["corr"]),
+                              run["r"], max_iterations=max_iterations, rtol=rtol,
+                              max_step=1.0, n_bounded=2, step_tol=1e-5, lam0=run["lam"])
     x, corr = out.aux
-    return dict(q=out.q, x=x, loss=out.loss, history=out.history, converged=out.converged,
+    history = run["history"] + out.history[1:] if run["history"] else out.history
+    return dict(q=out.q, x=x, loss=out.loss, history=history, converged=out.converged,
                 status=out.status, message=out.message, n_res=len(out.residuals), corr=corr,
-                r=np.asarray(out.residuals))
+                r=np.asarray(out.residuals), lam=out.lam,
+                iterations=run["iterations"] + out.iterations)
 
 
 #: Stiffness of the tether that pulls the model shell onto the measured
@@ -945,28 +979,35 @@ def _setup(kind, data, mesh, eps, sigma, scene, tol, seed, hops):
             J = np.concatenate([J, np.asarray(pose_jac(x, pose, corr))], axis=1)
         return J
 
-    tether = None
-    if problem.measured is not None and hops:
-        tether_config = SolverConfig(tol=TETHER_TOL, max_iterations=TETHER_ITERATIONS)
-        weight = 0.5 * TETHER_STIFFNESS / problem.scale ** 2  # residuals are d_i * scale
-
-        def tethered_value_and_grad(flat, args):
-            p, corr, pose = args
-
-            def total(y):
-                y = y.reshape(-1, 3)
-                r = problem.residuals(y, pose, corr)
-                return scene.energy(y, p, mesh) + weight * jnp.sum(r * r)
-
-            v, g = jax.value_and_grad(total)(flat)
-            ok = jnp.isfinite(v) & scene.feasible(flat.reshape(-1, 3), p, mesh)
-            return jnp.where(ok, v, jnp.inf), g
-
-        tether = jax.jit(lambda flat, p, corr, pose: minimise(
-            tethered_value_and_grad, flat, (p, corr, pose), config=tether_config))
-
+    tether = (_tether_minimiser(problem, mesh, scene, TETHER_STIFFNESS)
+              if problem.measured is not None and hops else None)
     return types.SimpleNamespace(problem=problem, params_at=params_at, relax_at=relax_at,
                                  res=res, pose_jac=pose_jac, jacobian=jacobian, tether=tether)
+
+
+def _tether_minimiser(problem, mesh, scene, stiffness):
+    """The jitted minimisation of E(x) + k/2 sum_i d_i^2 for :func:`_tethered`:
+    ``tether(flat, params, corr, pose) -> OptimiseResult``, k = ``stiffness``
+    eps/sigma^2 per measured point, d_i the residuals of ``problem`` as
+    distances; infeasible shapes (beads below the substrate) are refused as
+    in a relaxation."""
+    config = SolverConfig(tol=TETHER_TOL, max_iterations=TETHER_ITERATIONS)
+    weight = 0.5 * stiffness / problem.scale ** 2  # residuals are d_i * scale
+
+    def tethered_value_and_grad(flat, args):
+        p, corr, pose = args
+
+        def total(y):
+            y = y.reshape(-1, 3)
+            r = problem.residuals(y, pose, corr)
+            return scene.energy(y, p, mesh) + weight * jnp.sum(r * r)
+
+        v, g = jax.value_and_grad(total)(flat)
+        ok = jnp.isfinite(v) & scene.feasible(flat.reshape(-1, 3), p, mesh)
+        return jnp.where(ok, v, jnp.inf), g
+
+    return jax.jit(lambda flat, p, corr, pose: minimise(
+        tethered_value_and_grad, flat, (p, corr, pose), config=config))
 
 
 def _start_task(target, mesh, settings, start, max_iterations, rtol):
@@ -974,17 +1015,59 @@ def _start_task(target, mesh, settings, start, max_iterations, rtol):
     :func:`_fit_start` returns it, with the arrays as NumPy."""
     kind, data = check_target(target)
     ctx = _setup(kind, data, mesh, *settings)
-    out = _fit_start(np.log(start), ctx.problem, ctx.res, ctx.pose_jac, ctx.relax_at,
-                     ctx.jacobian, max_iterations, rtol)
+    return _as_numpy(_fit_start(np.log(start), ctx.problem, ctx.res, ctx.pose_jac,
+                                ctx.relax_at, ctx.jacobian, max_iterations, rtol))
+
+
+def _continue_task(target, mesh, settings, run, max_iterations, rtol):
+    """A run of :func:`fit` that goes on after the race's first round, in a
+    worker process (:func:`_run_lm`)."""
+    kind, data = check_target(target)
+    ctx = _setup(kind, data, mesh, *settings)
+    return _as_numpy(_run_lm(run, ctx.problem, ctx.res, ctx.relax_at, ctx.jacobian,
+                             max_iterations, rtol))
+
+
+def _as_numpy(out):
     return jax.tree_util.tree_map(lambda v: np.asarray(v) if isinstance(v, jax.Array) else v,
                                   out)
+
+
+#: The race between a fit's starts: every start first runs this many
+#: Levenberg-Marquardt iterations, and then only the starts within
+#: RACE_FACTOR of the best loss go on, once the best start's model fits the
+#: data (residuals uncorrelated, :func:`model_fits`). A start ten times the
+#: loss of a state that already fits to the noise would need to fall by
+#: that factor to matter, and a start that matters for the error bars (one
+#: that ends within the noise of the best) lies within the factor. Measured
+#: (``python benchmarks/fit_time.py``): on a disc (150, 9) of the paper's
+#: mesh the start from (100, 1.1) runs off to (921.7, 0.22) without the race;
+#: with it three starts stop after their first round and the fit takes
+#: 76 s instead of 272 s on 2 workers, with the same constants and intervals.
+RACE_ITERATIONS = 3
+RACE_FACTOR = 10.0
+
+
+def _race_losers(runs, problem, max_iterations):
+    """Indices of the runs that stop after the race's first round (their
+    loss over RACE_FACTOR times the best, the best's model fitting the
+    data), and of those that go on (stopped at the round's iteration limit,
+    iterations left)."""
+    unfinished = [k for k, o in enumerate(runs)
+                  if o["status"] == int(Status.MAX_ITERATIONS) and o["iterations"] < max_iterations]
+    best = min(runs, key=lambda o: o["loss"])
+    if (problem.measured is None or not np.isfinite(best["loss"])
+            or not _run_fits(problem, best)[1]):
+        return [], unfinished
+    lose = [k for k in unfinished if not runs[k]["loss"] <= RACE_FACTOR * best["loss"]]
+    return lose, [k for k in unfinished if k not in lose]
 
 
 def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigma: float = 1.0,
         scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_iterations: int = 30,
         rtol: float = 1e-6, seed: int = 0, progress=None, profile: bool = True,
         profile_iterations: int = 8, hops: int = MAX_HOPS,
-        workers: int | None = 1) -> FitResult:
+        workers: int | None = 1, race: bool = True) -> FitResult:
     """Fit (C_s, C_b) to a point cloud or to observables (module docstring).
 
     Args:
@@ -1023,6 +1106,13 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         one spawns processes, so a script needs the ``if __name__ ==
         "__main__":`` guard; each worker compiles its own programs (seconds),
         which pays where the starts take longer than that.
+      race: with several starts, stop the starts that have fallen behind
+        after :data:`RACE_ITERATIONS` iterations (over :data:`RACE_FACTOR`
+        times the best start's loss, once the best start's model fits a
+        measured shape to its noise); their runs are in ``starts`` with
+        ``retired: True``. ``False``: every start runs to its end. The starts
+        that go on are the uninterrupted runs, so the race changes nothing
+        but which starts finish.
 
     Returns:
       :class:`FitResult`. Units: C_s, C_b and their standard errors in eps;
@@ -1040,6 +1130,8 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         raise ValueError(f"profile must be True or False, got profile={profile!r}")
     profile_iterations = checks.integer(profile_iterations, "profile_iterations", minimum=1)
     hops = checks.integer(hops, "hops", minimum=0)
+    if not isinstance(race, (bool, np.bool_)):
+        raise ValueError(f"race must be True or False, got race={race!r}")
     if workers is not None:
         workers = checks.integer(workers, "workers", minimum=1)
     if starts is None:
@@ -1058,6 +1150,11 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     res, pose_jac, jacobian, tether = ctx.res, ctx.pose_jac, ctx.jacobian, ctx.tether
 
     runs = [None] * len(starts)
+    workers = parallel.resolve_workers(workers, len(starts))
+    settings = (eps, sigma, scene, tol, seed, 0)
+    # The race (RACE_ITERATIONS): every start's first round, then the starts
+    # within RACE_FACTOR of the best go on from where they stopped.
+    first = min(RACE_ITERATIONS, max_iterations) if race and len(starts) > 1 else max_iterations
 
     def started(k, out):
         cs, cb = starts[k]
@@ -1067,22 +1164,45 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         report(sum(o is not None for o in runs), len(starts), f"start ({cs:g}, {cb:g}) -> "
                f"({C[0]:.4g}, {C[1]:.4g}), loss {out['loss']:.3g}")
 
-    workers = parallel.resolve_workers(workers, len(starts))
     if workers > 1:
         report(0, len(starts), f"{len(starts)} starts, {workers} workers")
-        settings = (eps, sigma, scene, tol, seed, 0)
-        parallel.run_chunks(_start_task, [(target, mesh, settings, start, max_iterations, rtol)
+        parallel.run_chunks(_start_task, [(target, mesh, settings, start, first, rtol)
                                           for start in starts], workers, started)
     else:
         for k, (cs, cb) in enumerate(starts):
             report(k, len(starts), f"start ({cs:g}, {cb:g})")
             started(k, _fit_start(np.log([cs, cb]), problem, res, pose_jac, relax_at, jacobian,
-                                  max_iterations, rtol))
+                                  first, rtol))
+    if first < max_iterations:
+        losers, go_on = _race_losers(runs, problem, max_iterations)
+        best_loss = min(o["loss"] for o in runs)
+        for k in losers:
+            runs[k]["retired"] = True
+            runs[k]["message"] = (f"stopped after {runs[k]['iterations']} iterations: its loss "
+                                  f"{runs[k]['loss']:.3g} is over {RACE_FACTOR:g} times the "
+                                  f"best start's {best_loss:.3g}, whose model fits the data")
+
+        def continued(i, out):
+            k = go_on[i]
+            out["start"] = runs[k]["start"]
+            runs[k] = out
+            C = np.exp(out["q"][:2])
+            report(len(starts), len(starts), f"start ({out['start'][0]:g}, "
+                   f"{out['start'][1]:g}) went on -> ({C[0]:.4g}, {C[1]:.4g}), loss "
+                   f"{out['loss']:.3g}")
+
+        tasks = [(target, mesh, settings, runs[k], max_iterations - runs[k]["iterations"], rtol)
+                 for k in go_on]
+        if workers > 1 and len(tasks) > 1:
+            parallel.run_chunks(_continue_task, tasks, min(workers, len(tasks)), continued)
+        else:
+            for i, task in enumerate(tasks):
+                continued(i, _run_lm(task[3], problem, res, relax_at, jacobian, task[4], rtol))
     # Buckled targets: while the best fit misses the data, hop from the model
     # pulled onto the data (_hop) and fit again from the best state found.
     for _ in range(hops if tether is not None else 0):
         best = min(runs, key=lambda o: o["loss"])
-        if not np.isfinite(best["loss"]) or _model_fits(problem, best["r"])[1]:
+        if not np.isfinite(best["loss"]) or _run_fits(problem, best)[1]:
             break
         C = np.exp(best["q"][:2])
         report(len(starts), len(starts), f"the model misses the data at ({C[0]:.4g}, "
@@ -1098,7 +1218,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
             report(len(starts), len(starts), f"hop from ({out['start'][0]:.4g}, "
                    f"{out['start'][1]:.4g}) -> ({C[0]:.4g}, {C[1]:.4g}), loss {out['loss']:.3g}")
             if (np.isfinite(out["loss"]) and out["loss"] < best["loss"]
-                    and _model_fits(problem, out["r"])[1]):
+                    and _run_fits(problem, out)[1]):
                 break  # found a state the model fits: the other candidates need no fit
         if not found or min(o["loss"] for o in runs) >= best["loss"]:
             break
@@ -1137,7 +1257,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                             f"{bound})")
     rho, fits = None, True
     if problem.measured is not None and np.isfinite(best["loss"]):
-        rho, fits, limit = _model_fits(problem, best["r"])
+        rho, fits, limit = _run_fits(problem, best)
         if not fits:
             identified, std = [False, False], (float("inf"), float("inf"))
             message += (f"; the model misses the data by more than their noise (neighbouring "
@@ -1153,7 +1273,8 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                                   C_s=float(np.exp(o["q"][0])), C_b=float(np.exp(o["q"][1])),
                                   loss=o["loss"], converged=bool(o["converged"]),
                                   status=int(o["status"]), message=o["message"],
-                                  hop=bool(o.get("hop", False)))
+                                  hop=bool(o.get("hop", False)),
+                                  retired=bool(o.get("retired", False)))
                              for o in runs],
                      positions=np.asarray(best["x"]), cov_log=cov_log,
                      pose=np.asarray(best["q"][2:], dtype=float),

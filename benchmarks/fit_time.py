@@ -1,19 +1,22 @@
 #!/usr/bin/env python
 """The wall time of a fit on the paper's mesh, as a user runs it: the
-command line with its defaults, the starts in 1 and in K worker processes.
+command line with its defaults, the starts in 1 and in K worker processes,
+with the race between the starts and without it (``--no-race``).
 
-    python benchmarks/fit_time.py                    # ~5 min on 2 cores
-    python benchmarks/fit_time.py --workers 1,2 --targets 150,9
+    python benchmarks/fit_time.py                    # ~9 min on 2 cores
+    python benchmarks/fit_time.py --runs 2:off,1:on,2:on --targets 150,9
 
 For each target (C_s, C_b) (default the disc (150, 9)): relax it on the
 paper's mesh (N = 812, plain L-BFGS to 1e-9, as studies/fit_recovery), sample
 400 points on the triangles with 1e-3 sigma noise, a random rotation about z
 and shift (``fitting.sample_cloud``, seed 0), save them, and time
-``adhesive-shell fit CLOUD.npy --json OUT --workers K`` in a fresh
-subprocess from start to exit (its defaults: Figure 2's four starts, the
-profile, the hops where the model misses the data), for each K, interleaved.
-Reported: wall s, the fitted constants, their 95% profile intervals and
-whether they contain the truth; and that every K gave the same constants.
+``adhesive-shell fit CLOUD.npy --json OUT --workers K [--no-race]`` in a
+fresh subprocess from start to exit (its defaults: Figure 2's four starts,
+the race, the profile, the hops where the model misses the data), for each
+run K:on|off of ``--runs``, one after the other. Reported: wall s, the
+starts the race stopped, the fitted constants, their 95% profile intervals
+and whether they contain the truth; and whether every run gave the same
+constants.
 
 Writes the section "Fit wall time" of benchmarks/results/RESULTS.md.
 """
@@ -41,12 +44,21 @@ from adhesive_shell.fitting import sample_cloud  # noqa: E402
 from adhesive_shell.implicit import equilibrium  # noqa: E402
 
 
+def interval(v):
+    """A JSON interval [low, high] (high None where open) as text."""
+    if not v:
+        return "-"
+    return f"({v[0]:.4g}, {'inf' if v[1] is None else f'{v[1]:.4g}'})"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--workers", default=f"1,{parallel.available_cores()}")
+    k = parallel.available_cores()
+    ap.add_argument("--runs", default=f"{k}:off,1:on,{k}:on",
+                    help="WORKERS:on|off[,...]: worker processes and the race on or off")
     ap.add_argument("--targets", default="150,9", help="C_S,C_B[;C_S,C_B...]")
     args = ap.parse_args(argv)
-    workers = [int(v) for v in args.workers.split(",")]
+    runs = [(int(r.split(":")[0]), r.split(":")[1] == "on") for r in args.runs.split(",")]
     targets = [tuple(float(v) for v in t.split(",")) for t in args.targets.split(";")]
     mesh = a.icosphere(9, 0.75)
     exe = shutil.which("adhesive-shell", path=os.path.dirname(sys.executable))
@@ -58,14 +70,17 @@ def main(argv=None):
         cloud = sample_cloud(np.asarray(x), np.asarray(mesh.faces), np.random.default_rng(0))
         path = os.path.join(tmp, f"cloud_{cs:g}_{cb:g}.npy")
         np.save(path, cloud)
-        for k in workers:
-            out = os.path.join(tmp, f"fit_{cs:g}_{cb:g}_{k}.json")
+        for k, race in runs:
+            out = os.path.join(tmp, f"fit_{cs:g}_{cb:g}_{k}_{race}.json")
             t = time.perf_counter()
             proc = subprocess.run(cmd0 + ["fit", path, "--json", out, "--workers", str(k),
-                                          "--no-progress"], capture_output=True, text=True)
+                                          "--no-progress"] + ([] if race else ["--no-race"]),
+                                  capture_output=True, text=True)
             wall = time.perf_counter() - t
             rec = json.load(open(out)) if os.path.exists(out) else {}
-            rows.append(dict(target=(cs, cb), workers=k, wall=wall, rc=proc.returncode,
+            rows.append(dict(target=(cs, cb), workers=k, race=race, wall=wall, rc=proc.returncode,
+                             retired=sum(bool(v.get("retired")) for v in rec.get("starts", [])),
+                             starts=rec.get("starts", []),
                              C_s=rec.get("C_s"), C_b=rec.get("C_b"),
                              C_s_interval=rec.get("C_s_interval"),
                              C_b_interval=rec.get("C_b_interval"),
@@ -74,33 +89,45 @@ def main(argv=None):
     shutil.rmtree(tmp, ignore_errors=True)
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     lines = ["## Fit wall time", "",
-             f"Command: `python benchmarks/fit_time.py --workers {args.workers} --targets "
+             f"Command: `python benchmarks/fit_time.py --runs {args.runs} --targets "
              f"'{args.targets}'`. Machine: {platform.machine()}, "
              f"{parallel.available_cores()} CPU cores (shared), jax {jax.__version__} "
              f"({jax.default_backend()}); run at "
              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average {load}.", "",
              "`adhesive-shell fit CLOUD.npy --json OUT --workers K` with its defaults (Figure 2's "
-             "four starts, the profile, hops where needed), 400 points with 1e-3 sigma noise on "
+             "four starts, the race, the profile, hops where needed; `--no-race`: every start "
+             "run to its end), 400 points with 1e-3 sigma noise on "
              "the paper's mesh (N = 812); wall time of the whole command, a fresh process "
              "(imports and compilations included).", "",
-             "| target (C_s, C_b) | workers | wall s | C_s, 95% interval | C_b, 95% interval | "
-             "intervals contain the truth | exit |", "|---|---|---|---|---|---|---|"]
+             "| target (C_s, C_b) | workers | race | starts stopped by the race | wall s | "
+             "C_s, 95% interval | C_b, 95% interval | intervals contain the truth | exit |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         cs, cb = r["target"]
         inside = (r["C_s_interval"] is not None and
                   r["C_s_interval"][0] <= cs <= (r["C_s_interval"][1] or np.inf) and
                   r["C_b_interval"][0] <= cb <= (r["C_b_interval"][1] or np.inf))
-        lines.append(f"| ({cs:g}, {cb:g}) | {r['workers']} | {r['wall']:.1f} | "
-                     f"{r['C_s']:.4g}, {tuple(r['C_s_interval'] or ())} | "
-                     f"{r['C_b']:.4g}, {tuple(r['C_b_interval'] or ())} | "
+        lines.append(f"| ({cs:g}, {cb:g}) | {r['workers']} | {'on' if r['race'] else 'off'} | "
+                     f"{r['retired']} | {r['wall']:.1f} | "
+                     f"{r['C_s']:.4g}, {interval(r['C_s_interval'])} | "
+                     f"{r['C_b']:.4g}, {interval(r['C_b_interval'])} | "
                      f"{'yes' if inside else 'no'} | {r['rc']} |")
+    lines += ["", "Each start of each run: where it ended, its loss, and whether the race stopped it "
+              "(`starts` of the JSON record; the hops' runs marked).", "",
+              "| target | workers | race | start -> end (C_s, C_b), loss |", "|---|---|---|---|"]
+    for r in rows:
+        cells = [f"({v['start_C_s']:g}, {v['start_C_b']:g}) -> ({v['C_s']:.4g}, {v['C_b']:.4g}), "
+                 f"{v['loss']:.3g}{', stopped by the race' if v.get('retired') else ''}"
+                 f"{', hop' if v.get('hop') else ''}" for v in r["starts"]]
+        lines.append(f"| ({r['target'][0]:g}, {r['target'][1]:g}) | {r['workers']} | "
+                     f"{'on' if r['race'] else 'off'} | {'; '.join(cells)} |")
     for cs, cb in targets:
         sel = [r for r in rows if r["target"] == (cs, cb)]
         same = all((r["C_s"], r["C_b"]) == (sel[0]["C_s"], sel[0]["C_b"]) for r in sel)
         lines.append("")
-        lines.append(f"({cs:g}, {cb:g}): every worker count gave the same constants: "
-                     f"{'yes' if same else 'no'}; " + ", ".join(
-                         f"{r['workers']} workers / 1 worker wall = "
+        lines.append(f"({cs:g}, {cb:g}): every run gave the same constants: "
+                     f"{'yes' if same else 'no'}; wall against the first run: " + ", ".join(
+                         f"{r['workers']} workers, race {'on' if r['race'] else 'off'}: "
                          f"{r['wall'] / sel[0]['wall']:.2f}" for r in sel[1:]) + ".")
     _report.write_section("RESULTS.md", "Fit wall time", lines)
 

@@ -14,11 +14,15 @@ time; the wall median is given next to it). Sections:
    a fixed number of iterations (tol = 1e-300, so no run stops early): one
    energy+gradient alone (a ``fori_loop`` of evaluations), and one iteration of
    ``minimise`` with (a) the solver before (``benchmarks/optim_before.py``,
-   commit 207790c), (b) the solver now (the same, with the line search's first
-   trial step taken outside its ``while_loop``), (c) a tried and dropped
-   variant, (b) plus a Gram-matrix form of the two-loop recursion (commit
-   c72a05e, read with ``git show``). Also the kernels XLA emits per trip of
-   the outer loop and of the line search's loop.
+   commit 207790c), (b) the same with the line search's first trial step
+   taken outside its ``while_loop`` (the package at commit eef6079, read with
+   ``git show``), (c) the solver now: (b) with the newest pair's s.y and y.y
+   kept from the iteration that stored them instead of recomputed in the
+   recursion, and max |p| and g.p computed once per iteration instead of
+   twice (the same arithmetic, so the same iterates bit for bit), (d) a tried and
+   dropped variant, (b) plus a Gram-matrix form of the two-loop recursion
+   (commit c72a05e). Also the kernels XLA emits per trip of the outer loop
+   and of the line search's loop.
 2. **Pieces** at N = 812: the L-BFGS direction (m = 5), two-loop and Gram form, one
    ``vdot`` against one (m, n) matrix-vector product, a ``max |x|``.
 3. **Batched** at N = 812: 16 members vmapped, a fixed number of iterations
@@ -56,43 +60,72 @@ import numpy as np  # noqa: E402
 import adhesive_shell as a  # noqa: E402
 import optim_before  # noqa: E402
 from adhesive_shell import optim  # noqa: E402
+from adhesive_shell.optim import _minimise  # noqa: E402
 from adhesive_shell.paper import FIGURE2_POINTS  # noqa: E402
 from adhesive_shell.solve import _flat_value_and_grad, initial_positions  # noqa: E402
 
 
 GRAM_COMMIT = "c72a05e"
+#: The solver before the reductions kept across iterations (with the first
+#: trial step outside the line search's loop, which stays): the package at
+#: this commit.
+PREVIOUS_COMMIT = "eef6079"
+
+
+def _module_from_git(commit, path, name, replacements):
+    """A module made from ``path`` at ``commit`` (read with git show), its
+    relative imports replaced; None without git."""
+    try:
+        src = subprocess.run(["git", "show", f"{commit}:{path}"],
+                             capture_output=True, text=True, check=True,
+                             cwd=os.path.dirname(os.path.abspath(__file__))).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    for old, new in replacements:
+        src = src.replace(old, new)
+    spec = importlib.util.spec_from_loader(name, loader=None)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # dataclasses look their module up there
+    exec(compile(src, name, "exec"), mod.__dict__)
+    mod.SolverConfig = optim.SolverConfig  # its type check must accept the package's configs
+    return mod
 
 
 def gram_solver():
     """The tried and dropped variant: optim.py at commit c72a05e (the first
     trial outside the loop plus a Gram-matrix two-loop recursion, S g and Y g
     as (m, n) matrix-vector products), read from git; None without git."""
-    try:
-        src = subprocess.run(["git", "show", f"{GRAM_COMMIT}:adhesive_shell/optim.py"],
-                             capture_output=True, text=True, check=True,
-                             cwd=os.path.dirname(os.path.abspath(__file__))).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    spec = importlib.util.spec_from_loader("optim_gram", loader=None)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["optim_gram"] = mod  # dataclasses look their module up there
-    exec(compile(src.replace("from . import checks", "from adhesive_shell import checks"),
-                 "optim_gram", "exec"), mod.__dict__)
-    mod.SolverConfig = optim.SolverConfig  # its type check must accept the package's configs
-    return mod
+    return _module_from_git(GRAM_COMMIT, "adhesive_shell/optim.py", "optim_gram",
+                            [("from . import checks", "from adhesive_shell import checks")])
 
 
-SOLVERS = {"before": optim_before, "now": optim}
+def previous_solver():
+    """The solver at PREVIOUS_COMMIT (adhesive_shell/optim/_minimise.py there):
+    the newest pair's s.y and y.y recomputed in the recursion, max |p| and
+    g.p computed twice per iteration."""
+    return _module_from_git(PREVIOUS_COMMIT, "adhesive_shell/optim/_minimise.py", "optim_copy",
+                            [("from .. import checks", "from adhesive_shell import checks"),
+                             ("from ..precondition", "from adhesive_shell.precondition"),
+                             ("from ._status", "from adhesive_shell.optim._status")])
+
+
+PREVIOUS = previous_solver()
+PREVIOUS_NAME = f"first trial outside the loop ({PREVIOUS_COMMIT})"
+SOLVERS = {"before": optim_before}
+if PREVIOUS is not None:
+    SOLVERS[PREVIOUS_NAME] = PREVIOUS
+SOLVERS["now"] = optim
 GRAM = gram_solver()
 if GRAM is not None:
     SOLVERS["Gram recursion (tried)"] = GRAM
 
 
 def minimise(mod, vg, x, cfg):
-    """``mod.minimise`` in its own calling form: the package's takes
-    ``fn(x, args)`` and a keyword ``config``, the frozen copies ``vg(x)``."""
-    if mod is optim:
-        return optim.minimise(lambda y, _: vg(y), x, config=cfg)
+    """``mod.minimise`` in its own calling form: the package's (and its copy
+    at PREVIOUS_COMMIT) takes ``fn(x, args)`` and a keyword ``config``, the
+    frozen copies ``vg(x)``."""
+    if mod is optim or mod is PREVIOUS:
+        return mod.minimise(lambda y, _: vg(y), x, config=cfg)
     return mod.minimise(vg, x, cfg)
 
 
@@ -155,9 +188,11 @@ def per_iteration(nus, repeats, lines, raw):
               "Point (150, 9), same start, fixed iteration count (tol = 1e-300). us = "
               "median over the repeats of this process's CPU time (wall median in "
               "brackets) divided by the iterations (evaluations for the first row).", "",
-              "| N | iterations | energy+gradient alone | before | now (first trial outside "
-              "the loop) | Gram recursion (tried) | now / before | evaluations before, now, Gram |",
-              "|---|---|---|---|---|---|---|---|"]
+              "| N | iterations | energy+gradient alone | " + " | ".join(SOLVERS) +
+              " | now / before | now / " + (PREVIOUS_NAME if PREVIOUS else "-") +
+              " | now: work beyond the energy+gradient / energy+gradient | evaluations (" +
+              ", ".join(SOLVERS) + ") |",
+              "|---|---|---|" + "---|" * len(SOLVERS) + "---|---|---|---|"]
     kernel_lines = []
     for nu in nus:
         mesh, vg, x0 = shell(nu)
@@ -183,9 +218,11 @@ def per_iteration(nus, repeats, lines, raw):
         assert all(v == K for v in its.values()), its
         ev = {k: int(res[k][2].n_evals) for k in SOLVERS}
         cell = lambda k: f"{us[k][0]:.0f} ({us[k][1]:.0f})" if k in us else "-"
-        lines.append(f"| {mesh.n_beads} | {K} | {cell('eval')} | {cell('before')} | "
-                     f"{cell('now')} | {cell('Gram recursion (tried)')} | "
-                     f"{us['now'][0] / us['before'][0]:.2f} | "
+        ratio = f"{us['now'][0] / us[PREVIOUS_NAME][0]:.2f}" if PREVIOUS else "-"
+        lines.append(f"| {mesh.n_beads} | {K} | {cell('eval')} | "
+                     + " | ".join(cell(k) for k in SOLVERS) + " | "
+                     f"{us['now'][0] / us['before'][0]:.2f} | {ratio} | "
+                     f"{(us['now'][0] - us['eval'][0]) / us['eval'][0]:.2f} | "
                      f"{', '.join(str(v) for v in ev.values())} |")
         raw[f"per_iteration_{mesh.n_beads}"] = dict(us=us, evals=ev)
         for name in SOLVERS:
@@ -215,8 +252,11 @@ def pieces(repeats, lines):
         return lambda: f(g)
 
     fns = {
-        "L-BFGS direction, two-loop (2m = 10 sequential vdot + axpy; before and now)":
+        "L-BFGS direction, two-loop (2m = 10 sequential vdot + axpy, and s.y, y.y; before)":
             loop(lambda g: optim_before._lbfgs_direction(g, S, Y, rho, m, m)),
+        "L-BFGS direction, two-loop, the newest pair's s.y and y.y kept (now)":
+            loop(lambda g: _minimise._lbfgs_direction(g, S, Y, rho, m, SY[-1, -1], YY[-1, -1],
+                                                      m)),
         "L-BFGS direction, Gram form (S g, Y g, 5x5 recurrences, two vector-matrix products)":
             loop(lambda g: GRAM._lbfgs_direction(g, S, Y, SY, YY, rho, m, m)),
         "one vdot(g, g)": loop(lambda g: g * jnp.vdot(g, g) * 1e-9),
@@ -289,8 +329,7 @@ def same_minima(lines, raw):
     mesh, _, x0 = shell(9)
     cfg = optim.SolverConfig(tol=1e-6)
     lines += ["## 4. Same minima: Figure 2's points, N = 812, tol = 1e-6", "", stamp(), "",
-              "Solvers in the order before, now" + (", Gram recursion (tried)" if GRAM else "")
-              + "; differences against before.", "",
+              "Solvers in the order " + ", ".join(SOLVERS) + "; differences against before.", "",
               "| point | (C_s, C_b) | iterations | evaluations | E_tot before | rel diff E_tot | "
               "max abs diff x | status | wall s |", "|---|---|---|---|---|---|---|---|---|"]
     rows = []

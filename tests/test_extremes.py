@@ -75,8 +75,8 @@ def recording_line_search():
     outcome to the host: the accepted point's lowest z, energy and gradient."""
     original = optim._minimise._line_search  # the private module of the L-BFGS/CG loop
 
-    def line_search(fg, x, f0, g0, p, a0, cfg):
-        out = original(fg, x, f0, g0, p, a0, cfg)
+    def line_search(fg, x, f0, g0, p, a0, d0, cfg):
+        out = original(fg, x, f0, g0, p, a0, d0, cfg)
         ok, x_new, f_new, g_new = out[:4]
         jax.debug.callback(_record, ok, jnp.min(x_new[2::3], initial=jnp.inf), f_new,
                            jnp.all(jnp.isfinite(g_new)), f0, jnp.finfo(x.dtype).eps)

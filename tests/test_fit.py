@@ -211,3 +211,63 @@ def test_starts_in_worker_processes_give_the_one_worker_result():
     np.testing.assert_array_equal(two.positions, one.positions)
     with pytest.raises(ValueError, match="workers"):
         a.fit(cloud, small, workers=0)
+
+
+def test_levenberg_marquardt_goes_on_from_where_it_stopped_as_if_it_had_not():
+    """A run stopped at its iteration limit and continued from (q, aux,
+    residuals, lam) is the uninterrupted run, iterate for iterate (the race
+    of fit relies on it): exponential decay fitted by its two constants."""
+    from adhesive_shell.optim import Status, levenberg_marquardt
+
+    t = np.linspace(0, 3, 40)
+    data = 2.5 * np.exp(-1.3 * t) + 0.01 * np.random.default_rng(0).standard_normal(t.size)
+
+    def res(q):
+        return q[0] * np.exp(-q[1] * t) - data
+
+    def fn(y, args):
+        return (res(y[0]), None), 0
+
+    def jac(y, args):
+        q = y[0]
+        e = np.exp(-q[1] * t)
+        return np.stack([e, -q[0] * t * e], axis=1)
+
+    q0 = np.array([0.5, 4.0])
+    whole = levenberg_marquardt(fn, jac, q0, None, res(q0), max_iterations=12, rtol=0)
+    part = levenberg_marquardt(fn, jac, q0, None, res(q0), max_iterations=3, rtol=0)
+    assert part.status == int(Status.MAX_ITERATIONS) and part.iterations == 3
+    rest = levenberg_marquardt(fn, jac, part.q, None, part.residuals, max_iterations=9, rtol=0,
+                               lam0=part.lam)
+    assert part.history + rest.history[1:] == whole.history
+    np.testing.assert_array_equal(rest.q, whole.q)
+    assert rest.lam == whole.lam and rest.status == whole.status
+    # Restarted at the default damping instead, the iterates differ.
+    fresh = levenberg_marquardt(fn, jac, part.q, None, part.residuals, max_iterations=9, rtol=0)
+    assert part.history + fresh.history[1:] != whole.history
+
+
+def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
+    """fit's race: a start with over RACE_FACTOR times the loss of a start
+    whose model already fits the data after RACE_ITERATIONS iterations stops
+    there (retired, and says why); the fit's result is the one of every start
+    run to its end, to the bit (icosphere(4), a disc (100, 4))."""
+    from adhesive_shell import fitting
+
+    small = a.icosphere(4, 0.75)
+    x, ok = equilibrium(a.Params.create(100.0, 4.0), small, tol=1e-9, precondition="none")
+    assert bool(ok)
+    cloud = _measured(np.asarray(x), np.asarray(small.faces), np.random.default_rng(1))
+    options = dict(starts=[(130.0, 3.3), (1000.0, 1000.0)], progress=False, profile=False)
+    raced = a.fit(cloud, small, **options)
+    every = a.fit(cloud, small, race=False, **options)
+    assert raced.converged and raced.model_fits
+    assert (raced.C_s, raced.C_b, raced.loss) == (every.C_s, every.C_b, every.loss)
+    np.testing.assert_array_equal(raced.positions, every.positions)
+    good, far = raced.starts
+    assert not good["retired"] and good == every.starts[0]
+    assert far["retired"] and not far["converged"] and "stopped after 3 iterations" in far["message"]
+    assert far["loss"] > fitting.RACE_FACTOR * raced.loss
+    assert not any(s["retired"] for s in every.starts) and every.starts[1]["converged"]
+    with pytest.raises(ValueError, match="race must be True or False"):
+        a.fit(cloud, small, race="yes")

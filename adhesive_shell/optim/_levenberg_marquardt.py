@@ -25,6 +25,9 @@ class LeastSquaresResult:
         :class:`~adhesive_shell.optim.Status` code (CONVERGED, MAX_ITERATIONS,
         or SUBSOLVE_FAILED: a Jacobian or trial evaluation failed);
         message: why it stopped.
+      lam: the damping the next iteration would start from: passed back as
+        ``lam0`` with (q, aux, residuals), a run stopped at its iteration
+        limit goes on exactly as if it had not stopped.
     """
 
     q: np.ndarray
@@ -36,6 +39,7 @@ class LeastSquaresResult:
     converged: bool
     status: int
     message: str
+    lam: float = 1e-3
 
 
 def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, args=None, *,
@@ -67,7 +71,8 @@ def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, 
       max_step, n_bounded: the first ``n_bounded`` components of each step
         (all when None) are clipped to +-max_step (e.g. log-parameters: at
         most a factor e per step), and only they enter ``step_tol``.
-      lam0: initial damping; max_tries: damped steps tried per iteration, the
+      lam0: initial damping (a previous result's ``lam`` to go on from
+        it); max_tries: damped steps tried per iteration, the
         damping growing tenfold each (no decrease after all of them: a local
         minimum, converged unless trial evaluations failed).
 
@@ -122,4 +127,4 @@ def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, 
             break
     return LeastSquaresResult(q=q, aux=aux, residuals=r, loss=loss, history=history,
                               iterations=iterations, converged=converged, status=int(status),
-                              message=message)
+                              message=message, lam=float(lam))

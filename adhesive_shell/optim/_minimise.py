@@ -180,12 +180,11 @@ class _LineSearch(NamedTuple):
     seen_feasible: Any
 
 
-def _line_search(fg, x, f0, g0, p, a0, cfg: SolverConfig):
-    """Find a step along ``p`` (a descent direction). Returns
-    (ok, x_new, f_new, g_new, step, evaluations, any_feasible), the last
-    saying whether any trial point had a finite energy and gradient."""
+def _line_search(fg, x, f0, g0, p, a0, d0, cfg: SolverConfig):
+    """Find a step along ``p`` (a descent direction), ``d0 = g0 . p``.
+    Returns (ok, x_new, f_new, g_new, step, evaluations, any_feasible), the
+    last saying whether any trial point had a finite energy and gradient."""
     dtype = x.dtype
-    d0 = jnp.vdot(g0, p)
     c2 = cfg.curvature
     eps_f = 200 * jnp.finfo(dtype).eps * (jnp.abs(f0) + 1)
     inf = jnp.array(jnp.inf, dtype)
@@ -252,6 +251,8 @@ class _State(NamedTuple):
     Y: Any
     rho: Any
     stored: Any
+    sy_last: Any
+    yy_last: Any
     failed_once: Any
     best_grad: Any
     best_f: Any
@@ -261,20 +262,27 @@ class _State(NamedTuple):
     status: Any
 
 
-def _lbfgs_direction(g, S, Y, rho, stored, history, precondition=None):
+def _lbfgs_direction(g, S, Y, rho, stored, sy_last, yy_last, history, precondition=None):
     """Two-loop recursion over a rolling memory: row m-1 is the newest pair and
     the last ``min(stored, m)`` rows are in use. The loops are unrolled (m is
-    static), which lets XLA fuse them. Initial inverse Hessian: gamma I, or
-    gamma P with ``precondition`` P (gamma = s.y / y.P y, newest pair)."""
+    static), which lets XLA fuse them. ``sy_last``, ``yy_last``: s.y and y.y
+    of the newest pair, kept from the iteration that stored it (the same
+    arithmetic as recomputing them here, two reductions fewer). Initial
+    inverse Hessian: gamma I, or gamma P with ``precondition`` P (gamma =
+    s.y / y.P y, newest pair).
+
+    (A ring buffer written in place, instead of the memory rolled by a copy,
+    was tried and dropped: the same iterates, but XLA:CPU's slices at a
+    traced row index made an iteration slower than the copy.)"""
     alphas = [None] * history
     q = g
     for j in range(history - 1, -1, -1):
         use = (history - j) <= stored
         alphas[j] = jnp.where(use, rho[j] * jnp.vdot(S[j], q), 0)
         q = q - alphas[j] * Y[j]
-    sy = jnp.vdot(S[-1], Y[-1])
+    sy = sy_last
     if precondition is None:
-        yy = jnp.vdot(Y[-1], Y[-1])
+        yy = yy_last
     else:
         # One batched application to both vectors (the shell's preconditioner:
         # 60 against 108 us for two calls on XLA:CPU at N = 812,
@@ -416,7 +424,7 @@ def _initial(fn, x0, args, cfg: SolverConfig) -> _State:
         x=x0, f=f0, g=g0, direction=-g0, step=jnp.zeros((), dtype),
         slope=jnp.zeros((), dtype),
         S=jnp.zeros((m, n), dtype), Y=jnp.zeros((m, n), dtype),
-        rho=jnp.zeros((m,), dtype), stored=jnp.int32(0),
+        rho=jnp.zeros((m,), dtype), stored=jnp.int32(0), sy_last=jnp.zeros((), dtype), yy_last=jnp.zeros((), dtype),
         failed_once=jnp.array(False), best_grad=jnp.max(jnp.abs(g0)), best_f=f0,
         since_best=jnp.int32(0), iterations=jnp.int32(0), n_evals=jnp.int32(1),
         status=jnp.int32(status0))
@@ -437,35 +445,43 @@ def _body(fn, args, cfg: SolverConfig, precondition, dtype, n):
 
     def body(s: _State):
         if cfg.solver == "lbfgs":
-            p = _lbfgs_direction(s.g, s.S, s.Y, s.rho, s.stored, m,
+            p = _lbfgs_direction(s.g, s.S, s.Y, s.rho, s.stored, s.sy_last, s.yy_last, m,
                                  None if precondition is None else apply_precondition)
-            a0 = jnp.where(s.stored > 0, 1.0, 1.0 / jnp.max(jnp.abs(p)) * cfg.max_step)
         else:
             p = s.direction
-            # Nocedal & Wright's initial step: the previous step times the ratio
-            # of the previous and current slopes.
-            a0 = jnp.where(s.iterations > 0, s.step * s.slope / jnp.vdot(s.g, p), 0)
         slope = jnp.vdot(s.g, p)
         descent = slope < 0
         p = jnp.where(descent, p, -s.g)
         slope = jnp.where(descent, slope, -jnp.vdot(s.g, s.g))
-        a0 = jnp.where(descent & jnp.isfinite(a0) & (a0 > 0), a0,
-                       cfg.max_step / jnp.max(jnp.abs(p)))
-        a0 = jnp.minimum(a0, cfg.max_step / jnp.max(jnp.abs(p))).astype(dtype)
+        # max |p| of the direction taken: where it is not a descent direction
+        # the first a0 below is replaced, so one reduction serves all three.
+        p_max = jnp.max(jnp.abs(p))
+        if cfg.solver == "lbfgs":
+            a0 = jnp.where(s.stored > 0, 1.0, 1.0 / p_max * cfg.max_step)
+        else:
+            # Nocedal & Wright's initial step: the previous step times the ratio
+            # of the previous and current slopes.
+            a0 = jnp.where(s.iterations > 0, s.step * s.slope / slope, 0)
+        a0 = jnp.where(descent & jnp.isfinite(a0) & (a0 > 0), a0, cfg.max_step / p_max)
+        a0 = jnp.minimum(a0, cfg.max_step / p_max).astype(dtype)
 
         ok, x_new, f_new, g_new, step, evals, any_feasible = _line_search(
-            value_and_grad, s.x, s.f, s.g, p, a0, cfg)
+            value_and_grad, s.x, s.f, s.g, p, a0, slope, cfg)
 
         sk, yk = x_new - s.x, g_new - s.g
         sy = jnp.vdot(sk, yk)
+        sy_last, yy_last = s.sy_last, s.yy_last
         if cfg.solver == "lbfgs":
             # Keep a pair only with clearly positive curvature along s (a
             # scale-free test: s.y against |s| |y|).
-            sy_floor = 100 * jnp.finfo(dtype).eps * jnp.sqrt(jnp.vdot(sk, sk) * jnp.vdot(yk, yk))
+            yy = jnp.vdot(yk, yk)
+            sy_floor = 100 * jnp.finfo(dtype).eps * jnp.sqrt(jnp.vdot(sk, sk) * yy)
             store = ok & (sy > sy_floor)
             roll = lambda buf, new: jnp.where(store, jnp.concatenate([buf[1:], new[None]]), buf)
             S, Y = roll(s.S, sk), roll(s.Y, yk)
             rho = roll(s.rho, 1 / jnp.where(store, sy, 1))
+            sy_last = jnp.where(store, sy, s.sy_last)
+            yy_last = jnp.where(store, yy, s.yy_last)
             stored = jnp.where(ok, jnp.minimum(s.stored + store.astype(jnp.int32), m), 0)
             # (a failed line search drops the memory)
             direction = s.direction
@@ -493,7 +509,8 @@ def _body(fn, args, cfg: SolverConfig, precondition, dtype, n):
                                           int(Status.MAX_ITERATIONS), -1))))
         return _State(
             x=x_new, f=f_new, g=g_new, direction=direction, step=step, slope=slope,
-            S=S, Y=Y, rho=rho, stored=jnp.int32(stored), failed_once=~ok,
+            S=S, Y=Y, rho=rho, stored=jnp.int32(stored), sy_last=sy_last, yy_last=yy_last,
+            failed_once=~ok,
             best_grad=jnp.minimum(s.best_grad, max_grad),
             best_f=jnp.where(f_new < s.best_f - roundoff, f_new, s.best_f),
             since_best=jnp.int32(since_best),

@@ -37,7 +37,6 @@ import adhesive_shell as a
 from adhesive_shell import fitting
 from adhesive_shell.energy import PAPER_SCENE
 from adhesive_shell.implicit import equilibrium
-from adhesive_shell.optim import SolverConfig, minimise
 
 
 def setup(mesh, cs, cb, k):
@@ -47,21 +46,7 @@ def setup(mesh, cs, cb, k):
     problem = fitting._Cloud(cloud, mesh)
     res = jax.jit(problem.residuals)
     pose_jac = jax.jit(jax.jacfwd(problem.residuals, argnums=1))
-    weight = 0.5 * k / problem.scale ** 2
-
-    def fn(flat, args):
-        p, corr, pose = args
-
-        def total(y):
-            y = y.reshape(-1, 3)
-            r = problem.residuals(y, pose, corr)
-            return PAPER_SCENE.energy(y, p, mesh) + weight * jnp.sum(r * r)
-
-        return jax.value_and_grad(total)(flat)
-
-    config = SolverConfig(tol=fitting.TETHER_TOL, max_iterations=fitting.TETHER_ITERATIONS)
-    tether = jax.jit(lambda flat, p, corr, pose: minimise(fn, flat, (p, corr, pose),
-                                                          config=config))
+    tether = fitting._tether_minimiser(problem, mesh, PAPER_SCENE, k)
     return np.asarray(x), problem, res, pose_jac, tether
 
 
