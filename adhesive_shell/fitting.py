@@ -18,7 +18,9 @@ Method. The model shape for log-parameters theta = (log C_s, log C_b) is the
 relaxed shell :func:`~adhesive_shell.implicit.equilibrium`; each trial step
 relaxes from the previous accepted minimum (the same branch) and, since a
 buckled shell has several minima, also from the seeded fresh start, which may
-reach the target's; the better fit is kept. The loss is a
+reach the target's; the better fit is kept. Once the accepted state fits a
+measured shape to its noise (:func:`model_fits`), the fresh relaxation is
+skipped: no other minimum can fit the data better than their noise. The loss is a
 sum of squared residuals, minimised by Levenberg-Marquardt (damped
 Gauss-Newton) in theta: two parameters and a least-squares loss make
 Gauss-Newton steps far cheaper in relaxations than a first-order optax loop
@@ -64,12 +66,13 @@ Starts: the loss is not convex across the buckling transition, so the fit
 starts from one point in each shape class (Figure 2's four points by
 default) and reports the best, with every start's final loss.
 
-The race between the starts: every start first runs :data:`RACE_ITERATIONS`
-Levenberg-Marquardt iterations; if the best start's model then fits the
-data (residuals uncorrelated, :func:`model_fits`), the starts over
-:data:`RACE_FACTOR` times its loss stop there (``retired: True`` in
-``starts``) and the others go on from where they stopped, exactly as if
-they had not (the iteration carries its damping). A start that far behind a
+The race between the starts: the starts advance in rounds, to
+:data:`RACE_ROUNDS` Levenberg-Marquardt iterations and then to their end;
+after each round, if the best start's model fits the data (residuals
+uncorrelated, :func:`model_fits`), the starts over :data:`RACE_FACTOR` times
+its loss stop there (``retired: True`` in ``starts``) and the others go on
+from where they stopped, exactly as if they had not (the iteration carries
+its damping). A start that far behind a
 state fitting the data to its noise would have to lower its loss tenfold to
 matter; a start that matters for the uncertainty (one ending within the
 noise of the best, below) is within the factor. Where no start fits yet,
@@ -617,13 +620,21 @@ def misfit_correlation(points, r) -> float:
     """sum_i r_i r_nn(i) / sum_i r_i^2, nn(i) the measured point nearest to
     point i (points (M, d), residuals r (M,)): the lag-one correlation of the
     residuals over the measured surface."""
-    points = np.asarray(points, dtype=np.float64)
-    r = np.asarray(r, dtype=np.float64)
+    return _lag_one(_nearest_other(np.asarray(points, dtype=np.float64)), r)
+
+
+def _nearest_other(points):
+    """(M,) index of each point's nearest other point."""
     nn = np.empty(len(points), dtype=int)
     for s in range(0, len(points), 1024):  # (block, M) distances at a time
         d2 = np.sum((points[s:s + 1024, None] - points[None]) ** 2, axis=-1)
         d2[np.arange(len(d2)), np.arange(s, s + len(d2))] = np.inf
         nn[s:s + 1024] = np.argmin(d2, axis=1)
+    return nn
+
+
+def _lag_one(nn, r):
+    r = np.asarray(r, dtype=np.float64)
     total = float(r @ r)
     return float(r @ r[nn]) / total if total > 0 else 0.0
 
@@ -639,7 +650,9 @@ def _run_fits(problem, run):
 def _model_fits(problem, r):
     """(misfit_correlation, whether the model fits the data to their noise,
     the limit used) for residuals r of a measured shape."""
-    rho = misfit_correlation(problem.measured, r)
+    if getattr(problem, "_neighbours", None) is None:  # the measured points' own, once
+        problem._neighbours = _nearest_other(np.asarray(problem.measured, dtype=np.float64))
+    rho = _lag_one(problem._neighbours, r)
     limit = max(MISFIT_CORRELATION, 5.0 / np.sqrt(len(problem.measured)))
     return rho, bool(rho <= limit), limit
 
@@ -692,25 +705,37 @@ def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol):
     more iterations. The state is all the iteration carries, so a run
     continued from where it stopped is the uninterrupted run (the race of
     :func:`fit`). Returns the run's dict, its history and iterations
-    accumulated."""
+    accumulated.
+
+    Each trial step relaxes from the accepted shape and, while the model at
+    the accepted state misses a measured shape (:func:`model_fits`), also
+    from the seeded fresh start (module docstring): once the accepted state
+    fits the data to their noise, no other minimum can fit them better than
+    the noise, so the fresh relaxation, the dearest of the two, is skipped."""
+
+    def fits(r):
+        return problem.measured is not None and _model_fits(problem, r)[1]
 
     def residuals(y, args):
         """The best fitting candidate at q, warm-started from the accepted
-        shape: ``((r, (x, corr)) or None, failed relaxations)``."""
-        q, (x_prev, _) = y
-        candidates = relax_at(q[:2], x_prev, q[2:])
+        shape: ``((r, (x, corr, fits)) or None, failed relaxations)``."""
+        q, (x_prev, _, fitted) = y
+        candidates = relax_at(q[:2], x_prev, q[2:], fresh=not fitted)
         best = _best_candidate(candidates, q[2:], problem, res)
         failed = sum(not ok_try for _, ok_try in candidates)
-        return (None if best is None else (best[2], (best[0], best[1]))), failed
+        if best is None:
+            return None, failed
+        return (best[2], (best[0], best[1], fits(best[2]))), failed
 
     def jacobian_at(y, args):
-        q, (x, corr) = y
+        q, (x, corr, _) = y
         return jacobian(q, x, corr)
 
-    out = levenberg_marquardt(residuals, jacobian_at, run["q"], (run["x"], run["corr"]),
-                              run["r"], max_iterations=max_iterations, rtol=rtol,
+    out = levenberg_marquardt(residuals, jacobian_at, run["q"],
+                              (run["x"], run["corr"], fits(run["r"])), run["r"],
+                              max_iterations=max_iterations, rtol=rtol,
                               max_step=1.0, n_bounded=2, step_tol=1e-5, lam0=run["lam"])
-    x, corr = out.aux
+    x, corr, _ = out.aux
     history = run["history"] + out.history[1:] if run["history"] else out.history
     return dict(q=out.q, x=x, loss=out.loss, history=history, converged=out.converged,
                 status=out.status, message=out.message, n_res=len(out.residuals), corr=corr,
@@ -1020,7 +1045,7 @@ def _start_task(target, mesh, settings, start, max_iterations, rtol):
 
 
 def _continue_task(target, mesh, settings, run, max_iterations, rtol):
-    """A run of :func:`fit` that goes on after the race's first round, in a
+    """A run of :func:`fit` that goes on after a round of the race, in a
     worker process (:func:`_run_lm`)."""
     kind, data = check_target(target)
     ctx = _setup(kind, data, mesh, *settings)
@@ -1033,28 +1058,29 @@ def _as_numpy(out):
                                   out)
 
 
-#: The race between a fit's starts: every start first runs this many
-#: Levenberg-Marquardt iterations, and then only the starts within
-#: RACE_FACTOR of the best loss go on, once the best start's model fits the
-#: data (residuals uncorrelated, :func:`model_fits`). A start ten times the
-#: loss of a state that already fits to the noise would need to fall by
-#: that factor to matter, and a start that matters for the error bars (one
-#: that ends within the noise of the best) lies within the factor. Measured
+#: The race between a fit's starts: the starts advance in rounds, to these
+#: Levenberg-Marquardt iteration counts and then to the end; after each
+#: round, once the best start's model fits the data (residuals
+#: uncorrelated, :func:`model_fits`), the starts over RACE_FACTOR times its
+#: loss stop. A start ten times the loss of a state that already fits to
+#: the noise would need to fall by that factor to matter, and a start that
+#: matters for the error bars (one that ends within the noise of the best)
+#: lies within the factor; where no start fits yet, all go on. Measured
 #: (``python benchmarks/fit_time.py``): on a disc (150, 9) of the paper's
-#: mesh the start from (100, 1.1) runs off to (921.7, 0.22) without the race;
-#: with it three starts stop after their first round and the fit takes
-#: 76 s instead of 272 s on 2 workers, with the same constants and intervals.
-RACE_ITERATIONS = 3
+#: mesh the start from (100, 1.1) runs off to (921.7, 0.22) without the
+#: race, and the fit takes a third of the time with it.
+RACE_ROUNDS = (1, 3)
 RACE_FACTOR = 10.0
 
 
 def _race_losers(runs, problem, max_iterations):
-    """Indices of the runs that stop after the race's first round (their
-    loss over RACE_FACTOR times the best, the best's model fitting the
-    data), and of those that go on (stopped at the round's iteration limit,
-    iterations left)."""
+    """Indices of the runs that stop after a round of the race (their loss
+    over RACE_FACTOR times the best, the best's model fitting the data), and
+    of those that go on (stopped at the round's iteration limit, iterations
+    left, not stopped by an earlier round)."""
     unfinished = [k for k, o in enumerate(runs)
-                  if o["status"] == int(Status.MAX_ITERATIONS) and o["iterations"] < max_iterations]
+                  if o["status"] == int(Status.MAX_ITERATIONS) and o["iterations"] < max_iterations
+                  and not o.get("retired")]
     best = min(runs, key=lambda o: o["loss"])
     if (problem.measured is None or not np.isfinite(best["loss"])
             or not _run_fits(problem, best)[1]):
@@ -1107,7 +1133,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         "__main__":`` guard; each worker compiles its own programs (seconds),
         which pays where the starts take longer than that.
       race: with several starts, stop the starts that have fallen behind
-        after :data:`RACE_ITERATIONS` iterations (over :data:`RACE_FACTOR`
+        after the rounds of :data:`RACE_ROUNDS` iterations (over :data:`RACE_FACTOR`
         times the best start's loss, once the best start's model fits a
         measured shape to its noise); their runs are in ``starts`` with
         ``retired: True``. ``False``: every start runs to its end. The starts
@@ -1152,9 +1178,10 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     runs = [None] * len(starts)
     workers = parallel.resolve_workers(workers, len(starts))
     settings = (eps, sigma, scene, tol, seed, 0)
-    # The race (RACE_ITERATIONS): every start's first round, then the starts
-    # within RACE_FACTOR of the best go on from where they stopped.
-    first = min(RACE_ITERATIONS, max_iterations) if race and len(starts) > 1 else max_iterations
+    # The race (RACE_ROUNDS): every start's first round, then rounds of the
+    # starts within RACE_FACTOR of the best, each from where it stopped.
+    rounds = [k for k in RACE_ROUNDS if k < max_iterations] if race and len(starts) > 1 else []
+    limits = rounds + [max_iterations]
 
     def started(k, out):
         cs, cb = starts[k]
@@ -1166,14 +1193,14 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
 
     if workers > 1:
         report(0, len(starts), f"{len(starts)} starts, {workers} workers")
-        parallel.run_chunks(_start_task, [(target, mesh, settings, start, first, rtol)
+        parallel.run_chunks(_start_task, [(target, mesh, settings, start, limits[0], rtol)
                                           for start in starts], workers, started)
     else:
         for k, (cs, cb) in enumerate(starts):
             report(k, len(starts), f"start ({cs:g}, {cb:g})")
             started(k, _fit_start(np.log([cs, cb]), problem, res, pose_jac, relax_at, jacobian,
-                                  first, rtol))
-    if first < max_iterations:
+                                  limits[0], rtol))
+    for limit in limits[1:]:
         losers, go_on = _race_losers(runs, problem, max_iterations)
         best_loss = min(o["loss"] for o in runs)
         for k in losers:
@@ -1191,7 +1218,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                    f"{out['start'][1]:g}) went on -> ({C[0]:.4g}, {C[1]:.4g}), loss "
                    f"{out['loss']:.3g}")
 
-        tasks = [(target, mesh, settings, runs[k], max_iterations - runs[k]["iterations"], rtol)
+        tasks = [(target, mesh, settings, runs[k], limit - runs[k]["iterations"], rtol)
                  for k in go_on]
         if workers > 1 and len(tasks) > 1:
             parallel.run_chunks(_continue_task, tasks, min(workers, len(tasks)), continued)

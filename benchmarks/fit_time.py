@@ -3,10 +3,11 @@
 command line with its defaults, the starts in 1 and in K worker processes,
 with the race between the starts and without it (``--no-race``).
 
-    python benchmarks/fit_time.py                    # ~9 min on 2 cores
-    python benchmarks/fit_time.py --runs 2:off,1:on,2:on --targets 150,9
+    python benchmarks/fit_time.py                    # ~15 min on 2 cores
+    python benchmarks/fit_time.py --runs 2:off,1:on,2:on --targets '150,9;120,5'
 
-For each target (C_s, C_b) (default the disc (150, 9)): relax it on the
+For each target (C_s, C_b) (default the disc (150, 9), which is one of the
+fit's default starts, and (120, 5), which is none): relax it on the
 paper's mesh (N = 812, plain L-BFGS to 1e-9, as studies/fit_recovery), sample
 400 points on the triangles with 1e-3 sigma noise, a random rotation about z
 and shift (``fitting.sample_cloud``, seed 0), save them, and time
@@ -56,7 +57,9 @@ def main(argv=None):
     k = parallel.available_cores()
     ap.add_argument("--runs", default=f"{k}:off,1:on,{k}:on",
                     help="WORKERS:on|off[,...]: worker processes and the race on or off")
-    ap.add_argument("--targets", default="150,9", help="C_S,C_B[;C_S,C_B...]")
+    ap.add_argument("--targets", default="150,9;120,5",
+                    help="C_S,C_B[;C_S,C_B...] (default: a disc at one of the default starts, "
+                         "and one between them)")
     args = ap.parse_args(argv)
     runs = [(int(r.split(":")[0]), r.split(":")[1] == "on") for r in args.runs.split(",")]
     targets = [tuple(float(v) for v in t.split(",")) for t in args.targets.split(";")]

@@ -249,7 +249,7 @@ def test_levenberg_marquardt_goes_on_from_where_it_stopped_as_if_it_had_not():
 
 def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
     """fit's race: a start with over RACE_FACTOR times the loss of a start
-    whose model already fits the data after RACE_ITERATIONS iterations stops
+    whose model already fits the data after a round (RACE_ROUNDS) stops
     there (retired, and says why); the fit's result is the one of every start
     run to its end, to the bit (icosphere(4), a disc (100, 4))."""
     from adhesive_shell import fitting
@@ -266,8 +266,34 @@ def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
     np.testing.assert_array_equal(raced.positions, every.positions)
     good, far = raced.starts
     assert not good["retired"] and good == every.starts[0]
-    assert far["retired"] and not far["converged"] and "stopped after 3 iterations" in far["message"]
+    assert far["retired"] and not far["converged"] and "stopped after" in far["message"]
     assert far["loss"] > fitting.RACE_FACTOR * raced.loss
     assert not any(s["retired"] for s in every.starts) and every.starts[1]["converged"]
     with pytest.raises(ValueError, match="race must be True or False"):
         a.fit(cloud, small, race="yes")
+
+
+def test_no_fresh_relaxation_once_the_model_fits_the_data(monkeypatch):
+    """Each trial step relaxes from the accepted shape and, only while the
+    accepted state misses the data, also from the seeded fresh start: a fit
+    started at the truth (it fits from the start) relaxes from the fresh
+    start once, for the start itself; one started far off does so again."""
+    from adhesive_shell import fitting
+
+    small = a.icosphere(4, 0.75)
+    x, ok = equilibrium(a.Params.create(100.0, 4.0), small, tol=1e-9, precondition="none")
+    cloud = _measured(np.asarray(x), np.asarray(small.faces), np.random.default_rng(1))
+    fresh = []
+    original = fitting.equilibrium
+
+    def counting(*args, x0=None, **kw):
+        fresh.append(x0 is None)
+        return original(*args, x0=x0, **kw)
+
+    monkeypatch.setattr(fitting, "equilibrium", counting)
+    near = a.fit(cloud, small, starts=[(100.0, 4.0)], progress=False, profile=False, hops=0)
+    assert near.model_fits and sum(fresh) == 1 and len(fresh) > 3
+    fresh.clear()
+    far = a.fit(cloud, small, starts=[(300.0, 1.5)], progress=False, profile=False, hops=0,
+                max_iterations=3)
+    assert sum(fresh) > 1, far.starts
