@@ -194,8 +194,10 @@ class FitResult:
     :class:`~adhesive_shell.optim.Status` code (CONVERGED, MAX_ITERATIONS, or
     SUBSOLVE_FAILED: a relaxation or Hessian solve failed); ``starts``: per
     start its initial and final constants, loss, convergence and status,
-    and ``hop``: whether a hop started it (the hop's starting constants are
-    its initial ones; module docstring, "Buckled targets"); ``positions``: the fitted shape (N, 3),
+    ``hop``: whether a hop started it (the hop's starting constants are
+    its initial ones; module docstring, "Buckled targets"), and
+    ``retired``: whether the race stopped it (its message says after how
+    many iterations and why); ``positions``: the fitted shape (N, 3),
     sigma; ``cov_log``: the (2, 2) covariance of (log C_s, log C_b), pose
     marginalised (None where J^T J is singular); ``pose``: for a point cloud,
     (phi, tx, ty) (radians, sigma) that moves the measured points onto the
