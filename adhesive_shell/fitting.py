@@ -136,7 +136,9 @@ fit beyond the interval (docs/guide/fitting.md has the measured cases).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import inspect
+import pickle
 import types
 
 import jax
@@ -1037,11 +1039,29 @@ def _tether_minimiser(problem, mesh, scene, stiffness):
         tethered_value_and_grad, flat, (p, corr, pose), config=config))
 
 
+#: A worker process's :func:`_setup` of the fit it is computing tasks of
+#: (key, namespace): the tasks of one fit share its jitted functions instead
+#: of compiling their own.
+_WORKER_SETUP = None
+
+
+def _worker_setup(target, mesh, settings, ctx=None):
+    """:func:`_setup` for a task of the fit of ``target``, built once per fit
+    and process (``ctx``: this one, for the calling process's own tasks)."""
+    global _WORKER_SETUP
+    key = (hashlib.sha256(pickle.dumps(target)).hexdigest(), mesh, settings)
+    if ctx is not None:
+        _WORKER_SETUP = (key, ctx)
+    elif _WORKER_SETUP is None or _WORKER_SETUP[0] != key:
+        kind, data = check_target(target)
+        _WORKER_SETUP = (key, _setup(kind, data, mesh, *settings))
+    return _WORKER_SETUP[1]
+
+
 def _start_task(target, mesh, settings, start, max_iterations, rtol):
     """One start of :func:`fit` in a worker process: its run, as
     :func:`_fit_start` returns it, with the arrays as NumPy."""
-    kind, data = check_target(target)
-    ctx = _setup(kind, data, mesh, *settings)
+    ctx = _worker_setup(target, mesh, settings)
     return _as_numpy(_fit_start(np.log(start), ctx.problem, ctx.res, ctx.pose_jac,
                                 ctx.relax_at, ctx.jacobian, max_iterations, rtol))
 
@@ -1049,8 +1069,7 @@ def _start_task(target, mesh, settings, start, max_iterations, rtol):
 def _continue_task(target, mesh, settings, run, max_iterations, rtol):
     """A run of :func:`fit` that goes on after a round of the race, in a
     worker process (:func:`_run_lm`)."""
-    kind, data = check_target(target)
-    ctx = _setup(kind, data, mesh, *settings)
+    ctx = _worker_setup(target, mesh, settings)
     return _as_numpy(_run_lm(run, ctx.problem, ctx.res, ctx.relax_at, ctx.jacobian,
                              max_iterations, rtol))
 
@@ -1194,39 +1213,45 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                f"({C[0]:.4g}, {C[1]:.4g}), loss {out['loss']:.3g}")
 
     if workers > 1:
-        report(0, len(starts), f"{len(starts)} starts, {workers} workers")
-        parallel.run_chunks(_start_task, [(target, mesh, settings, start, limits[0], rtol)
-                                          for start in starts], workers, started)
-    else:
-        for k, (cs, cb) in enumerate(starts):
-            report(k, len(starts), f"start ({cs:g}, {cb:g})")
-            started(k, _fit_start(np.log([cs, cb]), problem, res, pose_jac, relax_at, jacobian,
-                                  limits[0], rtol))
-    for limit in limits[1:]:
-        losers, go_on = _race_losers(runs, problem, max_iterations)
-        best_loss = min(o["loss"] for o in runs)
-        for k in losers:
-            runs[k]["retired"] = True
-            runs[k]["message"] = (f"stopped after {runs[k]['iterations']} iterations: its loss "
-                                  f"{runs[k]['loss']:.3g} is over {RACE_FACTOR:g} times the "
-                                  f"best start's {best_loss:.3g}, whose model fits the data")
-
-        def continued(i, out):
-            k = go_on[i]
-            out["start"] = runs[k]["start"]
-            runs[k] = out
-            C = np.exp(out["q"][:2])
-            report(len(starts), len(starts), f"start ({out['start'][0]:g}, "
-                   f"{out['start'][1]:g}) went on -> ({C[0]:.4g}, {C[1]:.4g}), loss "
-                   f"{out['loss']:.3g}")
-
-        tasks = [(target, mesh, settings, runs[k], limit - runs[k]["iterations"], rtol)
-                 for k in go_on]
-        if workers > 1 and len(tasks) > 1:
-            parallel.run_chunks(_continue_task, tasks, min(workers, len(tasks)), continued)
+        _worker_setup(target, mesh, settings, ctx)  # this process's tasks use this fit's own
+    # One set of spawned workers for all the rounds.
+    with parallel.keep_workers(workers):
+        if workers > 1:
+            report(0, len(starts), f"{len(starts)} starts, {workers} workers")
+            parallel.run_chunks(_start_task, [(target, mesh, settings, start, limits[0], rtol)
+                                              for start in starts], workers, started)
         else:
-            for i, task in enumerate(tasks):
-                continued(i, _run_lm(task[3], problem, res, relax_at, jacobian, task[4], rtol))
+            for k, (cs, cb) in enumerate(starts):
+                report(k, len(starts), f"start ({cs:g}, {cb:g})")
+                started(k, _fit_start(np.log([cs, cb]), problem, res, pose_jac, relax_at,
+                                      jacobian, limits[0], rtol))
+        for limit in limits[1:]:
+            losers, go_on = _race_losers(runs, problem, max_iterations)
+            best_loss = min(o["loss"] for o in runs)
+            for k in losers:
+                runs[k]["retired"] = True
+                runs[k]["message"] = (f"stopped after {runs[k]['iterations']} iterations: its "
+                                      f"loss {runs[k]['loss']:.3g} is over {RACE_FACTOR:g} times "
+                                      f"the best start's {best_loss:.3g}, whose model fits the "
+                                      "data")
+
+            def continued(i, out):
+                k = go_on[i]
+                out["start"] = runs[k]["start"]
+                runs[k] = out
+                C = np.exp(out["q"][:2])
+                report(len(starts), len(starts), f"start ({out['start'][0]:g}, "
+                       f"{out['start'][1]:g}) went on -> ({C[0]:.4g}, {C[1]:.4g}), loss "
+                       f"{out['loss']:.3g}")
+
+            tasks = [(target, mesh, settings, runs[k], limit - runs[k]["iterations"], rtol)
+                     for k in go_on]
+            if workers > 1 and len(tasks) > 1:
+                parallel.run_chunks(_continue_task, tasks, min(workers, len(tasks)), continued)
+            else:
+                for i, task in enumerate(tasks):
+                    continued(i, _run_lm(task[3], problem, res, relax_at, jacobian, task[4],
+                                         rtol))
     # Buckled targets: while the best fit misses the data, hop from the model
     # pulled onto the data (_hop) and fit again from the best state found.
     for _ in range(hops if tether is not None else 0):

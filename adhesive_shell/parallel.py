@@ -48,6 +48,7 @@ offer no shared queue; the local workers still balance dynamically.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import multiprocessing
 import os
 import pickle
@@ -58,8 +59,8 @@ import numpy as np
 
 from . import checks
 
-__all__ = ["available_cores", "initialize", "is_main_process", "process_group",
-           "resolve_workers", "run_chunks"]
+__all__ = ["available_cores", "initialize", "is_main_process", "keep_workers",
+           "process_group", "resolve_workers", "run_chunks"]
 
 
 def available_cores() -> int:
@@ -79,6 +80,36 @@ def resolve_workers(workers, n_tasks: int) -> int:
     else:
         workers = checks.integer(workers, "workers", minimum=1)
     return max(1, min(workers, n_tasks))
+
+
+#: The spawned workers kept by :func:`keep_workers`: (pool, size), or None.
+_KEPT = None
+
+
+@contextlib.contextmanager
+def keep_workers(workers: int):
+    """Within the block, :func:`run_chunks` calls of at most ``workers``
+    share one set of ``workers - 1`` spawned processes instead of spawning
+    their own (for work in rounds, such as the race between
+    :func:`~adhesive_shell.fitting.fit`'s starts: each spawn costs an
+    interpreter's start and its compilations). Outside a block, or nested in
+    one, it does nothing more."""
+    global _KEPT
+    workers = checks.integer(workers, "workers", minimum=1)
+    if workers <= 1 or _KEPT is not None:
+        yield
+        return
+    import jax
+
+    pool = concurrent.futures.ProcessPoolExecutor(
+        max_workers=workers - 1, mp_context=multiprocessing.get_context("spawn"),
+        initializer=_init_worker, initargs=(bool(jax.config.jax_enable_x64),))
+    _KEPT = (pool, workers - 1)
+    try:
+        yield
+    finally:
+        _KEPT = None
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _init_worker(x64: bool):
@@ -232,10 +263,13 @@ def _run_local(fn, tasks, workers: int, on_done) -> None:
                 return
 
     helpers = min(workers, len(tasks)) - 1
-    context = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(
-            max_workers=helpers, mp_context=context, initializer=_init_worker,
-            initargs=(bool(jax.config.jax_enable_x64),)) as pool:
+    if _KEPT is not None and _KEPT[1] >= helpers:
+        executor = contextlib.nullcontext(_KEPT[0])  # kept_workers' pool, left running
+    else:
+        executor = concurrent.futures.ProcessPoolExecutor(
+            max_workers=helpers, mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker, initargs=(bool(jax.config.jax_enable_x64),))
+    with executor as pool:
         running = set()
 
         def submit():

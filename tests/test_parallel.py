@@ -50,6 +50,27 @@ def test_this_process_and_the_spawned_worker_share_the_tasks():
     assert os.getpid() in pids and len(pids) == 2
 
 
+def test_kept_workers_serve_every_call_in_the_block():
+    """Within parallel.keep_workers(2), two run_chunks calls use the same
+    spawned process (not one each); after the block a call spawns anew."""
+    def spawned(results):
+        return {r[1] for r in results} - {os.getpid()}
+
+    first, second, after = [], [], []
+    with parallel.keep_workers(2):
+        parallel.run_chunks(_slow_square, [(k,) for k in range(8)], 2,
+                            lambda k, r: first.append(r))
+        parallel.run_chunks(_slow_square, [(k,) for k in range(8)], 2,
+                            lambda k, r: second.append(r))
+    parallel.run_chunks(_slow_square, [(k,) for k in range(8)], 2, lambda k, r: after.append(r))
+    assert len(spawned(first)) == 1 and spawned(first) == spawned(second)
+    assert len(spawned(after)) == 1 and spawned(after) != spawned(first)
+    assert sorted(r[0] for r in second) == [k * k for k in range(8)]
+    with pytest.raises(ValueError, match="workers"):
+        with parallel.keep_workers(0):
+            pass
+
+
 def test_one_worker_runs_in_this_process_in_order():
     order = []
     parallel.run_chunks(_square, [(k,) for k in range(3)], 1, lambda k, r: order.append((k, r)))
