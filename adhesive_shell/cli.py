@@ -241,10 +241,11 @@ def _parser():
     p.add_argument("--no-profile", dest="profile", action="store_false",
                    help="skip the profile intervals of the constants (faster; the standard "
                         "errors are then the Gauss-Newton ones, unchecked)")
-    p.add_argument("--no-race", dest="race", action="store_false",
-                   help="run every start to its end (default: after 1 and after 3 iterations the "
+    p.add_argument("--race", action="store_true",
+                   help="stop the starts that fall behind: after 1 and after 3 iterations the "
                         "starts over 10 times the best start's loss stop, once the best start's "
-                        "model fits the data)")
+                        "model fits the data (faster; a stopped start may have ended best, so "
+                        "it is off by default)")
     _add_progress(p)
 
     p = _command(sub, "reproduce", "Figures 2-5, summary.json and table.md (paper vs ours)", (

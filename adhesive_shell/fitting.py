@@ -66,17 +66,23 @@ Starts: the loss is not convex across the buckling transition, so the fit
 starts from one point in each shape class (Figure 2's four points by
 default) and reports the best, with every start's final loss.
 
-The race between the starts: the starts advance in rounds, to
-:data:`RACE_ROUNDS` Levenberg-Marquardt iterations and then to their end;
-after each round, if the best start's model fits the data (residuals
-uncorrelated, :func:`model_fits`), the starts over :data:`RACE_FACTOR` times
-its loss stop there (``retired: True`` in ``starts``) and the others go on
-from where they stopped, exactly as if they had not (the iteration carries
-its damping). A start that far behind a
-state fitting the data to its noise would have to lower its loss tenfold to
-matter; a start that matters for the uncertainty (one ending within the
-noise of the best, below) is within the factor. Where no start fits yet,
-all go on. ``race=False`` runs every start to its end.
+The race between the starts (``race=True``, off by default): the starts
+advance in rounds, to :data:`RACE_ROUNDS` Levenberg-Marquardt iterations and
+then to their end; after each round, if the best start's model fits the data
+(residuals uncorrelated, :func:`model_fits`), the starts over
+:data:`RACE_FACTOR` times its loss stop there (``retired: True`` in
+``starts``) and the others go on from where they stopped, exactly as if they
+had not (the iteration carries its damping). Where no start fits yet, all go
+on. It is off by default because a start far behind early can still end
+best: on a side view of a disc (100, 4) (``python studies/partial_views/run.py
+6``, the fits from the default starts) the start from (1000, 1000) had 70
+times the loss of the best after one iteration and ended 21% below it, at
+(97.5, 4.31); the race stopped it, and the fit then reported C_s = 106.5
+with a 95% interval, (100.5, 112.3), that excludes the truth. The check that
+the model fits, whose limit is 5/sqrt(M) for M < 278 points (0.46 for its
+120), did not tell the two minima apart. Where speed matters more than the
+last start (a first look), ``race=True`` can cut a fit to a fraction
+(benchmarks/fit_time.py).
 
 Buckled targets: a buckled shell has many minima close together, and near a
 buckled target the relaxations from the seeded start reach the target's
@@ -1079,17 +1085,15 @@ def _as_numpy(out):
                                   out)
 
 
-#: The race between a fit's starts: the starts advance in rounds, to these
-#: Levenberg-Marquardt iteration counts and then to the end; after each
-#: round, once the best start's model fits the data (residuals
-#: uncorrelated, :func:`model_fits`), the starts over RACE_FACTOR times its
-#: loss stop. A start ten times the loss of a state that already fits to
-#: the noise would need to fall by that factor to matter, and a start that
-#: matters for the error bars (one that ends within the noise of the best)
-#: lies within the factor; where no start fits yet, all go on. Measured
-#: (``python benchmarks/fit_time.py``): on a disc (150, 9) of the paper's
-#: mesh the start from (100, 1.1) runs off to (921.7, 0.22) without the
-#: race, and the fit takes a third of the time with it.
+#: The race between a fit's starts (``fit(race=True)``; module docstring):
+#: the starts advance in rounds, to these Levenberg-Marquardt iteration
+#: counts and then to the end; after each round, once the best start's model
+#: fits the data (residuals uncorrelated, :func:`model_fits`), the starts
+#: over RACE_FACTOR times its loss stop; where no start fits yet, all go on.
+#: Measured (``python benchmarks/fit_time.py``): on a disc (150, 9) of the
+#: paper's mesh the start from (100, 1.1) runs off to (921.7, 0.22) without
+#: the race, and the fit takes a fifth of the time with it; on (120, 5),
+#: where two starts reach the fit and both go on, about the same time.
 RACE_ROUNDS = (1, 3)
 RACE_FACTOR = 10.0
 
@@ -1114,7 +1118,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_iterations: int = 30,
         rtol: float = 1e-6, seed: int = 0, progress=None, profile: bool = True,
         profile_iterations: int = 8, hops: int = MAX_HOPS,
-        workers: int | None = 1, race: bool = True) -> FitResult:
+        workers: int | None = 1, race: bool = False) -> FitResult:
     """Fit (C_s, C_b) to a point cloud or to observables (module docstring).
 
     Args:
@@ -1154,12 +1158,14 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         "__main__":`` guard; each worker compiles its own programs (seconds),
         which pays where the starts take longer than that.
       race: with several starts, stop the starts that have fallen behind
-        after the rounds of :data:`RACE_ROUNDS` iterations (over :data:`RACE_FACTOR`
-        times the best start's loss, once the best start's model fits a
-        measured shape to its noise); their runs are in ``starts`` with
-        ``retired: True``. ``False``: every start runs to its end. The starts
-        that go on are the uninterrupted runs, so the race changes nothing
-        but which starts finish.
+        after the rounds of :data:`RACE_ROUNDS` iterations (over
+        :data:`RACE_FACTOR` times the best start's loss, once the best
+        start's model fits a measured shape to its noise); their runs are in
+        ``starts`` with ``retired: True``. The starts that go on are the
+        uninterrupted runs, so the race changes nothing but which starts
+        finish; but a stopped start may have ended best (module docstring,
+        "The race"), so it is off by default (``False``: every start runs to
+        its end).
 
     Returns:
       :class:`FitResult`. Units: C_s, C_b and their standard errors in eps;

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """The wall time of a fit on the paper's mesh, as a user runs it: the
 command line with its defaults, the starts in 1 and in K worker processes,
-with the race between the starts and without it (``--no-race``).
+with the race between the starts (``--race``) and without it.
 
     python benchmarks/fit_time.py                    # ~15 min on 2 cores
     python benchmarks/fit_time.py --runs 2:off,1:on,2:on --targets '150,9;120,5'
@@ -11,9 +11,9 @@ fit's default starts, and (120, 5), which is none): relax it on the
 paper's mesh (N = 812, plain L-BFGS to 1e-9, as studies/fit_recovery), sample
 400 points on the triangles with 1e-3 sigma noise, a random rotation about z
 and shift (``fitting.sample_cloud``, seed 0), save them, and time
-``adhesive-shell fit CLOUD.npy --json OUT --workers K [--no-race]`` in a
+``adhesive-shell fit CLOUD.npy --json OUT --workers K [--race]`` in a
 fresh subprocess from start to exit (its defaults: Figure 2's four starts,
-the race, the profile, the hops where the model misses the data), for each
+the profile, the hops where the model misses the data), for each
 run K:on|off of ``--runs``, one after the other. Reported: wall s, the
 starts the race stopped, the fitted constants, their 95% profile intervals
 and whether they contain the truth; and whether every run gave the same
@@ -77,7 +77,7 @@ def main(argv=None):
             out = os.path.join(tmp, f"fit_{cs:g}_{cb:g}_{k}_{race}.json")
             t = time.perf_counter()
             proc = subprocess.run(cmd0 + ["fit", path, "--json", out, "--workers", str(k),
-                                          "--no-progress"] + ([] if race else ["--no-race"]),
+                                          "--no-progress"] + (["--race"] if race else []),
                                   capture_output=True, text=True)
             wall = time.perf_counter() - t
             rec = json.load(open(out)) if os.path.exists(out) else {}
@@ -98,8 +98,8 @@ def main(argv=None):
              f"({jax.default_backend()}); run at "
              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average {load}.", "",
              "`adhesive-shell fit CLOUD.npy --json OUT --workers K` with its defaults (Figure 2's "
-             "four starts, the race, the profile, hops where needed; `--no-race`: every start "
-             "run to its end), 400 points with 1e-3 sigma noise on "
+             "four starts run to their end, the profile, hops where needed; `--race`: the race "
+             "between the starts), 400 points with 1e-3 sigma noise on "
              "the paper's mesh (N = 812); wall time of the whole command, a fresh process "
              "(imports and compilations included).", "",
              "| target (C_s, C_b) | workers | race | starts stopped by the race | wall s | "

@@ -259,8 +259,8 @@ def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
     assert bool(ok)
     cloud = _measured(np.asarray(x), np.asarray(small.faces), np.random.default_rng(1))
     options = dict(starts=[(130.0, 3.3), (1000.0, 1000.0)], progress=False, profile=False)
-    raced = a.fit(cloud, small, **options)
-    every = a.fit(cloud, small, race=False, **options)
+    raced = a.fit(cloud, small, race=True, **options)
+    every = a.fit(cloud, small, **options)  # the default: every start to its end
     assert raced.converged and raced.model_fits
     assert (raced.C_s, raced.C_b, raced.loss) == (every.C_s, every.C_b, every.loss)
     np.testing.assert_array_equal(raced.positions, every.positions)

@@ -164,8 +164,8 @@ def test_fit_flags_constants_the_data_do_not_determine(meshes):
     or error bars that cover the truth: each true constant within 3 standard
     errors of log C (the fit's own parameters, ``cov_log``).
 
-    Measured: C_b is reported not determined (95% profile 17.6-651, std
-    inf). C_s's interval, (1841, 5154) about 2987, does not contain 1000: on
+    Measured: C_b is reported not determined (95% profile 17.9-654, std
+    inf). C_s's interval, (1841, 5150) about 2987, does not contain 1000: on
     a mesh coarser than the measured shell the faceting misfit (residual RMS
     3.3e-3 sigma, three times the noise) pulls the fit, and the profile's
     threshold counts only the noise; the fit says so (neighbouring residuals

@@ -3,7 +3,7 @@ the equilibrium condition or by a tethered release.
 
     python studies/fit_hop/run.py      # writes studies/fit_hop/report.md
 
-Run time: about 5 minutes on 2 cores (report.md records each part's).
+Run time: about 2 minutes on 2 cores (report.md records each part's).
 
 Targets on the paper's mesh (N = 812), relaxed from the seeded start at their
 constants (plain L-BFGS, tol 1e-9, as studies/fit_recovery), measured as 400

@@ -21,7 +21,9 @@ the report gives each fit's error in units of its Gauss-Newton standard
 error, and their root mean square per kind: near 1 where the error bars are
 right, well above 1 where they are too tight. Then one measurement of each
 kind is fitted as a user would, from the default starts with the profile,
-and the report says whether each 95% interval contains the truth.
+and the report says whether each 95% interval contains the truth. Last,
+the side view is fitted so again with the race between the starts
+(fit(race=True)), and each start's end is listed with and without it.
 """
 
 import os
@@ -95,6 +97,30 @@ def main():
                      f"{'yes' if r.C_b_identified else 'no'} | {'yes' if inside else 'no'} | "
                      f"{r.misfit_correlation:.3f} | {r.converged} | {wall:.0f} |")
         print(lines[-1], flush=True)
+        if kind == "side view":
+            side = (data, r)
+    # The race on the side view: which starts it stops, and what the fit reports then.
+    data, every = side
+    t0 = time.perf_counter()
+    raced = a.fit(data, mesh, progress=False, race=True)
+    wall = time.perf_counter() - t0
+    lines += ["", "The side view again, with the race between the starts (`fit(race=True)`): each "
+              "start's end without the race (above) and with it.", "",
+              "| start | without the race: end (C_s, C_b), loss | with the race |",
+              "|---|---|---|"]
+    for s0, s1 in zip(every.starts, raced.starts):
+        lines.append(f"| ({s0['start_C_s']:g}, {s0['start_C_b']:g}) | ({s0['C_s']:.4g}, "
+                     f"{s0['C_b']:.4g}), {s0['loss']:.4g} | ({s1['C_s']:.4g}, {s1['C_b']:.4g}), "
+                     f"{s1['loss']:.4g}{': ' + s1['message'] if s1['retired'] else ''} |")
+    inside = all(lo <= t <= hi for (lo, hi), t in
+                 zip((raced.C_s_interval, raced.C_b_interval), TRUTH))
+    lines += ["", f"With the race the fit reports C_s = {raced.C_s:.2f}, 95% interval "
+              f"({raced.C_s_interval[0]:.2f}, {raced.C_s_interval[1]:.2f}), "
+              f"{'identified' if raced.C_s_identified else 'not identified'}; C_b = "
+              f"{raced.C_b:.3f}, ({raced.C_b_interval[0]:.3f}, {raced.C_b_interval[1]:.3f}); "
+              f"the intervals {'contain' if inside else 'do not contain'} the truth; "
+              f"{wall:.0f} s."]
+    print(lines[-1], flush=True)
     common.write_markdown(os.path.join(os.path.dirname(os.path.abspath(__file__)), "report.md"),
                           lines)
 
