@@ -141,6 +141,7 @@ fit beyond the interval (docs/guide/fitting.md has the measured cases).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import inspect
@@ -705,8 +706,8 @@ def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, r
     return _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol)
 
 
-#: Levenberg-Marquardt's initial damping in a fit.
-LM_DAMPING = 1e-3
+#: Levenberg-Marquardt's initial damping in a fit: its own default.
+LM_DAMPING = inspect.signature(levenberg_marquardt).parameters["lam0"].default
 
 
 def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol):
@@ -724,13 +725,14 @@ def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol):
     the noise, so the fresh relaxation, the dearest of the two, is skipped."""
 
     def fits(r):
-        return problem.measured is not None and _model_fits(problem, r)[1]
+        """:func:`_model_fits` of r, None for observables."""
+        return None if problem.measured is None else _model_fits(problem, r)
 
     def residuals(y, args):
         """The best fitting candidate at q, warm-started from the accepted
         shape: ``((r, (x, corr, fits)) or None, failed relaxations)``."""
         q, (x_prev, _, fitted) = y
-        candidates = relax_at(q[:2], x_prev, q[2:], fresh=not fitted)
+        candidates = relax_at(q[:2], x_prev, q[2:], fresh=not (fitted and fitted[1]))
         best = _best_candidate(candidates, q[2:], problem, res)
         failed = sum(not ok_try for _, ok_try in candidates)
         if best is None:
@@ -741,16 +743,20 @@ def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol):
         q, (x, corr, _) = y
         return jacobian(q, x, corr)
 
+    start_fits = run["model_fits"] if "model_fits" in run else fits(run["r"])
     out = levenberg_marquardt(residuals, jacobian_at, run["q"],
-                              (run["x"], run["corr"], fits(run["r"])), run["r"],
+                              (run["x"], run["corr"], start_fits), run["r"],
                               max_iterations=max_iterations, rtol=rtol,
                               max_step=1.0, n_bounded=2, step_tol=1e-5, lam0=run["lam"])
-    x, corr, _ = out.aux
+    x, corr, model_fits = out.aux
     history = run["history"] + out.history[1:] if run["history"] else out.history
-    return dict(q=out.q, x=x, loss=out.loss, history=history, converged=out.converged,
-                status=out.status, message=out.message, n_res=len(out.residuals), corr=corr,
-                r=np.asarray(out.residuals), lam=out.lam,
-                iterations=run["iterations"] + out.iterations)
+    out = dict(q=out.q, x=x, loss=out.loss, history=history, converged=out.converged,
+               status=out.status, message=out.message, n_res=len(out.residuals), corr=corr,
+               r=np.asarray(out.residuals), lam=out.lam,
+               iterations=run["iterations"] + out.iterations)
+    if model_fits is not None:
+        out["model_fits"] = model_fits  # of r: what _run_fits would compute
+    return out
 
 
 #: Stiffness of the tether that pulls the model shell onto the measured
@@ -1064,6 +1070,21 @@ def _worker_setup(target, mesh, settings, ctx=None):
     return _WORKER_SETUP[1]
 
 
+@contextlib.contextmanager
+def _serving(target, mesh, settings, ctx, on):
+    """Within the block (where ``on``), this process's tasks of the fit of
+    ``target`` use ``ctx``, the fit's own :func:`_setup`; after it, nothing
+    of the fit is kept."""
+    global _WORKER_SETUP
+    if on:
+        _worker_setup(target, mesh, settings, ctx)
+    try:
+        yield
+    finally:
+        if on:
+            _WORKER_SETUP = None
+
+
 def _start_task(target, mesh, settings, start, max_iterations, rtol):
     """One start of :func:`fit` in a worker process: its run, as
     :func:`_fit_start` returns it, with the arrays as NumPy."""
@@ -1218,10 +1239,9 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         report(sum(o is not None for o in runs), len(starts), f"start ({cs:g}, {cb:g}) -> "
                f"({C[0]:.4g}, {C[1]:.4g}), loss {out['loss']:.3g}")
 
-    if workers > 1:
-        _worker_setup(target, mesh, settings, ctx)  # this process's tasks use this fit's own
-    # One set of spawned workers for all the rounds.
-    with parallel.keep_workers(workers):
+    # One set of spawned workers for all the rounds; this process's own tasks
+    # use this fit's functions.
+    with parallel.keep_workers(workers), _serving(target, mesh, settings, ctx, workers > 1):
         if workers > 1:
             report(0, len(starts), f"{len(starts)} starts, {workers} workers")
             parallel.run_chunks(_start_task, [(target, mesh, settings, start, limits[0], rtol)

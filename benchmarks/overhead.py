@@ -103,7 +103,7 @@ def previous_solver():
     """The solver at PREVIOUS_COMMIT (adhesive_shell/optim/_minimise.py there):
     the newest pair's s.y and y.y recomputed in the recursion, max |p| and
     g.p computed twice per iteration."""
-    return _module_from_git(PREVIOUS_COMMIT, "adhesive_shell/optim/_minimise.py", "optim_copy",
+    return _module_from_git(PREVIOUS_COMMIT, "adhesive_shell/optim/_minimise.py", "optim_previous",
                             [("from .. import checks", "from adhesive_shell import checks"),
                              ("from ..precondition", "from adhesive_shell.precondition"),
                              ("from ._status", "from adhesive_shell.optim._status")])

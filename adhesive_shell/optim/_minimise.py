@@ -424,7 +424,8 @@ def _initial(fn, x0, args, cfg: SolverConfig) -> _State:
         x=x0, f=f0, g=g0, direction=-g0, step=jnp.zeros((), dtype),
         slope=jnp.zeros((), dtype),
         S=jnp.zeros((m, n), dtype), Y=jnp.zeros((m, n), dtype),
-        rho=jnp.zeros((m,), dtype), stored=jnp.int32(0), sy_last=jnp.zeros((), dtype), yy_last=jnp.zeros((), dtype),
+        rho=jnp.zeros((m,), dtype), stored=jnp.int32(0),
+        sy_last=jnp.zeros((), dtype), yy_last=jnp.zeros((), dtype),
         failed_once=jnp.array(False), best_grad=jnp.max(jnp.abs(g0)), best_f=f0,
         since_best=jnp.int32(0), iterations=jnp.int32(0), n_evals=jnp.int32(1),
         status=jnp.int32(status0))
