@@ -202,30 +202,38 @@ def _parser():
 
     p = _command(sub, "fit", "fit C_s and C_b to a measured shape or to observables", (
         "  standard output: C_s, C_b with standard errors, the loss, each start\n"
-        "  FILE               with --json FILE: the fit record"),
+        "  FILE               with --json FILE: the fit record (several shapes: the\n"
+        "                     population's, each shape's record in its results)\n"
+        "  DIR/fits/          with --out DIR (several shapes): each shape's fit"),
         description="Fit C_s and C_b (eps units) to a measured shape or to measured "
                     "observables. Give one target: a SHAPE file (a point cloud, e.g. a "
                     "confocal stack, which may miss the contact region), --height-map (AFM), "
-                    "--silhouette (a side view) or --observables.")
-    p.add_argument("shape", nargs="?", default=None,
+                    "--silhouette (a side view) or --observables; or several measured shapes (a "
+                    "population: each fitted, and the spread between them).")
+    p.add_argument("shape", nargs="*", default=[],
                    help="an .npy, .npz (one array, or one named 'points'), .txt or .csv file "
                         "with an (M, 3) array of surface points, sigma units, z from the "
-                        "substrate")
-    p.add_argument("--height-map", default=None, metavar="FILE",
+                        "substrate; several files (and height maps, silhouettes): a "
+                        "population, each shape fitted and the spread between them")
+    p.add_argument("--height-map", default=None, metavar="FILE", action="append",
                    help="fit an AFM height map instead: an .npz with x (nx,), y (ny,) and z "
                         "(ny, nx), the upper surface's height above the substrate (sigma, NaN "
                         "where not measured), optionally a scalar floor (heights at or below "
-                        "it are the substrate; default half the well height)")
-    p.add_argument("--silhouette", default=None, metavar="FILE",
+                        "it are the substrate; default half the well height); repeat for several")
+    p.add_argument("--silhouette", default=None, metavar="FILE", action="append",
                    help="fit a side view instead: a file as SHAPE with a (K, 2) array of "
                         "outline points (u, z), u horizontal in the image (any offset), z "
-                        "above the substrate")
+                        "above the substrate; repeat for several")
     p.add_argument("--observables", default=None,
                    help="fit observables instead: NAME=VALUE[+-UNCERTAINTY],... with NAME "
                         "one of H_R, Delta, contact_radius, e.g. H_R=0.2,Delta=0.01+-0.001")
     p.add_argument("--json", default=None, metavar="FILE",
                    help="write the fit record (C_s, C_b, C_s_std, C_b_std, converged, loss, "
-                        "...) to this file")
+                        "...) to this file; for several shapes the population's record")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="with several shapes: keep each shape's fit in DIR/fits/ as it "
+                        "finishes, and load those of an earlier run with the same shapes "
+                        "and options instead of fitting them again")
     p.add_argument("--nu", type=int, default=9, help="model mesh frequency (9: N=812)")
     p.add_argument("--radius", type=_finite_float, default=0.75, help="R/sigma")
     p.add_argument("--eps", type=_finite_float, default=1.0, help="adhesion well depth")
@@ -236,8 +244,9 @@ def _parser():
                    help="a start of the fit (repeat for several); default Figure 2's four "
                         "points, one per shape class")
     p.add_argument("--workers", type=int, default=None,
-                   help="processes running the starts at once (default: every available "
-                        "core, at most one per start; 1: in this process)")
+                   help="processes running the starts at once, or for several shapes the "
+                        "shapes at once (default: every available core, at most one per "
+                        "start or shape; 1: in this process)")
     p.add_argument("--no-profile", dest="profile", action="store_false",
                    help="skip the profile intervals of the constants (faster; the standard "
                         "errors are then the Gauss-Newton ones, unchecked)")
@@ -565,33 +574,37 @@ def _parse_start(text):
 
 def _cmd_fit(args):
     with _validating():
-        given = [name for name, v in (("a shape file", args.shape),
-                                      ("--height-map", args.height_map),
-                                      ("--silhouette", args.silhouette),
-                                      ("--observables", args.observables)) if v is not None]
-        if not given:
+        files = ([("a shape file", f) for f in args.shape]
+                 + [("--height-map", f) for f in args.height_map or []]
+                 + [("--silhouette", f) for f in args.silhouette or []])
+        if not files and args.observables is None:
             raise BadInput("fit needs a target: give a shape file (an .npy/.npz/.txt/.csv of "
                            "(M, 3) surface points), --height-map FILE, --silhouette FILE or "
                            "--observables NAME=VALUE,... (e.g. --observables H_R=0.2,"
                            "Delta=0.01)")
-        if len(given) > 1:
-            raise BadInput(f"fit takes one target, got {' and '.join(given)}")
+        if files and args.observables is not None:
+            raise BadInput(f"fit takes measured shapes or --observables, not both: got "
+                           f"{files[0][0]} and --observables")
+        if args.out is not None and len(files) < 2:
+            raise BadInput("--out keeps the fits of several shapes; give two or more shape "
+                           "files (for one, --json FILE writes its record)")
         from .archive import load_height_map, load_points
         from .measurement import Silhouette
 
-        if args.observables is not None:
-            target = _parse_observables(args.observables)
-        elif args.height_map is not None:
-            target = load_height_map(args.height_map)
-        elif args.silhouette is not None:
-            try:
-                target = Silhouette(load_points(args.silhouette, columns=2))
-            except BadInput:
-                raise
-            except ValueError as err:
-                raise BadInput(f"{args.silhouette}: {err}") from None
-        else:
-            target = load_points(args.shape)
+        def load(kind, path):
+            if kind == "--height-map":
+                return load_height_map(path)
+            if kind == "--silhouette":
+                try:
+                    return Silhouette(load_points(path, columns=2))
+                except BadInput:
+                    raise
+                except ValueError as err:
+                    raise BadInput(f"{path}: {err}") from None
+            return load_points(path)
+
+        targets = ([_parse_observables(args.observables)] if args.observables is not None
+                   else [load(kind, path) for kind, path in files])
         if args.max_iterations < 1:
             raise BadInput(f"--max-iterations must be >= 1, got {args.max_iterations}")
         if args.workers is not None and args.workers < 1:
@@ -602,11 +615,19 @@ def _cmd_fit(args):
                                       "--json directory")
             if os.path.isdir(args.json):
                 raise BadInput(f"--json is a directory: {args.json!r}")
+        if args.out is not None:
+            checks.writable_directory(args.out, "--out")
         from .energy import Params
         from .fitting import check_target
         from .mesh import icosphere
 
-        check_target(target)  # every check before anything is compiled
+        for k, target in enumerate(targets):   # every check before anything is compiled
+            try:
+                check_target(target)
+            except ValueError as err:
+                if len(targets) == 1:
+                    raise
+                raise BadInput(f"{files[k][1]}: {err}") from None
         icosphere(args.nu, args.radius)
         Params.create(1.0, 1.0, args.eps, args.sigma)
     import jax
@@ -616,21 +637,12 @@ def _cmd_fit(args):
     from .paper import json_safe
 
     mesh = icosphere(args.nu, args.radius)
-    result = fit(target, mesh, starts=starts, eps=args.eps, sigma=args.sigma,
-                 max_iterations=args.max_iterations, progress=args.progress,
-                 profile=args.profile, workers=args.workers, race=args.race)
-    print(f"C_s = {result.C_s:.6g} +- {result.C_s_std:.2g}, C_b = {result.C_b:.6g} +- "
-          f"{result.C_b_std:.2g} (eps units); loss {result.loss:.3g}; "
-          f"{_verdict(result.converged, result.message)}")
-    if args.profile:
-        for name in ("C_s", "C_b"):
-            lo, hi = getattr(result, f"{name}_interval")
-            ok = getattr(result, f"{name}_identified")
-            print(f"  {name}: 95% profile interval [{lo:.4g}, {hi:.4g}], "
-                  f"{'identified' if ok else 'NOT identified by this target'}")
-    if result.misfit_correlation is not None:
-        print(f"  residuals: neighbour correlation {result.misfit_correlation:.2f}, "
-              f"{'the noise' if result.model_fits else 'the model misses the data'}")
+    options = dict(starts=starts, eps=args.eps, sigma=args.sigma,
+                   max_iterations=args.max_iterations, profile=args.profile, race=args.race)
+    if len(targets) > 1:
+        return _fit_population(args, [path for _, path in files], targets, mesh, options)
+    result = fit(targets[0], mesh, progress=args.progress, workers=args.workers, **options)
+    _print_fit(result, args.profile, "")
     for s in result.starts:
         note = (" (stopped by the race)" if s["retired"] else
                 "" if s["converged"] else " (not converged)")
@@ -640,6 +652,52 @@ def _cmd_fit(args):
         _write_json(args.json, json_safe(result.as_dict()))
         print(f"wrote {args.json}")
     return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
+
+
+def _print_fit(result, profile, indent):
+    """One fit's lines: the constants, their intervals, the residuals' verdict."""
+    print(f"{indent}C_s = {result.C_s:.6g} +- {result.C_s_std:.2g}, C_b = {result.C_b:.6g} +- "
+          f"{result.C_b_std:.2g} (eps units); loss {result.loss:.3g}; "
+          f"{_verdict(result.converged, result.message)}")
+    if profile:
+        for name in ("C_s", "C_b"):
+            lo, hi = getattr(result, f"{name}_interval")
+            ok = getattr(result, f"{name}_identified")
+            print(f"{indent}  {name}: 95% profile interval [{lo:.4g}, {hi:.4g}], "
+                  f"{'identified' if ok else 'NOT identified by this target'}")
+    if result.misfit_correlation is not None:
+        print(f"{indent}  residuals: neighbour correlation {result.misfit_correlation:.2f}, "
+              f"{'the noise' if result.model_fits else 'the model misses the data'}")
+
+
+def _fit_population(args, paths, targets, mesh, options):
+    """``fit`` of several shapes: :func:`~adhesive_shell.fitting.fit_many`."""
+    from .fitting import fit_many
+    from .paper import json_safe
+
+    pop = fit_many(targets, mesh, workers=args.workers, progress=args.progress,
+                   out_dir=args.out, **options)
+    for path, result in zip(paths, pop.results):
+        print(f"{path}:")
+        _print_fit(result, args.profile, "  ")
+    print(f"population: {len(targets)} shapes, {int(np.sum(pop.used))} used in its statistics "
+          "(the model fits the data and both standard errors are finite)")
+    for name in ("C_s", "C_b"):
+        mean, spread, intrinsic = (getattr(pop, f"{name}_{k}")
+                                   for k in ("mean", "spread", "intrinsic"))
+        if mean is None:
+            print(f"  {name}: no shape used")
+        elif spread is None:
+            print(f"  {name}: {mean:.6g} (one shape used: no spread)")
+        else:
+            print(f"  {name}: mean {mean:.6g}, spread {spread:.3g} between shapes, "
+                  f"{intrinsic:.3g} with the measurement error taken out")
+    if args.json:
+        record = json_safe(pop.as_dict())
+        record["files"] = list(paths)
+        _write_json(args.json, record)
+        print(f"wrote {args.json}")
+    return EXIT_OK if all(r.converged for r in pop.results) else EXIT_NOT_CONVERGED
 
 
 def _cmd_reproduce(args):

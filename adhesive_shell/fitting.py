@@ -145,6 +145,8 @@ import contextlib
 import dataclasses
 import hashlib
 import inspect
+import json
+import os
 import pickle
 import types
 
@@ -163,7 +165,7 @@ from .paper import FIGURE2_POINTS
 from .progress import resolve_progress
 
 __all__ = ["FitResult", "fit", "fit_many", "PopulationFit", "check_target", "contact_radius", "OBSERVABLES",
-           "MISFIT_CORRELATION", "misfit_correlation",
+           "MISFIT_CORRELATION", "MISFIT_FLOOR", "misfit_correlation",
            "PROFILE_LEVEL", "PROFILE_DCHI2", "PROFILE_RANGE", "PROFILE_IDENTIFIED",
            "DEFAULT_UNCERTAINTY", "observable_values", "sample_cloud", "loss_landscape"]
 
@@ -231,7 +233,8 @@ class FitResult:
     towards 1 where the model misses the data by a smooth misfit (another
     minimum of the energy, or a mesh coarser than the measured shape).
     ``model_fits``: it is at most ``MISFIT_CORRELATION`` (or 5/sqrt(M), five
-    spreads of noise, for fewer than 278 points); where not, the
+    spreads of noise, for fewer than 278 points), or the RMS residual is
+    below ``MISFIT_FLOOR`` (noise-free data fitted exactly); where not, the
     intervals, which count noise only, are too narrow, so no constant is
     reported identified, the standard errors are ``inf`` (``cov_log`` keeps
     the noise-only covariance) and the message says so."""
@@ -261,6 +264,18 @@ class FitResult:
         out = dataclasses.asdict(self)
         out.pop("positions")
         return out
+
+    @classmethod
+    def from_dict(cls, record: dict, positions=None) -> "FitResult":
+        """The result :meth:`as_dict` describes (after a JSON round trip:
+        lists back to arrays and pairs), with ``positions`` (N, 3) if given."""
+        record = dict(record)
+        for name in ("cov_log", "pose"):
+            if record.get(name) is not None:
+                record[name] = np.asarray(record[name], dtype=float)
+        for name in ("C_s_interval", "C_b_interval"):
+            record[name] = tuple(float(v) for v in record[name])
+        return cls(**record, positions=None if positions is None else np.asarray(positions))
 
 
 def check_target(target):
@@ -625,6 +640,12 @@ def _best_candidate(candidates, pose, problem, res):
 #: 0.89 for paper-mesh fits that ended on another minimum
 #: (studies/fit_recovery; docs/guide/fitting.md).
 MISFIT_CORRELATION = 0.3
+#: RMS residual (sigma) below which the model is taken to fit the data
+#: whatever their correlation: no measurement resolves a shell to a millionth
+#: of sigma, and residuals that small (a noise-free synthetic shape fitted to
+#: it, loss ~1e-18 sigma^2) are the relaxations' tolerance, smooth over the
+#: surface, not a misfit of the model.
+MISFIT_FLOOR = 1e-6
 
 
 def misfit_correlation(points, r) -> float:
@@ -665,7 +686,8 @@ def _model_fits(problem, r):
         problem._neighbours = _nearest_other(np.asarray(problem.measured, dtype=np.float64))
     rho = _lag_one(problem._neighbours, r)
     limit = max(MISFIT_CORRELATION, 5.0 / np.sqrt(len(problem.measured)))
-    return rho, bool(rho <= limit), limit
+    r = np.asarray(r, dtype=np.float64)   # over sqrt(M): r @ r is the mean square
+    return rho, bool(rho <= limit or float(r @ r) < MISFIT_FLOOR ** 2), limit
 
 
 def _constants_covariance(J, s2, cond_max: float = 1e12):
@@ -1399,7 +1421,48 @@ def _fit_one(target, mesh, options):
     return fit(target, mesh, progress=False, **options)
 
 
-def fit_many(targets, mesh: Mesh | None = None, *, workers=1, progress=None,
+#: Bumped whenever what :func:`fit_many` stores per shape or how a fit is
+#: computed changes, so that a rerun recomputes rather than mixes.
+FIT_FORMAT = 1
+
+
+def _shape_key(target, mesh: Mesh, options: dict) -> str:
+    """A digest of everything that determines one shape's fit."""
+    text = repr((FIT_FORMAT, hashlib.sha256(pickle.dumps(target)).hexdigest(), mesh.digest,
+                 sorted((k, repr(v)) for k, v in options.items())))
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def _json_default(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.bool_, np.integer, np.floating)):
+        return value.item()
+    raise TypeError(f"cannot store {type(value).__name__} in a fit record")
+
+
+def _save_fit(path, key: str, result: FitResult) -> None:
+    """One shape's result, atomically (JSON keeps inf and NaN as written)."""
+    from .archive import write_npz_atomic
+
+    write_npz_atomic(path, key=np.asarray(key),
+                     record=np.asarray(json.dumps(result.as_dict(), default=_json_default)),
+                     positions=np.asarray(result.positions, dtype=float))
+
+
+def _load_fit(path, key: str) -> FitResult | None:
+    """The stored result at ``path`` if it was computed for ``key``, else None
+    (a missing, foreign or unreadable file is recomputed)."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            if str(f["key"]) != key:
+                return None
+            return FitResult.from_dict(json.loads(str(f["record"])), f["positions"])
+    except (OSError, KeyError, ValueError, TypeError):
+        return None
+
+
+def fit_many(targets, mesh: Mesh | None = None, *, workers=1, progress=None, out_dir=None,
              **options) -> PopulationFit:
     """Fit each of several measured shapes (a population of capsules) and the
     population's spread.
@@ -1414,6 +1477,11 @@ def fit_many(targets, mesh: Mesh | None = None, *, workers=1, progress=None,
         whichever worker is free. More than one spawns processes, so a script
         needs the ``if __name__ == "__main__":`` guard.
       progress: ``True``/``False``/a callable, one step per shape.
+      out_dir: if given, each shape's result is written to
+        ``out_dir/fits/`` as soon as it is done, and a rerun loads the
+        results computed for the same shape, mesh and options instead of
+        fitting again (a killed run loses only the fits in flight; shapes
+        added to the list later are fitted, the others loaded).
       **options: :func:`fit`'s keyword arguments (``starts``, ``profile``,
         ``eps``, ...), the same for every shape.
 
@@ -1437,17 +1505,29 @@ def fit_many(targets, mesh: Mesh | None = None, *, workers=1, progress=None,
                                                                         "progress"})
     if unknown:
         raise ValueError(f"fit_many got unknown fit options: {', '.join(sorted(unknown))}")
-    workers = parallel.resolve_workers(workers, len(targets))
+    if out_dir is not None:
+        out_dir = checks.writable_directory(out_dir, "out_dir")
+    keys = [_shape_key(t, mesh, options) for t in targets]
+    paths = [None if out_dir is None else os.path.join(out_dir, "fits", f"{key}.npz")
+             for key in keys]
+    results = [None if path is None else _load_fit(path, key)
+               for path, key in zip(paths, keys)]
+    todo = [k for k, r in enumerate(results) if r is None]
+    workers = parallel.resolve_workers(workers, max(len(todo), 1))
     report = resolve_progress(progress, len(targets), "fit_many")
-    results = [None] * len(targets)
 
-    def done(k, result):
+    def done(i, result):
+        k = todo[i]
+        if paths[k] is not None:
+            _save_fit(paths[k], keys[k], result)
         results[k] = result
         report(sum(r is not None for r in results), len(targets),
                f"shape {k}: C_s {result.C_s:.4g}, C_b {result.C_b:.4g}")
 
-    report(0, len(targets), f"{len(targets)} shapes, {workers} worker(s)")
-    parallel.run_chunks(_fit_one, [(t, mesh, options) for t in targets], workers, done)
+    loaded = len(targets) - len(todo)
+    report(loaded, len(targets), f"{len(targets)} shapes, {workers} worker(s)"
+           + (f", {loaded} loaded from {out_dir}" if loaded else ""))
+    parallel.run_chunks(_fit_one, [(targets[k], mesh, options) for k in todo], workers, done)
     C_s = np.array([r.C_s for r in results])
     C_b = np.array([r.C_b for r in results])
     used = np.array([r.model_fits and np.isfinite(r.C_s_std) and np.isfinite(r.C_b_std)

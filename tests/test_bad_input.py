@@ -544,6 +544,8 @@ def files(tmp_path):
     np.save(paths["pickle_npy"], np.array([{"a": 1}], dtype=object), allow_pickle=True)
     paths["two_txt"] = tmp_path / "two.txt"
     np.savetxt(paths["two_txt"], np.ones((10, 2)))
+    paths["cloud_npy"] = tmp_path / "cloud.npy"
+    np.save(paths["cloud_npy"], np.random.default_rng(0).normal(size=(20, 3)))
     paths["nan_csv"] = tmp_path / "nan.csv"
     data = np.ones((10, 3))
     data[4, 1] = np.nan
@@ -606,7 +608,7 @@ CLI_CASES = [
     (["reproduce", "--nu", "0"], "nu=0"),
     (["reproduce", "--out", "{file}"], "--out is not a directory"),
     (["fit"], "fit needs a target: give a shape file .* or --observables NAME=VALUE"),
-    (["fit", "{file}", "--observables", "H_R=0.2"], "one target, got a shape file and --obs"),
+    (["fit", "{file}", "--observables", "H_R=0.2"], "not both: got a shape file and --obs"),
     (["fit", "--height-map", "{dir}/missing.npz"], "not found.*missing.npz"),
     (["fit", "--height-map", "{empty_npy}"], "cannot read.*empty.npy. as a height map"),
     (["fit", "--silhouette", "{dir}/missing.txt"], "not found.*missing.txt"),
@@ -617,6 +619,10 @@ CLI_CASES = [
     (["fit", "{junk_npy}"], "cannot read.*junk.npy"),
     (["fit", "{pickle_npy}"], "cannot read.*pickle.npy"),
     (["fit", "{two_txt}"], r"\(M, 3\).*\(10, 2\)"),
+    (["fit", "{cloud_npy}", "{two_txt}"], r"two.txt.*\(M, 3\).*\(10, 2\)"),
+    (["fit", "{cloud_npy}", "--out", "{dir}/fits"], "--out keeps the fits of several shapes"),
+    (["fit", "{cloud_npy}", "{cloud_npy}", "--observables", "H_R=0.2"], "not both"),
+    (["fit", "{cloud_npy}", "--height-map", "{empty_npy}"], "cannot read.*empty.npy"),
     (["fit", "{nan_csv}"], "non-finite point: row 4"),
     (["fit", "{text_txt}"], "cannot read.*text.txt"),
     (["fit", "--observables", "H_R=abc"], "not a number.*H_R=abc"),

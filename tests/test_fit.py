@@ -104,6 +104,40 @@ def test_cli_fit_json_and_errors(tmp_path, mesh):
     assert cli.main(["fit", str(tmp_path / "missing.npy")]) == 2
 
 
+def test_cli_fit_of_several_shapes_reports_the_population_and_resumes(tmp_path, mesh, capsys,
+                                                                      monkeypatch):
+    """``fit A B --out DIR``: each shape's fit and the population's statistics,
+    printed and in the JSON; a rerun loads the stored fits (the same record)."""
+    paths = []
+    for cs in (90.0, 110.0):
+        x, _ = equilibrium(a.Params.create(cs, 4.0), mesh, tol=1e-9)
+        paths.append(str(tmp_path / f"shape_{cs:g}.npy"))
+        np.save(paths[-1], np.asarray(x)[::2])
+    argv = ["fit", *paths, "--nu", str(MESH_NU), "--start", "100,4", "--no-profile",
+            "--max-iterations", "3", "--workers", "1", "--out", str(tmp_path / "run"),
+            "--json", str(tmp_path / "pop.json"), "--no-progress"]
+    rc = cli.main(argv)
+    text = capsys.readouterr().out
+    record = json.loads((tmp_path / "pop.json").read_text())
+    assert record["files"] == paths and len(record["results"]) == 2
+    assert {"C_s_mean", "C_s_spread", "C_s_intrinsic", "C_b_mean", "used"} <= set(record)
+    assert record["C_s"] == [r["C_s"] for r in record["results"]]
+    assert all(p + ":" in text for p in paths) and "population: 2 shapes" in text
+    assert rc == (0 if all(r["converged"] for r in record["results"]) else 1)
+    # Noise-free points fitted to the relaxations' tolerance: the model fits
+    # (fitting.MISFIT_FLOOR), though such residuals are smooth, so correlated.
+    for r in record["results"]:
+        assert r["loss"] < 1e-14 and r["misfit_correlation"] > 0.5 and r["model_fits"]
+    assert record["used"] == [True, True]
+    assert record["C_s_mean"] == pytest.approx(100.0, rel=1e-4)
+    from adhesive_shell import fitting
+
+    monkeypatch.setattr(fitting, "_fit_one", None)   # a rerun fits nothing
+    assert cli.main(argv) == rc
+    assert capsys.readouterr().out == text
+    assert json.loads((tmp_path / "pop.json").read_text()) == record
+
+
 def test_loss_landscape_is_lowest_at_the_true_constants_whatever_the_pose():
     """3 x 3 grid a factor 1.5 around the truth: the truth is the grid's
     minimum, its loss is at most the fixed-pose loss of the true shape
@@ -163,12 +197,15 @@ def test_misfit_correlation_is_zero_for_noise_and_near_one_for_a_smooth_misfit()
     assert misfit_correlation(pts, np.zeros(len(pts))) == 0.0
 
 
-def test_fit_many_fits_each_shape_and_measures_the_population(mesh):
+def test_fit_many_fits_each_shape_and_measures_the_population(mesh, tmp_path, monkeypatch):
     """Two discs at C_s = 90 and 110 (C_b = 4), measured with fresh noise:
     the population's C_s spread is the truths' (14.1) and its C_b spread is
     within the error bars (intrinsic spread near 0). One worker (the
     processes' pool is tests/test_parallel.py's; a fit in a worker is the
-    same computation)."""
+    same computation). With ``out_dir`` a rerun loads each shape's stored fit
+    instead of fitting again (the same record, inf errors included), and a
+    stored fit of other options is not taken for this one."""
+    from adhesive_shell import fitting
     from adhesive_shell.fitting import fit_many
     from adhesive_shell.paper import json_safe
 
@@ -178,7 +215,20 @@ def test_fit_many_fits_each_shape_and_measures_the_population(mesh):
         assert bool(ok)
         clouds.append(_measured(np.asarray(x), np.asarray(mesh.faces), np.random.default_rng(k)))
     options = dict(starts=[(120.0, 3.3)], profile=False)
-    pop = fit_many(clouds, mesh, workers=1, progress=False, **options)
+    pop = fit_many(clouds, mesh, workers=1, progress=False, out_dir=tmp_path, **options)
+    assert len(list((tmp_path / "fits").glob("*.npz"))) == 2
+    fitted = []
+    monkeypatch.setattr(fitting, "_fit_one", lambda *task: fitted.append(task) or pop.results[0])
+    again = fit_many(clouds, mesh, workers=1, progress=False, out_dir=tmp_path, **options)
+    assert not fitted       # both loaded
+    assert json_safe(again.as_dict()) == json_safe(pop.as_dict())
+    for mine, stored in zip(pop.results, again.results):
+        assert np.array_equal(mine.positions, stored.positions)
+        assert np.array_equal(mine.cov_log, stored.cov_log) and mine.C_s_std == stored.C_s_std
+    fit_many(clouds[:1], mesh, workers=1, progress=False, out_dir=tmp_path,
+             **dict(options, max_iterations=3))
+    assert len(fitted) == 1  # other options: fitted, not loaded
+    monkeypatch.undo()
     assert pop.used.all()
     assert np.allclose(pop.C_s, [90.0, 110.0], rtol=0.03)
     assert pop.C_s_mean == pytest.approx(100.0, rel=0.02)

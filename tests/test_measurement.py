@@ -154,15 +154,15 @@ def test_bad_partial_targets():
         Silhouette(np.array([[0.0, 1.0], [1.0, -0.5], [2.0, 1.0]]))
 
 
-def test_cli_fits_a_height_map_and_a_silhouette_and_rejects_two_targets(tmp_path, mesh, disc,
+def test_cli_fits_a_height_map_and_a_silhouette_and_rejects_bad_targets(tmp_path, mesh, disc,
                                                                          capsys):
     m = height_map(disc, mesh.faces, np.random.default_rng(6), spacing=0.1, noise=1e-3)
     np.savez(tmp_path / "afm.npz", x=m.x, y=m.y, z=m.z)
     s = silhouette(disc, mesh.faces, np.random.default_rng(7), levels=40, noise=1e-3)
     np.savetxt(tmp_path / "side.txt", s.points)
-    assert cli.main(["fit", "--height-map", str(tmp_path / "afm.npz"), "--silhouette",
-                     str(tmp_path / "side.txt")]) == cli.EXIT_BAD_INPUT
-    assert "--height-map and --silhouette" in capsys.readouterr().err
+    assert cli.main(["fit", "--height-map", str(tmp_path / "afm.npz"), "--observables",
+                     "H_R=0.2"]) == cli.EXIT_BAD_INPUT
+    assert "not both: got --height-map and --observables" in capsys.readouterr().err
     np.savez(tmp_path / "bad.npz", x=m.x, z=m.z)
     assert cli.main(["fit", "--height-map", str(tmp_path / "bad.npz")]) == cli.EXIT_BAD_INPUT
     assert "no y" in capsys.readouterr().err
