@@ -126,6 +126,7 @@ nav:
       - observables: api/observables.md
       - sweep: api/sweep.md
       - parallel: api/parallel.md
+      - cache: api/cache.md
       - batching: api/batching.md
       - memory: api/memory.md
       - transition: api/transition.md

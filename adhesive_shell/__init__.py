@@ -49,7 +49,10 @@ Everything else, from its submodule
     ``stability_changes``, ``barriers``), ``.neb`` (``nudged_elastic_band``,
     ``match_labels``), ``.compress``;
   * ``.plot`` (``shell_views``, ``view3d``, ``gallery``, ``phase_map``),
-    ``.archive`` (the ``shell.npz`` format), ``.progress``, ``.checks``.
+    ``.archive`` (the ``shell.npz`` format), ``.progress``, ``.checks``;
+  * ``.parallel`` (worker processes, jobs of several processes), ``.cache``
+    (``enable_compilation_cache``: compiled programs kept on disk, as the
+    command line does).
 
 Results are dataclasses; those of a solve carry ``converged``, ``status`` and
 ``message``. Long computations (phase diagrams, branch studies, reproduce, fit)

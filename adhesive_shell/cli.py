@@ -849,6 +849,9 @@ def run(argv=None) -> int:
     for argparse's own exits (--help, --version, a usage error), and any
     other exception unchanged."""
     args = _parser().parse_args(argv)
+    from .cache import enable_compilation_cache
+
+    enable_compilation_cache()   # before anything compiles (adhesive_shell.cache)
     return _COMMANDS[args.command](args)
 
 

@@ -208,7 +208,9 @@ class FitResult:
     ``hop``: whether a hop started it (the hop's starting constants are
     its initial ones; module docstring, "Buckled targets"), and
     ``retired``: whether the race stopped it (its message says after how
-    many iterations and why); ``positions``: the fitted shape (N, 3),
+    many iterations and why), ``iterations`` (Levenberg-Marquardt
+    iterations) and ``history`` (its loss per accepted iteration);
+    ``positions``: the fitted shape (N, 3),
     sigma; ``cov_log``: the (2, 2) covariance of (log C_s, log C_b), pose
     marginalised (None where J^T J is singular); ``pose``: for a point cloud,
     (phi, tx, ty) (radians, sigma) that moves the measured points onto the
@@ -498,8 +500,18 @@ class _Cloud(_Problem):
         distance. (Not the triangle with the nearest centre: near a
         triangle's edge it picks the neighbour, whose plane there is off by
         the chord sag, ~0.01 sigma on icosphere(5), ten times a 1e-3 noise.)"""
-        pts = np.asarray(self.moved(jnp.asarray(pose)))
-        return measurement.nearest_triangle(np.asarray(x), self.faces, pts)
+        return measurement.nearest_triangle(np.asarray(x), self.faces, self.moved_now(pose))
+
+    def moved_now(self, pose):
+        """:meth:`moved` in NumPy, the same numbers (JAX's cosine and sine, the
+        same products and sums): run op by op, the JAX version costs ~7 ms
+        of dispatch per call, and the correspondences are renewed hundreds
+        of times a fit."""
+        pose = jnp.asarray(pose)
+        c, s = float(jnp.cos(pose[0])), float(jnp.sin(pose[0]))
+        t, p = np.asarray(pose, dtype=np.float64), self.measured
+        return np.stack([c * p[:, 0] - s * p[:, 1] + t[1], s * p[:, 0] + c * p[:, 1] + t[2],
+                         p[:, 2]], axis=1)
 
     def pose_candidates(self, x):
         """72 angles about z, each with the x/y centroids matched."""
@@ -537,8 +549,7 @@ class _HeightMap(_Cloud):
         return jnp.where(over, vertical * self.scale, super().residuals(x, pose, face))
 
     def correspond(self, x, pose):
-        top, _ = measurement.top_surface(x, self.faces, *np.asarray(
-            self.moved(jnp.asarray(pose)))[:, :2].T)
+        top, _ = measurement.top_surface(x, self.faces, *self.moved_now(pose)[:, :2].T)
         near = super().correspond(x, pose)
         over = top >= 0
         return np.where(over, top, near), over
@@ -948,18 +959,27 @@ def _profile_side(k, sign, best, problem, res, relax_at, jacobian, threshold, st
 
 
 def _profile(best, runs, problem, res, relax_at, jacobian, threshold, std_log, max_iterations,
-             rtol):
+             rtol, run_sides=None):
     """Profile intervals of both constants (module docstring, "Honest
-    uncertainty"). Returns (intervals, identified, agree, record)."""
+    uncertainty"). Returns (intervals, identified, agree, record).
+
+    ``run_sides(sides)``, given [(k, sign, step0), ...], returns
+    :func:`_profile_side`'s result for each; default here, one after the
+    other (``fit`` with workers hands the four sides to its workers)."""
     q0 = np.asarray(best["q"], float)
+    gns = [1.96 * std_log[k] if np.isfinite(std_log[k]) else np.inf for k in (0, 1)]
+    todo = [(k, sign, float(np.clip(gns[k] if np.isfinite(gns[k]) else 0.05, 0.01, 0.5)))
+            for k in (0, 1) for sign in (-1.0, 1.0)]
+    if run_sides is None:
+        done = [_profile_side(k, sign, best, problem, res, relax_at, jacobian, threshold,
+                              step0, max_iterations, rtol) for k, sign, step0 in todo]
+    else:
+        done = run_sides(todo)
     intervals, identified, agree, record = [], [], [], {}
     for k, name in enumerate(("C_s", "C_b")):
-        gn = 1.96 * std_log[k] if np.isfinite(std_log[k]) else np.inf
-        step0 = float(np.clip(gn if np.isfinite(gn) else 0.05, 0.01, 0.5))
+        gn = gns[k]
         sides, pts, bounded = [], [], []
-        for sign in (-1.0, 1.0):
-            d, p, lowest = _profile_side(k, sign, best, problem, res, relax_at, jacobian,
-                                         threshold, step0, max_iterations, rtol)
+        for d, p, lowest in done[2 * k:2 * k + 2]:
             sides.append(d)
             pts += p
             bounded.append(bool(np.isfinite(d)))
@@ -1123,6 +1143,14 @@ def _continue_task(target, mesh, settings, run, max_iterations, rtol):
                              max_iterations, rtol))
 
 
+def _profile_task(target, mesh, settings, best, k, sign, threshold, step0, max_iterations,
+                  rtol):
+    """One side of a fit's profile (:func:`_profile_side`) in a worker."""
+    ctx = _worker_setup(target, mesh, settings)
+    return _as_numpy(_profile_side(k, sign, best, ctx.problem, ctx.res, ctx.relax_at,
+                                   ctx.jacobian, threshold, step0, max_iterations, rtol))
+
+
 def _as_numpy(out):
     return jax.tree_util.tree_map(lambda v: np.asarray(v) if isinstance(v, jax.Array) else v,
                                   out)
@@ -1195,8 +1223,9 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
       workers: processes the starts run in (default 1, in this process, as
         the package's other Python functions; None: every available core; at
         most one per start; :mod:`~adhesive_shell.parallel`), each start a
-        task handed to whichever worker is free; the hops and the profile
-        then run here. The result is the same as with one worker. More than
+        task handed to whichever worker is free; the hops then run here,
+        and the profile's four scans (each constant down and up) in the
+        same workers. The result is the same as with one worker. More than
         one spawns processes, so a script needs the ``if __name__ ==
         "__main__":`` guard; each worker compiles its own programs (seconds),
         which pays where the starts take longer than that.
@@ -1261,8 +1290,8 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         report(sum(o is not None for o in runs), len(starts), f"start ({cs:g}, {cb:g}) -> "
                f"({C[0]:.4g}, {C[1]:.4g}), loss {out['loss']:.3g}")
 
-    # One set of spawned workers for all the rounds; this process's own tasks
-    # use this fit's functions.
+    # One set of spawned workers for all the rounds and the profile; this
+    # process's own tasks use this fit's functions.
     with parallel.keep_workers(workers), _serving(target, mesh, settings, ctx, workers > 1):
         if workers > 1:
             report(0, len(starts), f"{len(starts)} starts, {workers} workers")
@@ -1300,63 +1329,78 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                 for i, task in enumerate(tasks):
                     continued(i, _run_lm(task[3], problem, res, relax_at, jacobian, task[4],
                                          rtol))
-    # Buckled targets: while the best fit misses the data, hop from the model
-    # pulled onto the data (_hop) and fit again from the best state found.
-    for _ in range(hops if tether is not None else 0):
+        # Buckled targets: while the best fit misses the data, hop from the model
+        # pulled onto the data (_hop) and fit again from the best state found.
+        for _ in range(hops if tether is not None else 0):
+            best = min(runs, key=lambda o: o["loss"])
+            if not np.isfinite(best["loss"]) or _run_fits(problem, best)[1]:
+                break
+            C = np.exp(best["q"][:2])
+            report(len(starts), len(starts), f"the model misses the data at ({C[0]:.4g}, "
+                   f"{C[1]:.4g}): a search from the shape pulled onto the data")
+            found = _hop(best, problem, res, pose_jac, relax_at, params_at, tether, mesh)
+            for q_h, x_h, _ in found:
+                out = _fit_start(q_h, problem, res, pose_jac, relax_at, jacobian, max_iterations,
+                                 rtol, x0=x_h)
+                out["start"] = tuple(float(v) for v in np.exp(q_h[:2]))
+                out["hop"] = True
+                runs.append(out)
+                C = np.exp(out["q"][:2])
+                report(len(starts), len(starts), f"hop from ({out['start'][0]:.4g}, "
+                       f"{out['start'][1]:.4g}) -> ({C[0]:.4g}, {C[1]:.4g}), loss "
+                       f"{out['loss']:.3g}")
+                if (np.isfinite(out["loss"]) and out["loss"] < best["loss"]
+                        and _run_fits(problem, out)[1]):
+                    break  # found a state the model fits: the other candidates need no fit
+            if not found or min(o["loss"] for o in runs) >= best["loss"]:
+                break
         best = min(runs, key=lambda o: o["loss"])
-        if not np.isfinite(best["loss"]) or _run_fits(problem, best)[1]:
-            break
-        C = np.exp(best["q"][:2])
-        report(len(starts), len(starts), f"the model misses the data at ({C[0]:.4g}, "
-               f"{C[1]:.4g}): a search from the shape pulled onto the data")
-        found = _hop(best, problem, res, pose_jac, relax_at, params_at, tether, mesh)
-        for q_h, x_h, _ in found:
-            out = _fit_start(q_h, problem, res, pose_jac, relax_at, jacobian, max_iterations,
-                             rtol, x0=x_h)
-            out["start"] = tuple(float(v) for v in np.exp(q_h[:2]))
-            out["hop"] = True
-            runs.append(out)
-            C = np.exp(out["q"][:2])
-            report(len(starts), len(starts), f"hop from ({out['start'][0]:.4g}, "
-                   f"{out['start'][1]:.4g}) -> ({C[0]:.4g}, {C[1]:.4g}), loss {out['loss']:.3g}")
-            if (np.isfinite(out["loss"]) and out["loss"] < best["loss"]
-                    and _run_fits(problem, out)[1]):
-                break  # found a state the model fits: the other candidates need no fit
-        if not found or min(o["loss"] for o in runs) >= best["loss"]:
-            break
-    best = min(runs, key=lambda o: o["loss"])
-    C_s, C_b = (float(v) for v in np.exp(best["q"][:2]))
-    std = (float("inf"), float("inf"))
-    cov_log = None
-    # Residual variance per degree of freedom: the noise level of a cloud.
-    s2 = (best["loss"] / max(best["n_res"] - len(best["q"]), 1) if kind != "observables"
-          else 1.0)
-    if np.isfinite(best["loss"]):
-        J = jacobian(best["q"], best["x"], best["corr"])  # at the optimum itself
-        if J is not None:
-            cov_log = _constants_covariance(J, s2)
-            if cov_log is not None:
-                std = (C_s * float(np.sqrt(cov_log[0, 0])), C_b * float(np.sqrt(cov_log[1, 1])))
-    message = best["message"]
-    if not np.isfinite(std[0]):
-        message += "; C_s and C_b are not both determined by this target (J^T J singular)"
-    intervals = [(0.0, float("inf"))] * 2
-    identified, record = [False, False], None
-    if profile and np.isfinite(best["loss"]):
-        std_log = (np.sqrt(np.diag(cov_log)) if cov_log is not None
-                   else np.array([np.inf, np.inf]))
-        report(len(starts), len(starts), "profile of the loss")
-        intervals, identified, agree, record = _profile(
-            best, runs, problem, res, relax_at, jacobian, PROFILE_DCHI2 * s2, std_log,
-            profile_iterations, rtol)
-        std = tuple(v if a_ else float("inf") for v, a_ in zip(std, agree))
-        for name, ok, (lo, hi) in zip(("C_s", "C_b"), identified, intervals):
-            if not ok:
-                bound = (f"{name} > {lo:.3g}" if np.isinf(hi) and lo > 0 else
-                         f"{name} < {hi:.3g}" if lo == 0 and np.isfinite(hi) else
-                         f"{lo:.3g} <= {name} <= {hi:.3g}")
-                message += (f"; {name} is not determined by this target (95% profile: "
-                            f"{bound})")
+        C_s, C_b = (float(v) for v in np.exp(best["q"][:2]))
+        std = (float("inf"), float("inf"))
+        cov_log = None
+        # Residual variance per degree of freedom: the noise level of a cloud.
+        s2 = (best["loss"] / max(best["n_res"] - len(best["q"]), 1) if kind != "observables"
+              else 1.0)
+        if np.isfinite(best["loss"]):
+            J = jacobian(best["q"], best["x"], best["corr"])  # at the optimum itself
+            if J is not None:
+                cov_log = _constants_covariance(J, s2)
+                if cov_log is not None:
+                    std = (C_s * float(np.sqrt(cov_log[0, 0])),
+                           C_b * float(np.sqrt(cov_log[1, 1])))
+        message = best["message"]
+        if not np.isfinite(std[0]):
+            message += "; C_s and C_b are not both determined by this target (J^T J singular)"
+        intervals = [(0.0, float("inf"))] * 2
+        identified, record = [False, False], None
+        if profile and np.isfinite(best["loss"]):
+            std_log = (np.sqrt(np.diag(cov_log)) if cov_log is not None
+                       else np.array([np.inf, np.inf]))
+            report(len(starts), len(starts), "profile of the loss")
+            threshold = PROFILE_DCHI2 * s2
+            if workers > 1:  # the four sides at once, in the fit's workers
+                lean = _as_numpy({k: best[k] for k in ("q", "x", "corr", "loss")})
+
+                def run_sides(todo):
+                    done = [None] * len(todo)
+                    parallel.run_chunks(
+                        _profile_task, [(target, mesh, settings, lean, k, sign, threshold, step0,
+                                         profile_iterations, rtol) for k, sign, step0 in todo],
+                        workers, done.__setitem__)
+                    return done
+            else:
+                run_sides = None
+            intervals, identified, agree, record = _profile(
+                best, runs, problem, res, relax_at, jacobian, threshold, std_log,
+                profile_iterations, rtol, run_sides)
+            std = tuple(v if a_ else float("inf") for v, a_ in zip(std, agree))
+            for name, ok, (lo, hi) in zip(("C_s", "C_b"), identified, intervals):
+                if not ok:
+                    bound = (f"{name} > {lo:.3g}" if np.isinf(hi) and lo > 0 else
+                             f"{name} < {hi:.3g}" if lo == 0 and np.isfinite(hi) else
+                             f"{lo:.3g} <= {name} <= {hi:.3g}")
+                    message += (f"; {name} is not determined by this target (95% profile: "
+                                f"{bound})")
     rho, fits = None, True
     if problem.measured is not None and np.isfinite(best["loss"]):
         rho, fits, limit = _run_fits(problem, best)
@@ -1376,7 +1420,9 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                                   loss=o["loss"], converged=bool(o["converged"]),
                                   status=int(o["status"]), message=o["message"],
                                   hop=bool(o.get("hop", False)),
-                                  retired=bool(o.get("retired", False)))
+                                  retired=bool(o.get("retired", False)),
+                                  iterations=int(o.get("iterations", 0)),
+                                  history=[float(v) for v in o["history"]])
                              for o in runs],
                      positions=np.asarray(best["x"]), cov_log=cov_log,
                      pose=np.asarray(best["q"][2:], dtype=float),

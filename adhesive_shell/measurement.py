@@ -255,11 +255,22 @@ def nearest_segment(seg, pts):
     return k, d2[np.arange(len(pts)), k]
 
 
+def _dot(u, v):
+    """sum(u * v, -1) over a short last axis (2 or 3), component by
+    component: the same sums in the same order as ``np.sum``, whose
+    reduction over so short an axis costs several times the arithmetic."""
+    out = u[..., 0] * v[..., 0]
+    for i in range(1, u.shape[-1]):
+        out = out + u[..., i] * v[..., i]
+    return out
+
+
 def _segment_distance2(p, a, b):
     """Squared distance of points p (..., d) to segments a-b (..., d)."""
     ab = b - a
-    t = np.clip(np.sum((p - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-300), 0.0, 1.0)
-    return np.sum((p - (a + t[..., None] * ab)) ** 2, axis=-1)
+    t = np.clip(_dot(p - a, ab) / np.maximum(_dot(ab, ab), 1e-300), 0.0, 1.0)
+    d = p - (a + t[..., None] * ab)
+    return _dot(d, d)
 
 
 def nearest_triangle(x, faces, pts, candidates: int = 8):
@@ -269,19 +280,22 @@ def nearest_triangle(x, faces, pts, candidates: int = 8):
     unless the triangles differ in size by far more than a mesh's do)."""
     tri = np.asarray(x, dtype=np.float64)[np.asarray(faces)]
     centres = tri.mean(axis=1)
-    d2 = np.sum((pts[:, None, :] - centres[None, :, :]) ** 2, axis=-1)
+    d2 = 0.0
+    for i in range(3):  # (M, F) per component: faster than (M, F, 3) at once, the same sums
+        d = pts[:, i, None] - centres[None, :, i]
+        d2 = d2 + d * d
     k = min(candidates, len(tri))
     cand = np.argpartition(d2, k - 1, axis=1)[:, :k]
     t = tri[cand]  # (M, k, 3, 3)
     a, b, c = t[..., 0, :], t[..., 1, :], t[..., 2, :]
     p = pts[:, None, :]
     n = np.cross(b - a, c - a)
-    nn = np.maximum(np.sum(n * n, -1), 1e-300)
+    nn = np.maximum(_dot(n, n), 1e-300)
     # Barycentric coordinates of the projection of p onto each plane.
-    w_b = np.sum(np.cross(p - a, c - a) * n, -1) / nn
-    w_c = np.sum(np.cross(b - a, p - a) * n, -1) / nn
+    w_b = _dot(np.cross(p - a, c - a), n) / nn
+    w_c = _dot(np.cross(b - a, p - a), n) / nn
     inside = (w_b >= 0) & (w_c >= 0) & (w_b + w_c <= 1)
-    plane2 = np.sum((p - a) * n, -1) ** 2 / nn
+    plane2 = _dot(p - a, n) ** 2 / nn
     edge2 = np.minimum(np.minimum(_segment_distance2(p, a, b), _segment_distance2(p, b, c)),
                        _segment_distance2(p, c, a))
     dist2 = np.where(inside, plane2, edge2)

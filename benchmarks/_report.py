@@ -17,6 +17,29 @@ sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))   # numpy_model, lammps_model
 
 
+def machine_line() -> str:
+    """"Machine: ..., N CPU cores (shared), jax V (backend); run at TIME,
+    load average A, B, C." for a report's command line."""
+    import platform
+    import time
+
+    from adhesive_shell import parallel
+
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    return (f"Machine: {platform.machine()}, {parallel.available_cores()} CPU cores (shared), "
+            f"jax {jax.__version__} ({jax.default_backend()}); run at "
+            f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average {load}.")
+
+
+def cache_env(directory) -> dict:
+    """This environment with the command line's compilation cache in
+    ``directory`` (JAX's own cache settings removed, so that they do not win)."""
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith(("JAX_COMPILATION_CACHE", "JAX_PERSISTENT_CACHE"))}
+    env["ADHESIVE_SHELL_CACHE"] = directory
+    return env
+
+
 def write_markdown(name, lines):
     """Write ``lines`` to benchmarks/results/<name> and say so."""
     os.makedirs(RESULTS_DIR, exist_ok=True)

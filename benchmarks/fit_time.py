@@ -4,7 +4,7 @@ command line with its defaults, the starts in 1 and in K worker processes,
 with the race between the starts (``--race``) and without it.
 
     python benchmarks/fit_time.py                    # ~15 min on 2 cores
-    python benchmarks/fit_time.py --runs 2:off,1:on,2:on --targets '150,9;120,5'
+    python benchmarks/fit_time.py --runs 2:off,2:off:warm,2:on --targets '150,9;120,5'
 
 For each target (C_s, C_b) (default the disc (150, 9), which is one of the
 fit's default starts, and (120, 5), which is none): relax it on the
@@ -14,12 +14,17 @@ and shift (``fitting.sample_cloud``, seed 0), save them, and time
 ``adhesive-shell fit CLOUD.npy --json OUT --workers K [--race]`` in a
 fresh subprocess from start to exit (its defaults: Figure 2's four starts,
 the profile, the hops where the model misses the data), for each
-run K:on|off of ``--runs``, one after the other. Reported: wall s, the
+run K:on|off[:warm] of ``--runs``, one after the other. Each run gets an
+empty compilation cache (``ADHESIVE_SHELL_CACHE``, a fresh directory: what
+a first run sees), except a run marked ``warm``, which gets the cache of the
+target's run before it (what every later run sees). Reported: wall s, the
 starts the race stopped, the fitted constants, their 95% profile intervals
 and whether they contain the truth; and whether every run gave the same
 constants.
 
-Writes the section "Fit wall time" of benchmarks/results/RESULTS.md.
+Writes the section "Fit wall time" of benchmarks/results/RESULTS.md, and
+every run's record (each start with its loss history) to
+benchmarks/results/fit_time.json.
 """
 
 from __future__ import annotations
@@ -27,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import subprocess
 import sys
@@ -36,7 +40,6 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import _report  # noqa: E402  (float64, the package on sys.path)
-import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import adhesive_shell as a  # noqa: E402
@@ -55,13 +58,15 @@ def interval(v):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     k = parallel.available_cores()
-    ap.add_argument("--runs", default=f"{k}:off,1:on,{k}:on",
-                    help="WORKERS:on|off[,...]: worker processes and the race on or off")
+    ap.add_argument("--runs", default=f"{k}:off,{k}:off:warm,{k}:on",
+                    help="WORKERS:on|off[:warm][,...]: worker processes, the race on or off, "
+                         "and warm: the compilation cache of the run before")
     ap.add_argument("--targets", default="150,9;120,5",
                     help="C_S,C_B[;C_S,C_B...] (default: a disc at one of the default starts, "
                          "and one between them)")
     args = ap.parse_args(argv)
-    runs = [(int(r.split(":")[0]), r.split(":")[1] == "on") for r in args.runs.split(",")]
+    runs = [(int(r.split(":")[0]), r.split(":")[1] == "on", r.split(":")[2:] == ["warm"])
+            for r in args.runs.split(",")]
     targets = [tuple(float(v) for v in t.split(",")) for t in args.targets.split(";")]
     mesh = a.icosphere(9, 0.75)
     exe = shutil.which("adhesive-shell", path=os.path.dirname(sys.executable))
@@ -73,15 +78,20 @@ def main(argv=None):
         cloud = sample_cloud(np.asarray(x), np.asarray(mesh.faces), np.random.default_rng(0))
         path = os.path.join(tmp, f"cloud_{cs:g}_{cb:g}.npy")
         np.save(path, cloud)
-        for k, race in runs:
-            out = os.path.join(tmp, f"fit_{cs:g}_{cb:g}_{k}_{race}.json")
+        cache = None
+        for n, (k, race, warm) in enumerate(runs):
+            out = os.path.join(tmp, f"fit_{cs:g}_{cb:g}_{n}.json")
+            if not (warm and cache):
+                cache = tempfile.mkdtemp(prefix="cache-", dir=tmp)
             t = time.perf_counter()
             proc = subprocess.run(cmd0 + ["fit", path, "--json", out, "--workers", str(k),
                                           "--no-progress"] + (["--race"] if race else []),
-                                  capture_output=True, text=True)
+                                  capture_output=True, text=True,
+                                  env=_report.cache_env(cache))
             wall = time.perf_counter() - t
             rec = json.load(open(out)) if os.path.exists(out) else {}
-            rows.append(dict(target=(cs, cb), workers=k, race=race, wall=wall, rc=proc.returncode,
+            rows.append(dict(target=(cs, cb), workers=k, race=race, warm=warm, wall=wall,
+                             rc=proc.returncode,
                              retired=sum(bool(v.get("retired")) for v in rec.get("starts", [])),
                              starts=rec.get("starts", []),
                              C_s=rec.get("C_s"), C_b=rec.get("C_b"),
@@ -90,49 +100,55 @@ def main(argv=None):
                              model_fits=rec.get("model_fits")))
             print(rows[-1], flush=True)
     shutil.rmtree(tmp, ignore_errors=True)
-    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     lines = ["## Fit wall time", "",
              f"Command: `python benchmarks/fit_time.py --runs {args.runs} --targets "
-             f"'{args.targets}'`. Machine: {platform.machine()}, "
-             f"{parallel.available_cores()} CPU cores (shared), jax {jax.__version__} "
-             f"({jax.default_backend()}); run at "
-             f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average {load}.", "",
+             f"'{args.targets}'`. {_report.machine_line()}", "",
              "`adhesive-shell fit CLOUD.npy --json OUT --workers K` with its defaults (Figure 2's "
              "four starts run to their end, the profile, hops where needed; `--race`: the race "
              "between the starts), 400 points with 1e-3 sigma noise on "
              "the paper's mesh (N = 812); wall time of the whole command, a fresh process "
-             "(imports and compilations included).", "",
-             "| target (C_s, C_b) | workers | race | starts stopped by the race | wall s | "
-             "C_s, 95% interval | C_b, 95% interval | intervals contain the truth | exit |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "(imports and compilations included). Compilation cache: cold, an empty cache "
+             "directory (a first run); warm, the one the run before filled (every later run).",
+             "",
+             "| target (C_s, C_b) | workers | race | compilation cache | starts stopped by the "
+             "race | wall s | C_s, 95% interval | C_b, 95% interval | intervals contain the truth "
+             "| exit |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         cs, cb = r["target"]
         inside = (r["C_s_interval"] is not None and
                   r["C_s_interval"][0] <= cs <= (r["C_s_interval"][1] or np.inf) and
                   r["C_b_interval"][0] <= cb <= (r["C_b_interval"][1] or np.inf))
         lines.append(f"| ({cs:g}, {cb:g}) | {r['workers']} | {'on' if r['race'] else 'off'} | "
-                     f"{r['retired']} | {r['wall']:.1f} | "
+                     f"{'warm' if r['warm'] else 'cold'} | {r['retired']} | {r['wall']:.1f} | "
                      f"{r['C_s']:.4g}, {interval(r['C_s_interval'])} | "
                      f"{r['C_b']:.4g}, {interval(r['C_b_interval'])} | "
                      f"{'yes' if inside else 'no'} | {r['rc']} |")
     lines += ["", "Each start of each run: where it ended, its loss, and whether the race stopped it "
               "(`starts` of the JSON record; the hops' runs marked).", "",
-              "| target | workers | race | start -> end (C_s, C_b), loss |", "|---|---|---|---|"]
+              "| target | workers | race | compilation cache | start -> end (C_s, C_b), loss |",
+              "|---|---|---|---|---|"]
     for r in rows:
         cells = [f"({v['start_C_s']:g}, {v['start_C_b']:g}) -> ({v['C_s']:.4g}, {v['C_b']:.4g}), "
                  f"{v['loss']:.3g}{', stopped by the race' if v.get('retired') else ''}"
                  f"{', hop' if v.get('hop') else ''}" for v in r["starts"]]
         lines.append(f"| ({r['target'][0]:g}, {r['target'][1]:g}) | {r['workers']} | "
-                     f"{'on' if r['race'] else 'off'} | {'; '.join(cells)} |")
+                     f"{'on' if r['race'] else 'off'} | {'warm' if r['warm'] else 'cold'} | "
+                     f"{'; '.join(cells)} |")
     for cs, cb in targets:
         sel = [r for r in rows if r["target"] == (cs, cb)]
         same = all((r["C_s"], r["C_b"]) == (sel[0]["C_s"], sel[0]["C_b"]) for r in sel)
         lines.append("")
         lines.append(f"({cs:g}, {cb:g}): every run gave the same constants: "
                      f"{'yes' if same else 'no'}; wall against the first run: " + ", ".join(
-                         f"{r['workers']} workers, race {'on' if r['race'] else 'off'}: "
+                         f"{r['workers']} workers, race {'on' if r['race'] else 'off'}, "
+                         f"cache {'warm' if r['warm'] else 'cold'}: "
                          f"{r['wall'] / sel[0]['wall']:.2f}" for r in sel[1:]) + ".")
     _report.write_section("RESULTS.md", "Fit wall time", lines)
+    # Every run's starts with their loss histories, for a look at the race's rule.
+    with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
+                           "fit_time.json"), "w") as f:
+        json.dump([dict(r, target=list(r["target"])) for r in rows], f, indent=1)
 
 
 if __name__ == "__main__":

@@ -85,7 +85,7 @@ def test_version_comes_from_the_package_metadata():
 SUBMODULES = ("optim", "energy", "mesh", "solve", "observables", "sweep", "transition",
               "paper", "fitting", "implicit", "stability", "arclength", "neb", "compress",
               "progress", "checks", "precondition", "geometry", "selfcontact", "archive",
-              "exporting", "measurement", "parallel", "batching", "memory")
+              "exporting", "measurement", "parallel", "batching", "memory", "cache")
 
 
 def _submodule_public():

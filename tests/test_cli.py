@@ -255,3 +255,41 @@ def test_figure4_writes_branches_and_transition(tmp_path):
     # nu = 2 (42 beads) on 2:6:2 has no coexistence: no C_b*, and the reason why.
     assert t["cb_star"] is None and "no coexistence" in t["reason"]
     assert all(record["down_converged"] + record["up_converged"]) and rc == 0
+
+
+def test_the_command_line_keeps_its_compiled_programs_and_loads_them(tmp_path):
+    """A fresh cache directory (ADHESIVE_SHELL_CACHE, JAX's own setting
+    unset) fills on the first run of ``relax``; a second run loads the
+    programs from it and relaxes to the same numbers, to the bit. With
+    ``off`` nothing is written."""
+    from adhesive_shell.cache import default_directory
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_PERSISTENT")
+           and k != "JAX_COMPILATION_CACHE_DIR"}
+    cache = tmp_path / "cache"
+    runs = []
+    for k in range(2):
+        out = tmp_path / f"run{k}"
+        # The second run logs each program loaded from the cache, and each miss.
+        logs = {"JAX_LOG_COMPILES": "1", "JAX_EXPLAIN_CACHE_MISSES": "1"} if k else {}
+        proc = subprocess.run(
+            [sys.executable, "-m", "adhesive_shell.cli", "relax", "--cs", "150", "--cb", "9",
+             "--nu", "3", "--out", str(out)],
+            capture_output=True, text=True, timeout=300,
+            env=dict(env, PYTHONPATH=ROOT, ADHESIVE_SHELL_CACHE=str(cache), **logs))
+        assert proc.returncode == 0, proc.stderr
+        runs.append(json.loads((out / "observables.json").read_text()))
+        if k == 0:
+            entries = sorted(p.name for p in cache.iterdir())
+            assert len(entries) > 5
+    assert sorted(p.name for p in cache.iterdir()) == entries   # nothing compiled anew
+    assert proc.stderr.count("Persistent compilation cache hit") >= len(entries) // 2
+    assert "PERSISTENT COMPILATION CACHE MISS" not in proc.stderr
+    assert runs[0] == runs[1]
+    off = tmp_path / "off"
+    proc = subprocess.run(
+        [sys.executable, "-c", "from adhesive_shell.cache import enable_compilation_cache as e; "
+         "print(e())"], capture_output=True, text=True, timeout=120,
+        env=dict(env, PYTHONPATH=ROOT, ADHESIVE_SHELL_CACHE="off", HOME=str(off)))
+    assert proc.stdout.strip() == "None" and not off.exists()
+    assert default_directory() == os.environ["JAX_COMPILATION_CACHE_DIR"]  # the tests' own

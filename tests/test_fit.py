@@ -244,17 +244,19 @@ def test_fit_many_fits_each_shape_and_measures_the_population(mesh, tmp_path, mo
 
 
 def test_starts_in_worker_processes_give_the_one_worker_result():
-    """fit(workers=2) runs the starts in two processes (a spawned one and
-    this one): the same result as one process, to the bit (icosphere(4), two
-    starts, no profile: the profile and the hops run here either way)."""
+    """fit(workers=2) runs the starts, and then the four sides of the
+    profile, in two processes (a spawned one and this one): the same result
+    as one process, to the bit (icosphere(4), two starts)."""
     small = a.icosphere(4, 0.75)
     x, ok = equilibrium(a.Params.create(100.0, 4.0), small, tol=1e-9, precondition="none")
     assert bool(ok)
     cloud = _measured(np.asarray(x), np.asarray(small.faces), np.random.default_rng(1))
-    options = dict(starts=[(130.0, 3.3), (80.0, 5.0)], progress=False, profile=False)
+    options = dict(starts=[(130.0, 3.3), (80.0, 5.0)], progress=False)
     one = a.fit(cloud, small, workers=1, **options)
     two = a.fit(cloud, small, workers=2, **options)
-    assert one.converged and two.converged
+    assert one.converged and two.converged and one.C_s_identified
+    assert (two.C_s_interval, two.C_b_interval) == (one.C_s_interval, one.C_b_interval)
+    assert two.profile == one.profile
     assert (two.C_s, two.C_b, two.loss) == (one.C_s, one.C_b, one.loss)
     assert (two.C_s_std, two.C_b_std) == (one.C_s_std, one.C_b_std)
     assert [s["loss"] for s in two.starts] == [s["loss"] for s in one.starts]

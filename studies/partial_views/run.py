@@ -105,13 +105,15 @@ def main():
     raced = a.fit(data, mesh, progress=False, race=True)
     wall = time.perf_counter() - t0
     lines += ["", "The side view again, with the race between the starts (`fit(race=True)`): each "
-              "start's end without the race (above) and with it.", "",
-              "| start | without the race: end (C_s, C_b), loss | with the race |",
-              "|---|---|---|"]
+              "start's end without the race (above) and with it, and its loss without the race "
+              "at the start and after each of its first iterations.", "",
+              "| start | without the race: end (C_s, C_b), loss | with the race | loss history "
+              "without the race |", "|---|---|---|---|"]
     for s0, s1 in zip(every.starts, raced.starts):
         lines.append(f"| ({s0['start_C_s']:g}, {s0['start_C_b']:g}) | ({s0['C_s']:.4g}, "
                      f"{s0['C_b']:.4g}), {s0['loss']:.4g} | ({s1['C_s']:.4g}, {s1['C_b']:.4g}), "
-                     f"{s1['loss']:.4g}{': ' + s1['message'] if s1['retired'] else ''} |")
+                     f"{s1['loss']:.4g}{': ' + s1['message'] if s1['retired'] else ''} | "
+                     + ", ".join(f"{v:.3g}" for v in s0["history"][:8]) + " |")
     inside = all(lo <= t <= hi for (lo, hi), t in
                  zip((raced.C_s_interval, raced.C_b_interval), TRUTH))
     lines += ["", f"With the race the fit reports C_s = {raced.C_s:.2f}, 95% interval "
