@@ -1163,7 +1163,7 @@ def _as_numpy(out):
 #: over RACE_FACTOR times its loss stop; where no start fits yet, all go on.
 #: Measured (``python benchmarks/fit_time.py``): on a disc (150, 9) of the
 #: paper's mesh the start from (100, 1.1) runs off to (921.7, 0.22) without
-#: the race, and the fit takes a fifth of the time with it; on (120, 5),
+#: the race, and the fit takes a sixth of the time with it; on (120, 5),
 #: where two starts reach the fit and both go on, about the same time.
 RACE_ROUNDS = (1, 3)
 RACE_FACTOR = 10.0

@@ -8,7 +8,9 @@ target relaxations. Each fit computes the profile intervals (fit's default).
 
 For one point in each of the classes (b), (c), (d), on a coarse mesh (nu = 5,
 N = 252, where the classes sit at other constants) and on the paper's mesh
-(nu = 9, N = 812, Figure 2's points): relax at known (C_s, C_b), sample M = 400
+(nu = 9, N = 812, Figure 2's points), and on the paper's mesh a stiff, nearly
+spherical shell (1000, 1000) of class (a), whose C_b the shape hardly
+shows: relax at known (C_s, C_b), sample M = 400
 points uniformly on the triangles, rotate them about z by a random angle,
 shift them in x and y, add Gaussian noise (1e-3 sigma), and fit from a start
 off by factors (1.3, 1/1.2). Reports the fitted constants, their standard
@@ -34,7 +36,8 @@ import adhesive_shell as a
 from adhesive_shell.fitting import fit, sample_cloud
 from adhesive_shell.implicit import equilibrium
 
-CASES = {5: [(100.0, 4.0), (50.0, 2.0), (150.0, 0.6)], 9: [(150.0, 9.0), (150.0, 2.0), (100.0, 1.1)]}
+CASES = {5: [(100.0, 4.0), (50.0, 2.0), (150.0, 0.6)],
+         9: [(150.0, 9.0), (150.0, 2.0), (100.0, 1.1), (1000.0, 1000.0)]}
 #: Shapes seen in part on the paper's mesh: (kind, C_s, C_b). The settings of
 #: each kind are studies/partial_views's (pixels 0.08 sigma and z noise
 #: 2e-3 sigma; 60 heights of a side view, noise 2e-3 sigma; 500 points of
