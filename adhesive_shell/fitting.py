@@ -149,6 +149,7 @@ import json
 import os
 import pickle
 import types
+import zipfile
 
 import jax
 import jax.numpy as jnp
@@ -1504,7 +1505,7 @@ def _load_fit(path, key: str) -> FitResult | None:
             if str(f["key"]) != key:
                 return None
             return FitResult.from_dict(json.loads(str(f["record"])), f["positions"])
-    except (OSError, KeyError, ValueError, TypeError):
+    except (OSError, EOFError, KeyError, ValueError, TypeError, zipfile.BadZipFile):
         return None
 
 

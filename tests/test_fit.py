@@ -228,6 +228,10 @@ def test_fit_many_fits_each_shape_and_measures_the_population(mesh, tmp_path, mo
     fit_many(clouds[:1], mesh, workers=1, progress=False, out_dir=tmp_path,
              **dict(options, max_iterations=3))
     assert len(fitted) == 1  # other options: fitted, not loaded
+    cut = tmp_path / "fits" / f"{fitting._shape_key(clouds[1], mesh, options)}.npz"
+    cut.write_bytes(b"PK\x03\x04 cut short")      # an unreadable stored fit is refitted
+    fit_many(clouds, mesh, workers=1, progress=False, out_dir=tmp_path, **options)
+    assert len(fitted) == 2
     monkeypatch.undo()
     assert pop.used.all()
     assert np.allclose(pop.C_s, [90.0, 110.0], rtol=0.03)
