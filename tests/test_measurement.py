@@ -176,3 +176,45 @@ def test_cli_fits_a_height_map_and_a_silhouette_and_rejects_bad_targets(tmp_path
         record = json.loads(out.read_text())
         assert code == cli.EXIT_OK, record["message"]
         assert abs(record["C_s"] - 100.0) < 10 and abs(record["C_b"] - 4.0) < 0.6, record
+
+
+def _point_triangle_distance(p, a, b, c):
+    """Distance of point p to triangle abc, the plain way: the projection onto
+    the plane if it falls inside, else the nearest of the three edges."""
+    n = np.cross(b - a, c - a)
+    n = n / np.linalg.norm(n)
+    q = p - np.dot(p - a, n) * n
+    areas = [np.dot(np.cross(v - u, q - u), n) for u, v in ((a, b), (b, c), (c, a))]
+    if min(areas) >= 0:
+        return abs(np.dot(p - a, n))
+    best = np.inf
+    for u, v in ((a, b), (b, c), (c, a)):
+        t = np.clip(np.dot(p - u, v - u) / np.dot(v - u, v - u), 0.0, 1.0)
+        best = min(best, np.linalg.norm(p - (u + t * (v - u))))
+    return best
+
+
+def test_nearest_triangle_and_segment_are_the_exact_nearest():
+    """measurement.nearest_triangle against every triangle of a bumpy shell,
+    by the plain point-to-triangle distance (points near the surface, some on
+    vertices); nearest_segment against every segment."""
+    from adhesive_shell.measurement import nearest_segment, nearest_triangle
+
+    rng = np.random.default_rng(3)
+    m = a.icosphere(3, 0.75)
+    x = np.asarray(m.rest_positions) * (1 + 0.05 * rng.normal(size=(m.n_beads, 1)))
+    faces = np.asarray(m.faces)
+    pts = x[rng.integers(len(x), size=120)] + rng.normal(0, 0.03, (120, 3))
+    pts[:10] = x[:10]
+    got = nearest_triangle(x, faces, pts)
+    for p, k in zip(pts, got):
+        d = [_point_triangle_distance(p, *x[f]) for f in faces]
+        assert _point_triangle_distance(p, *x[faces[k]]) <= min(d) + 1e-12
+    seg, q = rng.normal(size=(30, 2, 2)), rng.normal(size=(50, 2))
+    k, d2 = nearest_segment(seg, q)
+    for p, kk, dd in zip(q, k, d2):
+        dist = [np.linalg.norm(p - (s[0] + np.clip(np.dot(p - s[0], s[1] - s[0])
+                                                   / np.dot(s[1] - s[0], s[1] - s[0]), 0, 1)
+                                    * (s[1] - s[0]))) for s in seg]
+        assert np.sqrt(dd) == pytest.approx(min(dist), abs=1e-12)
+        assert dist[kk] == pytest.approx(min(dist), abs=1e-12)
