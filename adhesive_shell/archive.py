@@ -53,6 +53,7 @@ partial file. The file gets the permissions any new file gets
 
 from __future__ import annotations
 
+import hashlib
 import os
 import zipfile
 
@@ -110,6 +111,15 @@ def save_shell(path, relaxation, mesh, observables: dict, **meta) -> None:
         record[key] = float(value)
     record.update(meta)
     write_npz_atomic(path, **record)
+
+
+def settings_key(**settings) -> str:
+    """A 16-hex-digit digest of everything that determines a stored result
+    (arrays as lists), for a file to say what it was computed for: a rerun
+    loads the file only where its key matches."""
+    text = repr(sorted((k, np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
+                       for k, v in settings.items()))
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
 def write_npz_atomic(path, **arrays) -> None:

@@ -472,6 +472,13 @@ class _Observables(_Problem):
         return (jnp.stack([obs[n] for n in self.names]) - self.values) / self.scales
 
 
+def _turned(xp, c, s, p, pose):
+    """Points p (M, 3) turned about z (cosine c, sine s) and shifted by
+    (pose[1], pose[2]) in x and y, with the array module xp (jnp or np)."""
+    return xp.stack([c * p[:, 0] - s * p[:, 1] + pose[1], s * p[:, 0] + c * p[:, 1] + pose[2],
+                     p[:, 2]], axis=1)
+
+
 class _Cloud(_Problem):
     """Point-to-plane distances of the measured points, moved by a pose
     (rotation phi about z, translation tx, ty), to the model's triangles."""
@@ -485,10 +492,7 @@ class _Cloud(_Problem):
         self.scale = 1.0 / np.sqrt(len(cloud))
 
     def moved(self, pose):
-        c, s = jnp.cos(pose[0]), jnp.sin(pose[0])
-        p = self.cloud
-        return jnp.stack([c * p[:, 0] - s * p[:, 1] + pose[1],
-                          s * p[:, 0] + c * p[:, 1] + pose[2], p[:, 2]], axis=1)
+        return _turned(jnp, jnp.cos(pose[0]), jnp.sin(pose[0]), self.cloud, pose)
 
     def residuals(self, x, pose, corr):
         tri = x[jnp.asarray(self.faces)[corr]]
@@ -509,10 +513,8 @@ class _Cloud(_Problem):
         of dispatch per call, and the correspondences are renewed hundreds
         of times a fit."""
         pose = jnp.asarray(pose)
-        c, s = float(jnp.cos(pose[0])), float(jnp.sin(pose[0]))
-        t, p = np.asarray(pose, dtype=np.float64), self.measured
-        return np.stack([c * p[:, 0] - s * p[:, 1] + t[1], s * p[:, 0] + c * p[:, 1] + t[2],
-                         p[:, 2]], axis=1)
+        return _turned(np, float(jnp.cos(pose[0])), float(jnp.sin(pose[0])), self.measured,
+                       np.asarray(pose, dtype=np.float64))
 
     def pose_candidates(self, x):
         """72 angles about z, each with the x/y centroids matched."""
@@ -696,9 +698,9 @@ def _model_fits(problem, r):
     the limit used) for residuals r of a measured shape."""
     if getattr(problem, "_neighbours", None) is None:  # the measured points' own, once
         problem._neighbours = _nearest_other(np.asarray(problem.measured, dtype=np.float64))
+    r = np.asarray(r, dtype=np.float64)   # over sqrt(M): r @ r is the mean square
     rho = _lag_one(problem._neighbours, r)
     limit = max(MISFIT_CORRELATION, 5.0 / np.sqrt(len(problem.measured)))
-    r = np.asarray(r, dtype=np.float64)   # over sqrt(M): r @ r is the mean square
     return rho, bool(rho <= limit or float(r @ r) < MISFIT_FLOOR ** 2), limit
 
 
@@ -1100,11 +1102,16 @@ def _tether_minimiser(problem, mesh, scene, stiffness):
 _WORKER_SETUP = None
 
 
+def _target_digest(target) -> str:
+    """A digest of a fit's target (any of :func:`fit`'s kinds), by content."""
+    return hashlib.sha256(pickle.dumps(target)).hexdigest()
+
+
 def _worker_setup(target, mesh, settings, ctx=None):
     """:func:`_setup` for a task of the fit of ``target``, built once per fit
     and process (``ctx``: this one, for the calling process's own tasks)."""
     global _WORKER_SETUP
-    key = (hashlib.sha256(pickle.dumps(target)).hexdigest(), mesh, settings)
+    key = (_target_digest(target), mesh, settings)
     if ctx is not None:
         _WORKER_SETUP = (key, ctx)
     elif _WORKER_SETUP is None or _WORKER_SETUP[0] != key:
@@ -1475,9 +1482,10 @@ FIT_FORMAT = 1
 
 def _shape_key(target, mesh: Mesh, options: dict) -> str:
     """A digest of everything that determines one shape's fit."""
-    text = repr((FIT_FORMAT, hashlib.sha256(pickle.dumps(target)).hexdigest(), mesh.digest,
-                 sorted((k, repr(v)) for k, v in options.items())))
-    return hashlib.sha1(text.encode()).hexdigest()[:16]
+    from .archive import settings_key
+
+    return settings_key(format=FIT_FORMAT, target=_target_digest(target), mesh=mesh.digest,
+                        options=sorted((k, repr(v)) for k, v in options.items()))
 
 
 def _json_default(value):

@@ -71,7 +71,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import checks, parallel
-from .archive import write_npz_atomic
+from .archive import settings_key, write_npz_atomic
 from .batching import default_slots, relax_compacted
 from .energy import PAPER_SCENE, Params, Scene
 from .mesh import Mesh, icosphere
@@ -553,13 +553,6 @@ def _observe_rows(data, mesh, sigma):
     return data
 
 
-def _run_key(**settings) -> str:
-    """A digest of everything that determines a sweep's numbers."""
-    text = repr(sorted((k, np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
-                       for k, v in settings.items()))
-    return hashlib.sha1(text.encode()).hexdigest()[:16]
-
-
 def phase_diagram(cs_values, cb_values, protocol: str = "fresh", **options) -> PhaseDiagram:
     """The shape of the shell on a (C_s, C_b) grid, for one protocol.
 
@@ -703,7 +696,7 @@ def phase_diagrams(cs_values, cb_values, protocols=("down", "up"), *, mesh: Mesh
         checks.writable_directory(out_dir, "out_dir")
     chunks = [cs[i:i + rows_per_chunk] for i in range(0, len(cs), rows_per_chunk)]
     progress = resolve_progress(progress, len(chunks), "phase diagram")
-    key = _run_key(chunk_format=CHUNK_FORMAT, protocols=sorted(protocols), cs=cs, cb=cb, eps=float(eps),
+    key = settings_key(chunk_format=CHUNK_FORMAT, protocols=sorted(protocols), cs=cs, cb=cb, eps=float(eps),
                    sigma=float(sigma), seed=seed, perturbation=float(perturbation),
                    mesh=mesh.digest, scene=repr(scene), config=repr(config), dtype=dt.name,
                    rows=rows_per_chunk, batched=batched, check=repr(check), refine=refine,

@@ -31,6 +31,14 @@ def machine_line() -> str:
             f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average {load}.")
 
 
+def cli_command() -> list:
+    """The argv that runs ``adhesive-shell`` of this environment."""
+    import shutil
+
+    exe = shutil.which("adhesive-shell", path=os.path.dirname(sys.executable))
+    return [exe] if exe else [sys.executable, "-m", "adhesive_shell.cli"]
+
+
 def cache_env(directory) -> dict:
     """This environment with the command line's compilation cache in
     ``directory`` (JAX's own cache settings removed, so that they do not win)."""

@@ -54,8 +54,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--commands", default=",".join(COMMANDS))
     args = ap.parse_args(argv)
-    exe = shutil.which("adhesive-shell", path=os.path.dirname(sys.executable))
-    cmd0 = [exe] if exe else [sys.executable, "-m", "adhesive_shell.cli"]
+    cmd0 = _report.cli_command()
     tmp = tempfile.mkdtemp(prefix="compile-cache-")
     rows = []
     for name in args.commands.split(","):

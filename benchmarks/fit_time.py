@@ -69,8 +69,7 @@ def main(argv=None):
             for r in args.runs.split(",")]
     targets = [tuple(float(v) for v in t.split(",")) for t in args.targets.split(";")]
     mesh = a.icosphere(9, 0.75)
-    exe = shutil.which("adhesive-shell", path=os.path.dirname(sys.executable))
-    cmd0 = [exe] if exe else [sys.executable, "-c", "from adhesive_shell.cli import main; main()"]
+    cmd0 = _report.cli_command()
     tmp = tempfile.mkdtemp(prefix="fit-time-")
     rows = []
     for cs, cb in targets:

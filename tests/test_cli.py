@@ -15,8 +15,8 @@ from adhesive_shell import archive, cli
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _program(*argv, timeout=300):
-    env = dict(os.environ, PYTHONPATH=ROOT)
+def _program(*argv, timeout=300, env=None):
+    env = dict(os.environ if env is None else env, PYTHONPATH=ROOT)
     return subprocess.run([sys.executable, "-m", "adhesive_shell.cli", *argv],
                           capture_output=True, text=True, env=env, timeout=timeout)
 
@@ -272,11 +272,8 @@ def test_the_command_line_keeps_its_compiled_programs_and_loads_them(tmp_path):
         out = tmp_path / f"run{k}"
         # The second run logs each program loaded from the cache, and each miss.
         logs = {"JAX_LOG_COMPILES": "1", "JAX_EXPLAIN_CACHE_MISSES": "1"} if k else {}
-        proc = subprocess.run(
-            [sys.executable, "-m", "adhesive_shell.cli", "relax", "--cs", "150", "--cb", "9",
-             "--nu", "3", "--out", str(out)],
-            capture_output=True, text=True, timeout=300,
-            env=dict(env, PYTHONPATH=ROOT, ADHESIVE_SHELL_CACHE=str(cache), **logs))
+        proc = _program("relax", "--cs", "150", "--cb", "9", "--nu", "3", "--out", str(out),
+                        env=dict(env, ADHESIVE_SHELL_CACHE=str(cache), **logs))
         assert proc.returncode == 0, proc.stderr
         runs.append(json.loads((out / "observables.json").read_text()))
         if k == 0:
