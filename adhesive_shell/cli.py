@@ -250,11 +250,11 @@ def _parser():
     p.add_argument("--no-profile", dest="profile", action="store_false",
                    help="skip the profile intervals of the constants (faster; the standard "
                         "errors are then the Gauss-Newton ones, unchecked)")
-    p.add_argument("--race", action="store_true",
-                   help="stop the starts that fall behind: after 1 and after 3 iterations the "
-                        "starts over 10 times the best start's loss stop, once the best start's "
-                        "model fits the data (faster; a stopped start may have ended best, so "
-                        "it is off by default)")
+    p.add_argument("--no-race", dest="race", action="store_false",
+                   help="run every start to its end; by default, after 2, 4, 7 and 10 "
+                        "iterations the starts over 10 times the loss of a start that "
+                        "converged on a fit of the data stop, unless still travelling at the "
+                        "step limit")
     _add_progress(p)
 
     p = _command(sub, "reproduce", "Figures 2-5, summary.json and table.md (paper vs ours)", (

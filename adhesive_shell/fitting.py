@@ -161,7 +161,7 @@ from .implicit import equilibrium, sensitivity
 from .measurement import HeightMap, Silhouette
 from .mesh import Mesh, icosphere
 from .observables import asphericity, classify, indentation
-from .optim import SolverConfig, Status, levenberg_marquardt, minimise
+from .optim import SolverConfig, Status, levenberg_marquardt, marginal_covariance, minimise
 from .paper import FIGURE2_POINTS
 from .progress import resolve_progress
 
@@ -704,23 +704,6 @@ def _model_fits(problem, r):
     return rho, bool(rho <= limit or float(r @ r) < MISFIT_FLOOR ** 2), limit
 
 
-def _constants_covariance(J, s2, cond_max: float = 1e12):
-    """The (2, 2) covariance of (log C_s, log C_b) with the pose marginalised,
-    s^2 (J_c^T (1 - P) J_c)^-1, P the projection onto the span of the pose
-    columns (J = [J_c | J_pose]): the constants' block of s^2 (J^T J)^-1 where
-    that exists, and still defined when the pose itself is not determined (a
-    silhouette of a shell symmetric about its axis: its viewing angle is a
-    zero mode). None where the constants' block is singular (condition number
-    beyond ``cond_max``)."""
-    Jc, Jp = J[:, :2], J[:, 2:]
-    if Jp.shape[1]:
-        Jc = Jc - Jp @ np.linalg.lstsq(Jp, Jc, rcond=1e-10)[0]
-    A = Jc.T @ Jc
-    if not np.isfinite(A).all() or np.linalg.cond(A) >= cond_max:
-        return None
-    return s2 * np.linalg.inv(A)
-
-
 def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, rtol, x0=None):
     """One start of the fit: relax at q0 = (log C_s, log C_b), add the initial
     pose, then Levenberg-Marquardt in q = (log C_s, log C_b, *pose)
@@ -740,6 +723,23 @@ def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, r
     run = dict(q=q, x=x, corr=corr, r=np.asarray(r), lam=LM_DAMPING, history=[],
                iterations=0)
     return _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol)
+
+
+#: A start (and each point of the profile) has converged once a Gauss-Newton
+#: step would move each constant by under this fraction of its standard
+#: error (``levenberg_marquardt(std_tol=)``), besides the loss and the step
+#: no longer changing (``rtol``): the constants are then as well placed as
+#: the data can tell, and further iterations move mostly the pose. Measured
+#: on a disc (150, 9) of the paper's mesh (``python benchmarks/fit_time.py``):
+#: the start at (150, 9) ran 10 iterations without it, the constants within
+#: 0.014 of a standard error of their end after the first.
+STD_TOL = 0.01
+
+
+def _residual_variance(problem):
+    """s^2 for STD_TOL: 1 for observables (residuals in units of their
+    uncertainties), else None (the estimate loss / (m - p))."""
+    return 1.0 if problem.measured is None else None
 
 
 #: Levenberg-Marquardt's initial damping in a fit: its own default.
@@ -783,13 +783,14 @@ def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol):
     out = levenberg_marquardt(residuals, jacobian_at, run["q"],
                               (run["x"], run["corr"], start_fits), run["r"],
                               max_iterations=max_iterations, rtol=rtol,
-                              max_step=1.0, n_bounded=2, step_tol=1e-5, lam0=run["lam"])
+                              max_step=1.0, n_bounded=2, step_tol=1e-5, lam0=run["lam"],
+                              std_tol=STD_TOL, residual_variance=_residual_variance(problem))
     x, corr, model_fits = out.aux
     history = run["history"] + out.history[1:] if run["history"] else out.history
     out = dict(q=out.q, x=x, loss=out.loss, history=history, converged=out.converged,
                status=out.status, message=out.message, n_res=len(out.residuals), corr=corr,
                r=np.asarray(out.residuals), lam=out.lam,
-               iterations=run["iterations"] + out.iterations)
+               iterations=run["iterations"] + out.iterations, clipped=out.clipped)
     if model_fits is not None:
         out["model_fits"] = model_fits  # of r: what _run_fits would compute
     return out
@@ -921,7 +922,8 @@ def _refit(q, k, aux, problem, res, relax_at, jacobian, max_iterations, rtol):
     r, aux = first
     out = levenberg_marquardt(residuals, jacobian_at, held[free], aux, r,
                               max_iterations=max_iterations, rtol=rtol, max_step=1.0,
-                              n_bounded=1, step_tol=1e-5)
+                              n_bounded=1, step_tol=1e-5, std_tol=STD_TOL,
+                              residual_variance=_residual_variance(problem))
     if out.status == int(Status.SUBSOLVE_FAILED) and not out.history[1:]:
         return None
     return full(out.q), out.aux, out.loss
@@ -1164,40 +1166,45 @@ def _as_numpy(out):
                                   out)
 
 
-#: The race between a fit's starts (``fit(race=True)``; module docstring):
-#: the starts advance in rounds, to these Levenberg-Marquardt iteration
-#: counts and then to the end; after each round, once the best start's model
-#: fits the data (residuals uncorrelated, :func:`model_fits`), the starts
-#: over RACE_FACTOR times its loss stop; where no start fits yet, all go on.
-#: Measured (``python benchmarks/fit_time.py``): on a disc (150, 9) of the
-#: paper's mesh the start from (100, 1.1) runs off to (921.7, 0.22) without
-#: the race, and the fit takes a sixth of the time with it; on (120, 5),
-#: where two starts reach the fit and both go on, about the same time.
-RACE_ROUNDS = (1, 3)
+#: The race between a fit's starts (``fit(race=True)``, the default; module
+#: docstring): the starts advance in rounds, to these Levenberg-Marquardt
+#: iteration counts and then to the end; after each round, once a start has
+#: converged on a state whose model fits the data (residuals uncorrelated,
+#: :func:`model_fits`), the unfinished starts over RACE_FACTOR times its loss
+#: stop, except those whose last step was clipped at the step limit (still
+#: travelling across the plane: the creeping starts that later plunged in
+#: the recorded histories were). Where no start has converged on a fit, all
+#: go on. Measured (``python benchmarks/fit_time.py``): on a disc (150, 9) of
+#: the paper's mesh the start from (100, 1.1) runs off to (921.7, 0.22)
+#: without the race, 24 slow iterations that set the fit's time.
+RACE_ROUNDS = (2, 4, 7, 10)
 RACE_FACTOR = 10.0
 
 
 def _race_losers(runs, problem, max_iterations):
-    """Indices of the runs that stop after a round of the race (their loss
-    over RACE_FACTOR times the best, the best's model fitting the data), and
-    of those that go on (stopped at the round's iteration limit, iterations
-    left, not stopped by an earlier round)."""
+    """Indices of the runs that stop after a round of the race (loss over
+    RACE_FACTOR times that of the best run that converged on a fit of the
+    data, last step not clipped), and of those that go on (stopped at the
+    round's iteration limit, iterations left, not stopped by an earlier
+    round), and that best loss (None where no run converged on a fit)."""
     unfinished = [k for k, o in enumerate(runs)
                   if o["status"] == int(Status.MAX_ITERATIONS) and o["iterations"] < max_iterations
                   and not o.get("retired")]
-    best = min(runs, key=lambda o: o["loss"])
-    if (problem.measured is None or not np.isfinite(best["loss"])
-            or not _run_fits(problem, best)[1]):
-        return [], unfinished
-    lose = [k for k in unfinished if not runs[k]["loss"] <= RACE_FACTOR * best["loss"]]
-    return lose, [k for k in unfinished if k not in lose]
+    done = [o for o in runs if o["status"] == int(Status.CONVERGED) and np.isfinite(o["loss"])]
+    done = [o for o in done if problem.measured is not None and _run_fits(problem, o)[1]]
+    if not done:
+        return [], unfinished, None
+    best = min(done, key=lambda o: o["loss"])["loss"]
+    lose = [k for k in unfinished if not runs[k]["loss"] <= RACE_FACTOR * best
+            and not runs[k].get("clipped")]
+    return lose, [k for k in unfinished if k not in lose], best
 
 
 def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigma: float = 1.0,
         scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_iterations: int = 30,
         rtol: float = 1e-6, seed: int = 0, progress=None, profile: bool = True,
         profile_iterations: int = 8, hops: int = MAX_HOPS,
-        workers: int | None = 1, race: bool = False) -> FitResult:
+        workers: int | None = 1, race: bool = True) -> FitResult:
     """Fit (C_s, C_b) to a point cloud or to observables (module docstring).
 
     Args:
@@ -1239,13 +1246,12 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         which pays where the starts take longer than that.
       race: with several starts, stop the starts that have fallen behind
         after the rounds of :data:`RACE_ROUNDS` iterations (over
-        :data:`RACE_FACTOR` times the best start's loss, once the best
-        start's model fits a measured shape to its noise); their runs are in
-        ``starts`` with ``retired: True``. The starts that go on are the
-        uninterrupted runs, so the race changes nothing but which starts
-        finish; but a stopped start may have ended best (module docstring,
-        "The race"), so it is off by default (``False``: every start runs to
-        its end).
+        :data:`RACE_FACTOR` times the loss of a start that converged on a
+        fit of a measured shape to its noise, and not still travelling at
+        the step limit); their runs are in ``starts`` with ``retired:
+        True``. The starts that go on are the uninterrupted runs, so the
+        race changes nothing but which starts finish (module docstring,
+        "The race"). ``False``: every start runs to its end.
 
     Returns:
       :class:`FitResult`. Units: C_s, C_b and their standard errors in eps;
@@ -1287,7 +1293,9 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     settings = (eps, sigma, scene, tol, seed, 0)
     # The race (RACE_ROUNDS): every start's first round, then rounds of the
     # starts within RACE_FACTOR of the best, each from where it stopped.
-    rounds = [k for k in RACE_ROUNDS if k < max_iterations] if race and len(starts) > 1 else []
+    # Only a measured shape has a noise for a start to fit to: no race for observables.
+    rounds = ([k for k in RACE_ROUNDS if k < max_iterations]
+              if race and len(starts) > 1 and problem.measured is not None else [])
     limits = rounds + [max_iterations]
 
     def started(k, out):
@@ -1311,14 +1319,13 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                 started(k, _fit_start(np.log([cs, cb]), problem, res, pose_jac, relax_at,
                                       jacobian, limits[0], rtol))
         for limit in limits[1:]:
-            losers, go_on = _race_losers(runs, problem, max_iterations)
-            best_loss = min(o["loss"] for o in runs)
+            losers, go_on, best_loss = _race_losers(runs, problem, max_iterations)
             for k in losers:
                 runs[k]["retired"] = True
                 runs[k]["message"] = (f"stopped after {runs[k]['iterations']} iterations: its "
                                       f"loss {runs[k]['loss']:.3g} is over {RACE_FACTOR:g} times "
-                                      f"the best start's {best_loss:.3g}, whose model fits the "
-                                      "data")
+                                      f"that of a start that converged at {best_loss:.3g}, whose "
+                                      "model fits the data")
 
             def continued(i, out):
                 k = go_on[i]
@@ -1372,7 +1379,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         if np.isfinite(best["loss"]):
             J = jacobian(best["q"], best["x"], best["corr"])  # at the optimum itself
             if J is not None:
-                cov_log = _constants_covariance(J, s2)
+                cov_log = marginal_covariance(J, 2, s2)
                 if cov_log is not None:
                     std = (C_s * float(np.sqrt(cov_log[0, 0])),
                            C_b * float(np.sqrt(cov_log[1, 1])))

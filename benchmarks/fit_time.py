@@ -1,17 +1,18 @@
 #!/usr/bin/env python
 """The wall time of a fit on the paper's mesh, as a user runs it: the
 command line with its defaults, the starts in 1 and in K worker processes,
-with the race between the starts (``--race``) and without it.
+with the race between the starts (the default) and without it
+(``--no-race``).
 
-    python benchmarks/fit_time.py                    # ~15 min on 2 cores
-    python benchmarks/fit_time.py --runs 2:off,2:off:warm,2:on --targets '150,9;120,5'
+    python benchmarks/fit_time.py                    # ~10 min on 2 cores
+    python benchmarks/fit_time.py --runs 2:on,2:on:warm,2:off --targets '150,9;120,5'
 
 For each target (C_s, C_b) (default the disc (150, 9), which is one of the
 fit's default starts, and (120, 5), which is none): relax it on the
 paper's mesh (N = 812, plain L-BFGS to 1e-9, as studies/fit_recovery), sample
 400 points on the triangles with 1e-3 sigma noise, a random rotation about z
 and shift (``fitting.sample_cloud``, seed 0), save them, and time
-``adhesive-shell fit CLOUD.npy --json OUT --workers K [--race]`` in a
+``adhesive-shell fit CLOUD.npy --json OUT --workers K [--no-race]`` in a
 fresh subprocess from start to exit (its defaults: Figure 2's four starts,
 the profile, the hops where the model misses the data), for each
 run K:on|off[:warm] of ``--runs``, one after the other. Each run gets an
@@ -58,7 +59,7 @@ def interval(v):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     k = parallel.available_cores()
-    ap.add_argument("--runs", default=f"{k}:off,{k}:off:warm,{k}:on",
+    ap.add_argument("--runs", default=f"{k}:on,{k}:on:warm,{k}:off",
                     help="WORKERS:on|off[:warm][,...]: worker processes, the race on or off, "
                          "and warm: the compilation cache of the run before")
     ap.add_argument("--targets", default="150,9;120,5",
@@ -84,7 +85,7 @@ def main(argv=None):
                 cache = tempfile.mkdtemp(prefix="cache-", dir=tmp)
             t = time.perf_counter()
             proc = subprocess.run(cmd0 + ["fit", path, "--json", out, "--workers", str(k),
-                                          "--no-progress"] + (["--race"] if race else []),
+                                          "--no-progress"] + ([] if race else ["--no-race"]),
                                   capture_output=True, text=True,
                                   env=_report.cache_env(cache))
             wall = time.perf_counter() - t
@@ -103,8 +104,8 @@ def main(argv=None):
              f"Command: `python benchmarks/fit_time.py --runs {args.runs} --targets "
              f"'{args.targets}'`. {_report.machine_line()}", "",
              "`adhesive-shell fit CLOUD.npy --json OUT --workers K` with its defaults (Figure 2's "
-             "four starts run to their end, the profile, hops where needed; `--race`: the race "
-             "between the starts), 400 points with 1e-3 sigma noise on "
+             "four starts with the race between them, the profile, hops where needed; race off: "
+             "`--no-race`, every start run to its end), 400 points with 1e-3 sigma noise on "
              "the paper's mesh (N = 812); wall time of the whole command, a fresh process "
              "(imports and compilations included). Compilation cache: cold, an empty cache "
              "directory (a first run); warm, the one the run before filled (every later run).",

@@ -304,10 +304,11 @@ def test_levenberg_marquardt_goes_on_from_where_it_stopped_as_if_it_had_not():
 
 
 def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
-    """fit's race: a start with over RACE_FACTOR times the loss of a start
-    whose model already fits the data after a round (RACE_ROUNDS) stops
-    there (retired, and says why); the fit's result is the one of every start
-    run to its end, to the bit (icosphere(4), a disc (100, 4))."""
+    """fit's race (the default): a start with over RACE_FACTOR times the loss
+    of a start that converged on a fit of the data after a round
+    (RACE_ROUNDS) stops there (retired, and says why); the fit's result is
+    the one of every start run to its end, to the bit (icosphere(4), a disc
+    (100, 4))."""
     from adhesive_shell import fitting
 
     small = a.icosphere(4, 0.75)
@@ -315,18 +316,90 @@ def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
     assert bool(ok)
     cloud = _measured(np.asarray(x), np.asarray(small.faces), np.random.default_rng(1))
     options = dict(starts=[(130.0, 3.3), (1000.0, 1000.0)], progress=False, profile=False)
-    raced = a.fit(cloud, small, race=True, **options)
-    every = a.fit(cloud, small, **options)  # the default: every start to its end
+    raced = a.fit(cloud, small, **options)  # the default: the race
+    every = a.fit(cloud, small, race=False, **options)  # every start to its end
     assert raced.converged and raced.model_fits
     assert (raced.C_s, raced.C_b, raced.loss) == (every.C_s, every.C_b, every.loss)
     np.testing.assert_array_equal(raced.positions, every.positions)
     good, far = raced.starts
     assert not good["retired"] and good == every.starts[0]
     assert far["retired"] and not far["converged"] and "stopped after" in far["message"]
-    assert far["loss"] > fitting.RACE_FACTOR * raced.loss
+    assert far["loss"] > fitting.RACE_FACTOR * raced.loss and "converged at" in far["message"]
+    assert far["iterations"] in fitting.RACE_ROUNDS and good["converged"]
+    assert good["iterations"] <= far["iterations"]  # it had converged by that round
     assert not any(s["retired"] for s in every.starts) and every.starts[1]["converged"]
     with pytest.raises(ValueError, match="race must be True or False"):
         a.fit(cloud, small, race="yes")
+
+
+def test_the_race_waits_for_a_converged_fit_and_spares_travelling_starts():
+    """_race_losers on made-up runs: nothing stops before a start has
+    converged on a state whose model fits the data (a fit still on its way,
+    or a converged misfit, is no reference); then the unfinished starts over
+    RACE_FACTOR times its loss stop, except one whose last step was clipped
+    at the step limit (still travelling), and those within the factor go on."""
+    import types
+
+    from adhesive_shell import fitting
+    from adhesive_shell.optim import Status
+
+    problem = types.SimpleNamespace(measured=np.zeros((3, 3)))
+    done, going = int(Status.CONVERGED), int(Status.MAX_ITERATIONS)
+
+    def run(loss, status, fits=True, clipped=False, iterations=4):
+        return dict(loss=loss, status=status, iterations=iterations, clipped=clipped,
+                    model_fits=(0.0, fits, 0.3))
+
+    far, travelling, near = run(1.0, going), run(1.0, going, clipped=True), run(5e-3, going)
+    # The lowest loss is a start still iterating: no reference yet.
+    assert fitting._race_losers([run(1e-4, going), far, near], problem, 30) == ([], [0, 1, 2],
+                                                                                None)
+    # A converged start whose model misses the data is no reference either.
+    assert fitting._race_losers([run(1e-3, done, fits=False), far], problem, 30)[0] == []
+    losers, go_on, best = fitting._race_losers([run(1e-3, done), far, travelling, near],
+                                               problem, 30)
+    assert (losers, go_on, best) == ([1], [2, 3], 1e-3)
+    # A start at its iteration limit is not "unfinished".
+    assert fitting._race_losers([run(1e-3, done), run(1.0, going, iterations=30)],
+                                problem, 30)[:2] == ([], [])
+
+
+def test_levenberg_marquardt_stops_once_a_step_is_within_the_error_bars():
+    """levenberg_marquardt(std_tol=): on a straight line through noisy points
+    (linear: one Gauss-Newton step reaches the optimum) it stops at the
+    second Jacobian, before any trial there, with the least-squares answer;
+    marginal_covariance gives the textbook variance of the slope; without
+    std_tol the same run goes on until the loss stops changing."""
+    from adhesive_shell.optim import levenberg_marquardt, marginal_covariance
+
+    rng = np.random.default_rng(3)
+    t = np.linspace(0.0, 1.0, 50)
+    y = 2.0 * t + 0.5 + 0.01 * rng.standard_normal(t.size)
+    A = np.stack([t, np.ones_like(t)], axis=1)
+    calls = []
+
+    def fn(yq, args):
+        q, _ = yq
+        calls.append(q.copy())
+        return (A @ q - y, None), 0
+
+    out = levenberg_marquardt(fn, lambda yq, args: A, np.zeros(2), None, -y, std_tol=0.01,
+                              lam0=1e-12)
+    exact = np.linalg.lstsq(A, y, rcond=None)[0]
+    assert out.converged and out.iterations == 2 and len(calls) == 1
+    assert "standard errors" in out.message
+    np.testing.assert_allclose(out.q, exact, rtol=1e-9)
+    s2 = out.loss / (t.size - 2)
+    var_slope = s2 / np.sum((t - t.mean()) ** 2)
+    np.testing.assert_allclose(marginal_covariance(A, 1, s2)[0, 0], var_slope, rtol=1e-10)
+    # A zero mode among the other parameters (a duplicated column) leaves the
+    # first one's variance defined; a singular first block gives None.
+    np.testing.assert_allclose(marginal_covariance(np.column_stack([A, A[:, 1]]), 1, s2)[0, 0],
+                               var_slope, rtol=1e-8)
+    assert marginal_covariance(np.column_stack([A[:, :1], A[:, :1]]), 2, s2) is None
+    calls.clear()
+    plain = levenberg_marquardt(fn, lambda yq, args: A, np.zeros(2), None, -y, lam0=1e-12)
+    assert plain.converged and len(calls) > 1 and "stopped changing" in plain.message
 
 
 def test_no_fresh_relaxation_once_the_model_fits_the_data(monkeypatch):
@@ -348,7 +421,8 @@ def test_no_fresh_relaxation_once_the_model_fits_the_data(monkeypatch):
 
     monkeypatch.setattr(fitting, "equilibrium", counting)
     near = a.fit(cloud, small, starts=[(100.0, 4.0)], progress=False, profile=False, hops=0)
-    assert near.model_fits and sum(fresh) == 1 and len(fresh) > 3
+    # The start's own relaxation is fresh; every trial after it (at least one) is warm.
+    assert near.model_fits and sum(fresh) == 1 and fresh[0] and len(fresh) >= 2
     fresh.clear()
     far = a.fit(cloud, small, starts=[(300.0, 1.5)], progress=False, profile=False, hops=0,
                 max_iterations=3)

@@ -32,6 +32,8 @@ Dynamics (pure JAX; the caller owns the loop)
 Host-side iterations (NumPy, dense)
   * ``levenberg_marquardt(fn, jacobian, q0, aux0, residuals0, args)``:
     damped Gauss-Newton for the fit; a :class:`LeastSquaresResult`.
+    ``marginal_covariance(J, n, s2)``: the covariance of the first n
+    parameters of a least-squares fit, the others marginalised.
   * ``chord_newton(fn, v0, args, solve=...)``: Newton with a fixed
     linearisation (the pseudo-arclength corrector).
   * ``subspace_iteration(solve, matrix, basis, args, k=...)``: the
@@ -42,7 +44,7 @@ from ._fire import (FIRE_ALPHA0, FIRE_F_ALPHA, FIRE_F_DEC, FIRE_F_INC, FIRE_N_MI
                     fire_step)
 from ._lanczos import lanczos
 from ._lobpcg import Eigenpairs, lobpcg
-from ._levenberg_marquardt import LeastSquaresResult, levenberg_marquardt
+from ._levenberg_marquardt import LeastSquaresResult, levenberg_marquardt, marginal_covariance
 from ._linear_cg import LinearSolveResult, linear_cg
 from ._minimise import (PRECONDITIONERS, SOLVERS, OptimiseResult, SolverConfig, minimise,
                         minimise_segment, minimise_start)
@@ -54,5 +56,5 @@ __all__ = ["Status", "STATUS_MESSAGES", "message_reason", "SolverConfig", "Optim
            "SOLVERS", "PRECONDITIONERS", "LinearSolveResult", "linear_cg", "lanczos",
            "Eigenpairs", "lobpcg",
            "fire_step", "fire_refuse", "FIRE_N_MIN", "FIRE_F_INC", "FIRE_F_DEC", "FIRE_ALPHA0",
-           "FIRE_F_ALPHA", "LeastSquaresResult", "levenberg_marquardt", "chord_newton",
+           "FIRE_F_ALPHA", "LeastSquaresResult", "levenberg_marquardt", "marginal_covariance", "chord_newton",
            "subspace_iteration"]

@@ -28,6 +28,8 @@ class LeastSquaresResult:
       lam: the damping the next iteration would start from: passed back as
         ``lam0`` with (q, aux, residuals), a run stopped at its iteration
         limit goes on exactly as if it had not stopped.
+      clipped: whether the last accepted step was clipped to ``max_step`` in
+        a bounded component (the iterate still travels at the step limit).
     """
 
     q: np.ndarray
@@ -40,13 +42,52 @@ class LeastSquaresResult:
     status: int
     message: str
     lam: float = 1e-3
+    clipped: bool = False
+
+
+def marginal_covariance(J, n: int, s2: float, cond_max: float = 1e12):
+    """The (n, n) covariance of the first n parameters with the others
+    marginalised: s^2 (J_a^T (1 - P) J_a)^-1 for J = [J_a | J_b] (m, p), P the
+    projection onto the span of J_b's columns. That is the first block of
+    s^2 (J^T J)^-1 where J^T J is invertible, and it is still defined where
+    only the other parameters are not determined (a zero mode among them).
+    None where the block is singular (condition number beyond ``cond_max``)
+    or J not finite.
+
+    Example: for a straight-line fit r = a t + b - y, ``marginal_covariance(
+    np.stack([t, np.ones_like(t)], 1), 1, s2)`` is the variance of the slope."""
+    J = np.asarray(J, float)
+    Ja, Jb = J[:, :n], J[:, n:]
+    if not np.isfinite(J).all():
+        return None
+    if Jb.shape[1]:
+        Ja = Ja - Jb @ np.linalg.lstsq(Jb, Ja, rcond=1e-10)[0]
+    A = Ja.T @ Ja
+    if np.linalg.cond(A) >= cond_max:
+        return None
+    return s2 * np.linalg.inv(A)
+
+
+def _within_error(J, r, loss, nb, std_tol, residual_variance):
+    """Whether the Gauss-Newton step from here, -J^+ r, moves each of the
+    first nb parameters by less than ``std_tol`` of its standard error (the
+    others marginalised, :func:`marginal_covariance`; s^2 the
+    ``residual_variance`` if given, else loss / (m - p))."""
+    m, p = J.shape
+    s2 = residual_variance if residual_variance is not None else loss / max(m - p, 1)
+    cov = marginal_covariance(J, nb, s2)
+    if cov is None or not np.isfinite(r).all():
+        return False
+    gn = -np.linalg.lstsq(J, r, rcond=1e-10)[0][:nb]
+    return bool(np.all(np.abs(gn) < std_tol * np.sqrt(np.diag(cov))))
 
 
 def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, args=None, *,
                         max_iterations: int = 30, rtol: float = 1e-6,
                         max_step: float = np.inf, n_bounded: int | None = None,
                         step_tol: float = 1e-5, lam0: float = 1e-3,
-                        max_tries: int = 12) -> LeastSquaresResult:
+                        max_tries: int = 12, std_tol: float | None = None,
+                        residual_variance: float | None = None) -> LeastSquaresResult:
     """Minimise |r(q)|^2 by Levenberg-Marquardt with Marquardt's diagonal scaling.
 
     The iterate is a pair ``y = (q, aux)``: the parameters q (p,) that the
@@ -75,6 +116,15 @@ def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, 
         it); max_tries: damped steps tried per iteration, the
         damping growing tenfold each (no decrease after all of them: a local
         minimum, converged unless trial evaluations failed).
+      std_tol: also converged, before any trial of an iteration, when the
+        Gauss-Newton step from the accepted point would move each bounded
+        component by less than ``std_tol`` of its standard error, the
+        square root of the diagonal of s^2 (J^T J)^-1 with the other
+        components marginalised (:func:`marginal_covariance`): the
+        parameters are then as well placed as the data can tell. None: off.
+      residual_variance: s^2 for ``std_tol``, where the residuals' scale is
+        known (residuals divided by their uncertainties: 1); None: the
+        estimate loss / (m - p).
 
     Returns:
       :class:`LeastSquaresResult`.
@@ -85,7 +135,7 @@ def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, 
     loss = float(r @ r)
     history, lam = [loss], lam0
     converged, status, message = False, Status.MAX_ITERATIONS, "iteration limit reached"
-    iterations = 0
+    iterations, clipped = 0, False
     for _ in range(max_iterations):
         J = jacobian((q, aux), args)
         iterations += 1
@@ -93,10 +143,16 @@ def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, 
             status = Status.SUBSOLVE_FAILED
             message = "a Hessian solve for the Jacobian did not converge"
             break
+        if std_tol is not None and _within_error(J, r, loss, nb, std_tol, residual_variance):
+            converged, status = True, Status.CONVERGED
+            message = (f"converged: a Gauss-Newton step would move the parameters by under "
+                       f"{std_tol:g} of their standard errors")
+            break
         JTJ, g = J.T @ J, J.T @ r
         improved, failed = False, 0
         for _ in range(max_tries):
             step = -np.linalg.solve(JTJ + lam * np.diag(np.diag(JTJ) + 1e-12), g)
+            clip = bool(np.any(np.abs(step[:nb]) > max_step))
             step[:nb] = np.clip(step[:nb], -max_step, max_step)
             q_new = q + step
             candidate, n_failed = fn((q_new, aux), args)
@@ -118,7 +174,7 @@ def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, 
                        f"{failed} trial relaxations did not converge")
             break
         rel = (loss - loss_new) / max(loss, 1e-300)
-        q, aux, r, loss = q_new, aux_new, r_new, loss_new
+        q, aux, r, loss, clipped = q_new, aux_new, r_new, loss_new, clip
         history.append(loss)
         lam = max(lam / 10.0, 1e-9)
         if loss < 1e-24 or (rel < rtol and np.max(np.abs(step[:nb])) < step_tol):
@@ -127,4 +183,4 @@ def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, 
             break
     return LeastSquaresResult(q=q, aux=aux, residuals=r, loss=loss, history=history,
                               iterations=iterations, converged=converged, status=int(status),
-                              message=message, lam=float(lam))
+                              message=message, lam=float(lam), clipped=clipped)

@@ -21,9 +21,10 @@ the report gives each fit's error in units of its Gauss-Newton standard
 error, and their root mean square per kind: near 1 where the error bars are
 right, well above 1 where they are too tight. Then one measurement of each
 kind is fitted as a user would, from the default starts with the profile,
-and the report says whether each 95% interval contains the truth. Last,
-the side view is fitted so again with the race between the starts
-(fit(race=True)), and each start's end is listed with and without it.
+and the report says whether each 95% interval contains the truth (with the
+race between the starts, the default). Last, the side view is fitted so
+again without the race (fit(race=False)), and each start's end is listed
+with and without it.
 """
 
 import os
@@ -99,29 +100,31 @@ def main():
         print(lines[-1], flush=True)
         if kind == "side view":
             side = (data, r)
-    # The race on the side view: which starts it stops, and what the fit reports then.
-    data, every = side
+    # The race on the side view: which starts it stopped, against every start run to its end.
+    data, raced = side
     t0 = time.perf_counter()
-    raced = a.fit(data, mesh, progress=False, race=True)
+    every = a.fit(data, mesh, progress=False, race=False)
     wall = time.perf_counter() - t0
-    lines += ["", "The side view again, with the race between the starts (`fit(race=True)`): each "
-              "start's end without the race (above) and with it, and its loss without the race "
-              "at the start and after each of its first iterations.", "",
-              "| start | without the race: end (C_s, C_b), loss | with the race | loss history "
+    lines += ["", "The side view again, without the race between the starts (`fit(race=False)`): "
+              "each start's end with the race (the default, above) and without it, and its loss "
+              "without the race at the start and after each of its first iterations.", "",
+              "| start | with the race: end (C_s, C_b), loss | without the race | loss history "
               "without the race |", "|---|---|---|---|"]
     for s0, s1 in zip(every.starts, raced.starts):
-        lines.append(f"| ({s0['start_C_s']:g}, {s0['start_C_b']:g}) | ({s0['C_s']:.4g}, "
-                     f"{s0['C_b']:.4g}), {s0['loss']:.4g} | ({s1['C_s']:.4g}, {s1['C_b']:.4g}), "
-                     f"{s1['loss']:.4g}{': ' + s1['message'] if s1['retired'] else ''} | "
+        lines.append(f"| ({s0['start_C_s']:g}, {s0['start_C_b']:g}) | ({s1['C_s']:.4g}, "
+                     f"{s1['C_b']:.4g}), {s1['loss']:.4g}"
+                     f"{': ' + s1['message'] if s1['retired'] else ''} | ({s0['C_s']:.4g}, "
+                     f"{s0['C_b']:.4g}), {s0['loss']:.4g} | "
                      + ", ".join(f"{v:.3g}" for v in s0["history"][:8]) + " |")
     inside = all(lo <= t <= hi for (lo, hi), t in
-                 zip((raced.C_s_interval, raced.C_b_interval), TRUTH))
-    lines += ["", f"With the race the fit reports C_s = {raced.C_s:.2f}, 95% interval "
-              f"({raced.C_s_interval[0]:.2f}, {raced.C_s_interval[1]:.2f}), "
-              f"{'identified' if raced.C_s_identified else 'not identified'}; C_b = "
-              f"{raced.C_b:.3f}, ({raced.C_b_interval[0]:.3f}, {raced.C_b_interval[1]:.3f}); "
+                 zip((every.C_s_interval, every.C_b_interval), TRUTH))
+    same = (every.C_s, every.C_b) == (raced.C_s, raced.C_b)
+    lines += ["", f"Without the race the fit reports C_s = {every.C_s:.2f}, 95% interval "
+              f"({every.C_s_interval[0]:.2f}, {every.C_s_interval[1]:.2f}), "
+              f"{'identified' if every.C_s_identified else 'not identified'}; C_b = "
+              f"{every.C_b:.3f}, ({every.C_b_interval[0]:.3f}, {every.C_b_interval[1]:.3f}); "
               f"the intervals {'contain' if inside else 'do not contain'} the truth; "
-              f"{wall:.0f} s."]
+              f"{wall:.0f} s; the same constants as with the race: {'yes' if same else 'no'}."]
     print(lines[-1], flush=True)
     common.write_markdown(os.path.join(os.path.dirname(os.path.abspath(__file__)), "report.md"),
                           lines)
