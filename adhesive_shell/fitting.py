@@ -66,23 +66,31 @@ Starts: the loss is not convex across the buckling transition, so the fit
 starts from one point in each shape class (Figure 2's four points by
 default) and reports the best, with every start's final loss.
 
-The race between the starts (``race=True``, off by default): the starts
+When a start stops: once a Gauss-Newton step from its accepted point would
+move each constant by under :data:`STD_TOL` (1%) of its standard error, or
+once the loss and the step stop changing (``rtol``).
+
+The race between the starts (``race=True``, the default): the starts
 advance in rounds, to :data:`RACE_ROUNDS` Levenberg-Marquardt iterations and
-then to their end; after each round, if the best start's model fits the data
-(residuals uncorrelated, :func:`model_fits`), the starts over
-:data:`RACE_FACTOR` times its loss stop there (``retired: True`` in
-``starts``) and the others go on from where they stopped, exactly as if they
-had not (the iteration carries its damping). Where no start fits yet, all go
-on. It is off by default because a start far behind early can still end
-best: on a side view of a disc (100, 4) (``python studies/partial_views/run.py
-6``, the fits from the default starts) the start from (1000, 1000) had 70
-times the loss of the best after one iteration and ended 21% below it, at
-(97.5, 4.31); the race stopped it, and the fit then reported C_s = 106.5
-with a 95% interval, (100.5, 112.3), that excludes the truth. The check that
-the model fits, whose limit is 5/sqrt(M) for M < 278 points (0.46 for its
-120), did not tell the two minima apart. Where speed matters more than the
-last start (a first look), ``race=True`` can cut a fit to a fraction
-(benchmarks/fit_time.py).
+then to their end; after each round, once some start has converged on a
+state whose model fits the data (residuals uncorrelated,
+:func:`model_fits`), the unfinished starts over :data:`RACE_FACTOR` times its
+loss stop there (``retired: True`` in ``starts``), except a start whose last
+step was clipped at the step limit (a factor e in a constant: it is still
+travelling across the plane); the others go on from where they stopped,
+exactly as if they had not (the iteration carries its damping). Where no
+start has converged on a fit, all go on. Why these conditions: a start far
+behind early can still end best. On a side view of a disc (100, 4)
+(``python studies/partial_views/run.py 6``, the fits from the default
+starts) the start from (1000, 1000) had 70 times the loss of the best after
+one iteration and ended 21% below it, at (97.5, 4.31); a race against the
+best start so far, whether or not it had converged, stopped it, and the fit
+reported C_s = 106.5 with a 95% interval, (100.5, 112.3), that excludes the
+truth (the check that the model fits, whose limit is 5/sqrt(M) for
+M < 278 points, 0.46 for its 120, did not tell the two minima apart). That
+start was travelling at the step limit while it was behind, and the start
+it lost to had not converged; with this race it runs to its end and the fit
+is the one without the race.
 
 Buckled targets: a buckled shell has many minima close together, and near a
 buckled target the relaxations from the seeded start reach the target's
@@ -210,7 +218,9 @@ class FitResult:
     its initial ones; module docstring, "Buckled targets"), and
     ``retired``: whether the race stopped it (its message says after how
     many iterations and why), ``iterations`` (Levenberg-Marquardt
-    iterations) and ``history`` (its loss per accepted iteration);
+    iterations), ``history`` (its loss per accepted iteration, the start's
+    first) and ``clipped`` (per accepted iteration, whether its step was
+    clipped at the step limit, a factor e in a constant);
     ``positions``: the fitted shape (N, 3),
     sigma; ``cov_log``: the (2, 2) covariance of (log C_s, log C_b), pose
     marginalised (None where J^T J is singular); ``pose``: for a point cloud,
@@ -790,7 +800,8 @@ def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol):
     out = dict(q=out.q, x=x, loss=out.loss, history=history, converged=out.converged,
                status=out.status, message=out.message, n_res=len(out.residuals), corr=corr,
                r=np.asarray(out.residuals), lam=out.lam,
-               iterations=run["iterations"] + out.iterations, clipped=out.clipped)
+               iterations=run["iterations"] + out.iterations,
+               clipped=run.get("clipped", []) + out.clipped)
     if model_fits is not None:
         out["model_fits"] = model_fits  # of r: what _run_fits would compute
     return out
@@ -860,7 +871,7 @@ def _hop(best, problem, res, pose_jac, relax_at, params_at, tether, mesh):
     for fs in HOP_FACTORS:
         for fb in HOP_FACTORS:
             theta = q[:2] + np.log([fs, fb])
-            x, ok = relax_at(theta, x_data, pose, fresh=False)[0]
+            x, ok = relax_at(theta, x_data, pose, fresh=False, release=True)[0]
             if not ok:
                 continue
             p, loss = _best_pose(problem, res, pose_jac, x, pose, 20)
@@ -1011,6 +1022,17 @@ def _profile(best, runs, problem, res, relax_at, jacobian, threshold, std_log, m
     return intervals, identified, agree, record
 
 
+#: The preconditioner of a fit's warm relaxations, those from the previous
+#: minimum to the one at the trial constants a few percent away (the
+#: relaxations from the seeded start and a hop's releases are plain L-BFGS:
+#: :func:`_setup`). Measured (``python benchmarks/fit_relaxations.py``): from
+#: a disc, a ring and the state a disc fit's runaway start reaches, the
+#: preconditioned run takes 0.36-0.44 of plain L-BFGS's time, to the same
+#: minimum within 1e-8 sigma; at the 3-ridge polygon (100, 1.1), 0.96, the two
+#: minima 1.2e-5 sigma apart.
+WARM_PRECONDITION = "laplacian"
+
+
 def _setup(kind, data, mesh, eps, sigma, scene, tol, seed, hops):
     """What every start, hop and profile point of one fit uses: the problem,
     the relaxations at given constants, the jitted residuals, the Jacobian
@@ -1023,24 +1045,29 @@ def _setup(kind, data, mesh, eps, sigma, scene, tol, seed, hops):
     def params_at(theta):
         return Params.create(float(np.exp(theta[0])), float(np.exp(theta[1])), eps, sigma)
 
-    def relax_at(theta, x_prev, pose, fresh=True):
+    def relax_at(theta, x_prev, pose, fresh=True, release=False):
         """Candidate minima at theta; the LM keeps the one that fits best. A
         buckled shell has several minima, and the one a fit starts on need not
         be the target's, so besides the continuation from the previous
         minimum (same branch), a relaxation from the seeded start.
         (Starting from the measured shape itself, the model's beads moved onto
         it, was tried and made the class (d) fits worse: the best-fitting
-        candidate at the start led the fit onto another branch.)"""
+        candidate at the start led the fit onto another branch.)
+        ``release``: x_prev is not a minimum but a shape to release (a hop's
+        tethered shell), relaxed as the fresh start is."""
         p = params_at(theta)
         starts = [None] if x_prev is None else [x_prev, None] if fresh else [x_prev]
         out = []
         for x0 in starts:
-            # Plain L-BFGS, not the preconditioned default: from the seeded
-            # start it reaches the polygons (class d) where the preconditioned
-            # run reaches a ring, and a fit to a polygon needs that candidate
-            # (tests/test_fit.py's (150, 0.6); docs/guide/fitting.md).
+            # From the seeded start (and a release), plain L-BFGS, not the
+            # preconditioned default: from the seeded start it reaches the
+            # polygons (class d) where the preconditioned run reaches a ring,
+            # and a fit to a polygon needs that candidate (tests/test_fit.py's
+            # (150, 0.6); docs/guide/fitting.md). From the previous minimum,
+            # a few percent away, preconditioned: WARM_PRECONDITION.
+            warm = x0 is not None and not release
             x, ok = equilibrium(p, mesh, scene=scene, x0=x0, seed=seed, tol=tol,
-                                precondition="none")
+                                precondition=WARM_PRECONDITION if warm else "none")
             out.append((x, bool(ok)))
         return out
 
@@ -1196,7 +1223,7 @@ def _race_losers(runs, problem, max_iterations):
         return [], unfinished, None
     best = min(done, key=lambda o: o["loss"])["loss"]
     lose = [k for k in unfinished if not runs[k]["loss"] <= RACE_FACTOR * best
-            and not runs[k].get("clipped")]
+            and runs[k].get("clipped", [])[-1:] != [True]]
     return lose, [k for k in unfinished if k not in lose], best
 
 
@@ -1437,7 +1464,8 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                                   hop=bool(o.get("hop", False)),
                                   retired=bool(o.get("retired", False)),
                                   iterations=int(o.get("iterations", 0)),
-                                  history=[float(v) for v in o["history"]])
+                                  history=[float(v) for v in o["history"]],
+                                  clipped=[bool(v) for v in o.get("clipped", [])])
                              for o in runs],
                      positions=np.asarray(best["x"]), cov_log=cov_log,
                      pose=np.asarray(best["q"][2:], dtype=float),
@@ -1484,7 +1512,7 @@ def _fit_one(target, mesh, options):
 
 #: Bumped whenever what :func:`fit_many` stores per shape or how a fit is
 #: computed changes, so that a rerun recomputes rather than mixes.
-FIT_FORMAT = 1
+FIT_FORMAT = 2  # 2: the STD_TOL stop and the race on by default
 
 
 def _shape_key(target, mesh: Mesh, options: dict) -> str:

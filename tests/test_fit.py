@@ -346,11 +346,13 @@ def test_the_race_waits_for_a_converged_fit_and_spares_travelling_starts():
     problem = types.SimpleNamespace(measured=np.zeros((3, 3)))
     done, going = int(Status.CONVERGED), int(Status.MAX_ITERATIONS)
 
-    def run(loss, status, fits=True, clipped=False, iterations=4):
-        return dict(loss=loss, status=status, iterations=iterations, clipped=clipped,
+    def run(loss, status, fits=True, last_clipped=False, iterations=4):
+        return dict(loss=loss, status=status, iterations=iterations,
+                    clipped=[True] * (iterations - 1) + [last_clipped],
                     model_fits=(0.0, fits, 0.3))
 
-    far, travelling, near = run(1.0, going), run(1.0, going, clipped=True), run(5e-3, going)
+    # Clipped in every step but the last: no longer travelling.
+    far, travelling, near = run(1.0, going), run(1.0, going, last_clipped=True), run(5e-3, going)
     # The lowest loss is a start still iterating: no reference yet.
     assert fitting._race_losers([run(1e-4, going), far, near], problem, 30) == ([], [0, 1, 2],
                                                                                 None)

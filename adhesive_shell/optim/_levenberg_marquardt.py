@@ -28,8 +28,9 @@ class LeastSquaresResult:
       lam: the damping the next iteration would start from: passed back as
         ``lam0`` with (q, aux, residuals), a run stopped at its iteration
         limit goes on exactly as if it had not stopped.
-      clipped: whether the last accepted step was clipped to ``max_step`` in
-        a bounded component (the iterate still travels at the step limit).
+      clipped: per accepted step (``history[1:]``), whether it was clipped
+        to ``max_step`` in a bounded component (the iterate travelling at
+        the step limit).
     """
 
     q: np.ndarray
@@ -42,7 +43,7 @@ class LeastSquaresResult:
     status: int
     message: str
     lam: float = 1e-3
-    clipped: bool = False
+    clipped: list = dataclasses.field(default_factory=list)
 
 
 def marginal_covariance(J, n: int, s2: float, cond_max: float = 1e12):
@@ -135,7 +136,7 @@ def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, 
     loss = float(r @ r)
     history, lam = [loss], lam0
     converged, status, message = False, Status.MAX_ITERATIONS, "iteration limit reached"
-    iterations, clipped = 0, False
+    iterations, clipped = 0, []
     for _ in range(max_iterations):
         J = jacobian((q, aux), args)
         iterations += 1
@@ -174,8 +175,9 @@ def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, 
                        f"{failed} trial relaxations did not converge")
             break
         rel = (loss - loss_new) / max(loss, 1e-300)
-        q, aux, r, loss, clipped = q_new, aux_new, r_new, loss_new, clip
+        q, aux, r, loss = q_new, aux_new, r_new, loss_new
         history.append(loss)
+        clipped.append(clip)
         lam = max(lam / 10.0, 1e-9)
         if loss < 1e-24 or (rel < rtol and np.max(np.abs(step[:nb])) < step_tol):
             converged, status = True, Status.CONVERGED

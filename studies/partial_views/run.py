@@ -107,7 +107,9 @@ def main():
     wall = time.perf_counter() - t0
     lines += ["", "The side view again, without the race between the starts (`fit(race=False)`): "
               "each start's end with the race (the default, above) and without it, and its loss "
-              "without the race at the start and after each of its first iterations.", "",
+              "without the race at the start and after each of its first iterations, * where that "
+              "iteration's step was clipped at the step limit (a factor e in a constant: the "
+              "start still travelling, which the race spares).", "",
               "| start | with the race: end (C_s, C_b), loss | without the race | loss history "
               "without the race |", "|---|---|---|---|"]
     for s0, s1 in zip(every.starts, raced.starts):
@@ -115,7 +117,8 @@ def main():
                      f"{s1['C_b']:.4g}), {s1['loss']:.4g}"
                      f"{': ' + s1['message'] if s1['retired'] else ''} | ({s0['C_s']:.4g}, "
                      f"{s0['C_b']:.4g}), {s0['loss']:.4g} | "
-                     + ", ".join(f"{v:.3g}" for v in s0["history"][:8]) + " |")
+                     + ", ".join(f"{v:.3g}" + ("*" if k and s0["clipped"][k - 1] else "")
+                                 for k, v in enumerate(s0["history"][:8])) + " |")
     inside = all(lo <= t <= hi for (lo, hi), t in
                  zip((every.C_s_interval, every.C_b_interval), TRUTH))
     same = (every.C_s, every.C_b) == (raced.C_s, raced.C_b)
