@@ -88,9 +88,9 @@ best start so far, whether or not it had converged, stopped it, and the fit
 reported C_s = 106.5 with a 95% interval, (100.5, 112.3), that excludes the
 truth (the check that the model fits, whose limit is 5/sqrt(M) for
 M < 278 points, 0.46 for its 120, did not tell the two minima apart). That
-start was travelling at the step limit while it was behind, and the start
-it lost to had not converged; with this race it runs to its end and the fit
-is the one without the race.
+start was clipped at the step limit in each of its first five steps, and
+the start it lost to had not converged; with this race it runs to its end
+and the fit is the one without the race (the study's last table).
 
 Buckled targets: a buckled shell has many minima close together, and near a
 buckled target the relaxations from the seeded start reach the target's
@@ -411,7 +411,8 @@ def loss_landscape(target, mesh: Mesh, cs_values, cb_values, *, pose=None,
         if pose.shape != (3,) or not np.isfinite(pose).all():
             raise ValueError(f"pose must be three finite numbers (phi, tx, ty), got {pose!r}")
     problem = _Cloud(cloud, mesh)
-    # The fit's own relaxations: plain L-BFGS unless asked (fit's relax_at).
+    # Fresh relaxations, as the fit's from the seeded start: plain L-BFGS
+    # unless asked (fit's relax_at).
     options.setdefault("precondition", "none")
     pd = phase_diagram(cs_values, cb_values, "fresh", mesh=mesh, keep_positions=True, tol=tol,
                        progress=progress, **options)

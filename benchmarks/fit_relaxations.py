@@ -1,10 +1,11 @@
 #!/usr/bin/env python
-"""Would the preconditioner speed up a fit's warm relaxations? A fit's trial
+"""Does the preconditioner speed up a fit's warm relaxations? A fit's trial
 step relaxes from the accepted minimum at constants a few percent away (and
-while the model misses the data, also from the seeded start). The fit runs
-both plain (``precondition="none"``), because from the seeded start the
-preconditioned run can reach another branch. This measures the warm one
-both ways.
+while the model misses the data, also from the seeded start). The one from
+the seeded start is plain L-BFGS (``precondition="none"``), because from
+there the preconditioned run can reach another branch; this measures the
+warm one both ways, the measurement behind ``fitting.WARM_PRECONDITION``
+(the warm relaxations preconditioned).
 
     python benchmarks/fit_relaxations.py        # ~2 min on 2 cores
 

@@ -4,7 +4,7 @@ command line with its defaults, the starts in 1 and in K worker processes,
 with the race between the starts (the default) and without it
 (``--no-race``).
 
-    python benchmarks/fit_time.py                    # ~10 min on 2 cores
+    python benchmarks/fit_time.py                    # ~9 min on 2 cores
     python benchmarks/fit_time.py --runs 2:on,2:on:warm,2:off --targets '150,9;120,5'
 
 For each target (C_s, C_b) (default the disc (150, 9), which is one of the
