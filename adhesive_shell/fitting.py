@@ -90,7 +90,11 @@ truth (the check that the model fits, whose limit is 5/sqrt(M) for
 M < 278 points, 0.46 for its 120, did not tell the two minima apart). That
 start was clipped at the step limit in each of its first five steps, and
 the start it lost to had not converged; with this race it runs to its end
-and the fit is the one without the race (the study's last table).
+and the fit is the one without the race (the study's last table). A
+stopped start can still have ended level with the best or a little below
+it (notebooks/03_inverse_fit.ipynb: the reported constants 0.003 standard
+errors from the fit without the race); ``race=False`` runs every start to
+its end.
 
 Buckled targets: a buckled shell has many minima close together, and near a
 buckled target the relaxations from the seeded start reach the target's
