@@ -806,7 +806,7 @@ def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol):
                status=out.status, message=out.message, n_res=len(out.residuals), corr=corr,
                r=np.asarray(out.residuals), lam=out.lam,
                iterations=run["iterations"] + out.iterations,
-               clipped=run.get("clipped", []) + out.clipped)
+               clipped=run.get("clipped", []) + out.clipped, J=out.jacobian)
     if model_fits is not None:
         out["model_fits"] = model_fits  # of r: what _run_fits would compute
     return out
@@ -1222,8 +1222,8 @@ def _race_losers(runs, problem, max_iterations):
     unfinished = [k for k, o in enumerate(runs)
                   if o["status"] == int(Status.MAX_ITERATIONS) and o["iterations"] < max_iterations
                   and not o.get("retired")]
-    done = [o for o in runs if o["status"] == int(Status.CONVERGED) and np.isfinite(o["loss"])]
-    done = [o for o in done if problem.measured is not None and _run_fits(problem, o)[1]]
+    done = [o for o in runs if o["status"] == int(Status.CONVERGED) and np.isfinite(o["loss"])
+            and _run_fits(problem, o)[1]]
     if not done:
         return [], unfinished, None
     best = min(done, key=lambda o: o["loss"])["loss"]
@@ -1324,8 +1324,8 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     workers = parallel.resolve_workers(workers, len(starts))
     settings = (eps, sigma, scene, tol, seed, 0)
     # The race (RACE_ROUNDS): every start's first round, then rounds of the
-    # starts within RACE_FACTOR of the best, each from where it stopped.
-    # Only a measured shape has a noise for a start to fit to: no race for observables.
+    # starts that _race_losers keeps, each from where it stopped. Only a
+    # measured shape has a noise for a start to fit to: no race for observables.
     rounds = ([k for k in RACE_ROUNDS if k < max_iterations]
               if race and len(starts) > 1 and problem.measured is not None else [])
     limits = rounds + [max_iterations]
@@ -1409,7 +1409,9 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         s2 = (best["loss"] / max(best["n_res"] - len(best["q"]), 1) if kind != "observables"
               else 1.0)
         if np.isfinite(best["loss"]):
-            J = jacobian(best["q"], best["x"], best["corr"])  # at the optimum itself
+            J = best.get("J")  # the run's own where it ended at the point it evaluated it
+            if J is None:
+                J = jacobian(best["q"], best["x"], best["corr"])  # at the optimum itself
             if J is not None:
                 cov_log = marginal_covariance(J, 2, s2)
                 if cov_log is not None:

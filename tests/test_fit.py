@@ -390,6 +390,7 @@ def test_levenberg_marquardt_stops_once_a_step_is_within_the_error_bars():
     exact = np.linalg.lstsq(A, y, rcond=None)[0]
     assert out.converged and out.iterations == 2 and len(calls) == 1
     assert "standard errors" in out.message
+    assert out.jacobian is A  # evaluated at the returned q, so handed back
     np.testing.assert_allclose(out.q, exact, rtol=1e-9)
     s2 = out.loss / (t.size - 2)
     var_slope = s2 / np.sum((t - t.mean()) ** 2)
@@ -402,6 +403,7 @@ def test_levenberg_marquardt_stops_once_a_step_is_within_the_error_bars():
     calls.clear()
     plain = levenberg_marquardt(fn, lambda yq, args: A, np.zeros(2), None, -y, lam0=1e-12)
     assert plain.converged and len(calls) > 1 and "stopped changing" in plain.message
+    assert plain.jacobian is None  # its last Jacobian was before the accepted step
 
 
 def test_no_fresh_relaxation_once_the_model_fits_the_data(monkeypatch):

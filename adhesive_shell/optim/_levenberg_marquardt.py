@@ -31,6 +31,10 @@ class LeastSquaresResult:
       clipped: per accepted step (``history[1:]``), whether it was clipped
         to ``max_step`` in a bounded component (the iterate travelling at
         the step limit).
+      jacobian: the (m, p) Jacobian at q where the last iteration evaluated
+        it there (a run that stopped before any trial, or found no lower
+        loss), else None: a caller that needs it at the optimum need not
+        evaluate it again.
     """
 
     q: np.ndarray
@@ -44,6 +48,7 @@ class LeastSquaresResult:
     message: str
     lam: float = 1e-3
     clipped: list = dataclasses.field(default_factory=list)
+    jacobian: np.ndarray | None = None
 
 
 def marginal_covariance(J, n: int, s2: float, cond_max: float = 1e12):
@@ -136,9 +141,9 @@ def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, 
     loss = float(r @ r)
     history, lam = [loss], lam0
     converged, status, message = False, Status.MAX_ITERATIONS, "iteration limit reached"
-    iterations, clipped = 0, []
+    iterations, clipped, J_here = 0, [], None
     for _ in range(max_iterations):
-        J = jacobian((q, aux), args)
+        J = J_here = jacobian((q, aux), args)
         iterations += 1
         if J is None:
             status = Status.SUBSOLVE_FAILED
@@ -175,7 +180,7 @@ def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, 
                        f"{failed} trial relaxations did not converge")
             break
         rel = (loss - loss_new) / max(loss, 1e-300)
-        q, aux, r, loss = q_new, aux_new, r_new, loss_new
+        q, aux, r, loss, J_here = q_new, aux_new, r_new, loss_new, None
         history.append(loss)
         clipped.append(clip)
         lam = max(lam / 10.0, 1e-9)
@@ -185,4 +190,5 @@ def levenberg_marquardt(fn: Callable, jacobian: Callable, q0, aux0, residuals0, 
             break
     return LeastSquaresResult(q=q, aux=aux, residuals=r, loss=loss, history=history,
                               iterations=iterations, converged=converged, status=int(status),
-                              message=message, lam=float(lam), clipped=clipped)
+                              message=message, lam=float(lam), clipped=clipped,
+                              jacobian=J_here)
