@@ -269,11 +269,24 @@ def _nan_to_inf(v):
     return jnp.where(jnp.isnan(v), jnp.inf, v)
 
 
-@functools.partial(jax.jit, static_argnames=("mesh", "scene", "config"))
-def relax_batch(params: Params, x0, mesh: Mesh, scene: Scene, config: SolverConfig) -> Relaxation:
+@functools.partial(jax.jit, static_argnames=("mesh", "scene", "config", "vmapped"))
+def relax_batch(params: Params, x0, mesh: Mesh, scene: Scene, config: SolverConfig,
+                vmapped: bool = False) -> Relaxation:
     """:func:`relax_one` vmapped and jitted (no checks): ``params`` a batch of
     shape (B,), ``x0`` (B, N, 3) in sigma; ``mesh``, ``scene`` and ``config``
-    static. Returns a :class:`Relaxation` with batch shape (B,)."""
+    static. Returns a :class:`Relaxation` with batch shape (B,).
+
+    A batch of one shell is relaxed by :func:`relax_one` called directly and
+    given the batch axis after: the same iterates as under ``jax.vmap``, whose
+    batched form of a batch of one takes 1.26-1.47x the CPU time (1.05-1.16x
+    the wall time) on XLA:CPU at N = 812 (``python benchmarks/single.py``,
+    benchmarks/results/RESULTS.md, "One shell per call"). ``vmapped=True``
+    keeps the vmapped program at B = 1 (the memory estimate's line through
+    B = 1 and 2 is of that program)."""
+    if x0.shape[0] == 1 and not vmapped:
+        one = relax_one(jax.tree_util.tree_map(lambda a: a[0], params), x0[0], mesh, scene,
+                        config)
+        return jax.tree_util.tree_map(lambda a: a[None], one)
     return jax.vmap(lambda p, x: relax_one(p, x, mesh, scene, config))(params, x0)
 
 
@@ -429,7 +442,7 @@ def _memory_line(mesh: Mesh, scene: Scene, config: SolverConfig, dtype: str, tre
         params = jax.tree_util.tree_unflatten(
             treedef, [jax.ShapeDtypeStruct((b,) + shape, np.dtype(d)) for shape, d in leaves])
         x = jax.ShapeDtypeStruct((b, mesh.n_beads, 3), dt)
-        return relax_batch.lower(params, x, m, scene, config)
+        return relax_batch.lower(params, x, m, scene, config, vmapped=True)
 
     return memory.fit_line(lower)
 

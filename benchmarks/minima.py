@@ -18,7 +18,8 @@ Then the cost of one block iteration of the check (LOBPCG, block 4, run to a
 fixed 100 iterations with ``decide=False``) at one relaxed state, (300, 5):
 one state called directly (what the sweeps do for a chunk of one row), one
 state under vmap, two states under vmap (per state), and the four
-Hessian-vector products of an iteration alone; medians of 5 after compiling.
+Hessian-vector products of an iteration alone; medians of 5 of the process
+CPU time and of the wall time, after compiling.
 """
 
 from __future__ import annotations
@@ -48,13 +49,14 @@ def run(cs, cb, mesh, check):
 
 
 def _median_seconds(fn, repeats=5):
+    """Medians of (process CPU time, wall time) of ``fn()``, after one call."""
     jax.block_until_ready(fn())
     out = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         jax.block_until_ready(fn())
-        out.append(time.perf_counter() - t0)
-    return float(np.median(out))
+        out.append((time.process_time() - c0, time.perf_counter() - t0))
+    return np.median(np.asarray(out), axis=0)
 
 
 def iteration_lines(mesh, iterations=100):
@@ -83,11 +85,13 @@ def iteration_lines(mesh, iterations=100):
     v = jnp.ones((check.block,) + x.shape)
     sec = _median_seconds(lambda: [hvp(v) for _ in range(iterations)][-1])
     lines = ["", f"One block iteration of the check at (300, 5) (block {check.block}, "
-             f"{iterations} iterations, decide=False; medians of 5):", "",
-             "| | us per state and iteration |", "|---|---|"]
-    lines += [f"| {name} | {us:.0f} |" for name, us in rows]
+             f"{iterations} iterations, decide=False; medians of 5; XLA's default threads, "
+             "so the CPU time can exceed the wall time):", "",
+             "| | us per state and iteration: process CPU | wall |", "|---|---|---|"]
+    lines += [f"| {name} | {us[0]:.0f} | {us[1]:.0f} |" for name, us in rows]
+    us = 1e6 * sec / iterations
     lines.append(f"| the {check.block} Hessian-vector products alone | "
-                 f"{1e6 * sec / iterations:.0f} |")
+                 f"{us[0]:.0f} | {us[1]:.0f} |")
     return lines
 
 

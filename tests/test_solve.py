@@ -139,6 +139,23 @@ def test_vmap_equals_loop(figure2_batch, paper_mesh):
             np.testing.assert_allclose(obs_s[k], obs_b[k], rtol=1e-5)
 
 
+def test_a_batch_of_one_is_relaxed_directly_with_the_same_iterates():
+    """relax_batch on one shell skips jax.vmap (faster on a CPU); the iterates
+    are those of the vmapped program, so the result is the same to round-off."""
+    mesh = a.icosphere(5, 0.75).astype(jnp.float64)
+    config = solve.solver_config(np.float64, tol=1e-8)
+    p = a.Params.create(jnp.array([150.0]), jnp.array([2.0])).astype(jnp.float64)
+    x0 = jnp.asarray(solve.initial_positions(mesh))[None]
+    direct = solve.relax_batch(p, x0, mesh, a.PAPER_SCENE, config)
+    vmapped = solve.relax_batch(p, x0, mesh, a.PAPER_SCENE, config, vmapped=True)
+    assert direct.E_tot.shape == vmapped.E_tot.shape == (1,)
+    assert bool(direct.converged[0]) and bool(vmapped.converged[0])
+    assert int(direct.iterations[0]) == int(vmapped.iterations[0]) > 100
+    np.testing.assert_allclose(np.asarray(direct.positions), np.asarray(vmapped.positions),
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(float(direct.E_tot[0]), float(vmapped.E_tot[0]), rtol=1e-13)
+
+
 def test_batch_shape_is_preserved(paper_mesh):
     p = a.Params.create(C_s=[[150.0, 150.0], [300.0, 300.0]], C_b=[[9.0, 12.0], [9.0, 12.0]])
     r = a.relax(p, a.icosphere(2, 0.75), max_iterations=50)

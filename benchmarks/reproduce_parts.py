@@ -1,0 +1,123 @@
+"""Where the time of ``adhesive-shell reproduce`` goes: the continuation
+steps' relaxations, the minimum checks, and the relaxations from states pushed
+off a saddle.
+
+    python benchmarks/reproduce_parts.py         # writes the section "Where reproduce's
+                                                 # time goes" of benchmarks/results/RESULTS.md
+                                                 # (~13 min on one core)
+    python benchmarks/reproduce_parts.py --cs 300 --cb 2:8:0.25   # one row (~1 min)
+
+Runs ``paper.reproduce`` (its defaults, the paper's grid unless ``--cs``/``--cb``)
+in this process with one worker, so that every call can be timed: the
+sweeps' ``relax_batch`` (continuation steps, their bisections at jumps and
+the steps that reach a grid point after one), ``stability.check_minima``
+(warm and cold starts) and ``stability``'s ``relax_batch`` (the two
+relaxations of each push off a saddle) are wrapped, each call's inputs made
+ready before its clock starts and its outputs after it stops. So the parts
+are each call's own wall time, without the overlap JAX's asynchronous
+dispatch would give; the rest is Figure 2, compilations outside the wrapped
+calls, the transition analysis and the figures. The outputs go to a
+temporary directory, or to ``--out DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import _report  # noqa: E402  (float64, the package on sys.path)
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from adhesive_shell import paper, stability, sweep  # noqa: E402
+from adhesive_shell.sweep import DEFAULT_CB, parse_values  # noqa: E402
+
+PARTS = collections.defaultdict(float)
+COUNTS = collections.Counter()
+
+
+def _timed_check(check_minima):
+    def wrapped(*args, **kw):
+        jax.block_until_ready(args[1])
+        t = time.perf_counter()
+        out = jax.block_until_ready(check_minima(*args, **kw))
+        PARTS["check"] += time.perf_counter() - t
+        it = np.asarray(out.iterations)
+        cold = kw.get("iterations") is not None and np.max(kw["iterations"]) > \
+            stability.MinimumCheck().warm_iterations
+        key = "cold" if cold else "warm"
+        COUNTS[f"check_{key}_calls"] += 1
+        COUNTS[f"check_{key}_iterations"] += int(it.sum())
+        return out
+    return wrapped
+
+
+def _timed_relax(relax_batch, part):
+    def wrapped(params, x, *args, **kw):
+        jax.block_until_ready(x)
+        t = time.perf_counter()
+        out = jax.block_until_ready(relax_batch(params, x, *args, **kw))
+        PARTS[part] += time.perf_counter() - t
+        COUNTS[f"{part}_calls"] += 1
+        COUNTS[f"{part}_iterations"] += int(np.asarray(out.iterations).sum())
+        return out
+    return wrapped
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cs", default=None, help="C_s values (default: the paper's grid)")
+    ap.add_argument("--cb", default=None, help="C_b grid (default 2:12:0.25)")
+    ap.add_argument("--out", default=None, help="keep reproduce's outputs in this directory")
+    args = ap.parse_args(argv)
+    cs = paper.REPRODUCE_CS if args.cs is None else parse_values(args.cs, "--cs")
+    cb = DEFAULT_CB if args.cb is None else parse_values(args.cb, "--cb")
+    stability.check_minima = _timed_check(stability.check_minima)
+    stability.relax_batch = _timed_relax(stability.relax_batch, "push")
+    sweep.relax_batch = _timed_relax(sweep.relax_batch, "step")
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        summary = paper.reproduce(args.out or tmp, cs, cb, workers=1, progress=False)
+        wall = time.perf_counter() - t
+    parts = dict(PARTS)
+    rest = wall - sum(parts.values())
+    command = "python benchmarks/reproduce_parts.py" + (
+        f" --cs {args.cs}" if args.cs else "") + (f" --cb {args.cb}" if args.cb else "")
+    n = len(cs) * len(cb)
+    lines = ["## Where reproduce's time goes", "",
+             f"Command: `{command}`. {_report.machine_line()}", "",
+             f"`paper.reproduce` with its defaults on {len(cs)} C_s rows x {len(cb)} C_b values "
+             f"({n} states a branch, both branches, every state checked, jumps refined), one "
+             "worker, each wrapped call timed on its own (the script's docstring). Timings "
+             f"from summary.json: Figure 2 {summary['timings']['figure2_s']:.0f} s, branches "
+             f"{summary['timings']['branches_s']:.0f} s.", "",
+             "| part | wall s | share | calls | iterations |", "|---|---|---|---|---|"]
+    rows = (("continuation steps (relaxations, refinement included)", "step", "step"),
+            ("minimum checks, warm starts", None, "check_warm"),
+            ("minimum checks, cold starts", None, "check_cold"),
+            ("pushes off a saddle (two relaxations each)", "push", "push"))
+    for name, part, key in rows:
+        sec = parts.get(part, 0.0) if part else None
+        lines.append(f"| {name} | {'' if sec is None else f'{sec:.0f}'} | "
+                     f"{'' if sec is None else f'{sec / wall:.0%}'} | "
+                     f"{COUNTS[key + '_calls']} | {COUNTS[key + '_iterations']} |")
+    lines.append(f"| minimum checks, all | {parts.get('check', 0.0):.0f} | "
+                 f"{parts.get('check', 0.0) / wall:.0%} | "
+                 f"{COUNTS['check_warm_calls'] + COUNTS['check_cold_calls']} | "
+                 f"{COUNTS['check_warm_iterations'] + COUNTS['check_cold_iterations']} |")
+    lines.append(f"| the rest (Figure 2, compilations, analysis, figures) | {rest:.0f} | "
+                 f"{rest / wall:.0%} | | |")
+    lines.append(f"| whole run | {wall:.0f} | 100% | | |")
+    _report.write_section("RESULTS.md", "Where reproduce's time goes", lines)
+    print("\n".join(lines))
+    print(json.dumps({"wall": wall, **parts, **COUNTS}))
+
+
+if __name__ == "__main__":
+    main()
