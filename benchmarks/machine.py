@@ -6,6 +6,8 @@ against LAMMPS and SciPy, each given every core; and the wall time of
     make bench                                  # = python benchmarks/machine.py
     python benchmarks/machine.py --no-reproduce # the grid alone (~6 min here)
     python benchmarks/machine.py --side 2 --no-reproduce --results /tmp/R.md  # smoke run
+    python benchmarks/machine.py --compare-workers [--compilation-cache]     # one core
+                                                # against every core, the package alone
 
 The grid: ``side`` x ``side`` points (default 8 x 8), C_s 100-900 by C_b
 2-12, the paper's mesh (N = 812), float64, the same start for everyone
@@ -66,7 +68,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import adhesive_shell as a  # noqa: E402
-from adhesive_shell import parallel  # noqa: E402
+from adhesive_shell import cache, parallel  # noqa: E402
 
 SAME = 1e-8   # relative E_tot difference counted as the same minimum
 
@@ -172,15 +174,23 @@ def compare_workers(cs, cb, args, workers, write_section):
                 times.setdefault(("E", check, k), e)
                 print(check, k, f"{times[(check, k)][-1]:.1f} s", flush=True)
     n = len(cs) * len(cb)
-    title = "Whole machine: the package on one core and on all"
+    cached = args.compilation_cache
+    title = ("Whole machine, compiled programs kept: one core against all" if cached
+             else "Whole machine: the package on one core and on all")
+    flag = " --compilation-cache" if cached else ""
     lines = [f"## {title}", "",
-             f"Command: `python benchmarks/machine.py --compare-workers --repeats {args.repeats}`. "
-             + header(workers), "",
+             f"Command: `python benchmarks/machine.py --compare-workers{flag} --repeats "
+             f"{args.repeats}`. " + header(workers), "",
              f"The package alone on the grid of {n} points of the section above, "
              f"`phase_diagram(cs, cb, \"fresh\", tol={args.tol:g}, workers=K)`, one process "
              f"(K = 1) against every core (K = {workers}: this process and {workers - 1} "
              "spawned, whose start and compilations are in the time), interleaved, medians of "
-             f"{args.repeats}; this process compiled its programs before.", "",
+             f"{args.repeats}; this process compiled its programs before"
+             + ((", into a compilation cache in a new directory "
+                 "(`cache.enable_compilation_cache`, as the command line keeps one), from which "
+                 "the spawned workers load them.") if cached else
+                (", and the spawned workers compile theirs (no compilation cache: a script's "
+                 "default).")), "",
              "| minimum check | K = 1 wall s | K = " + str(workers) + " wall s | speed-up | "
              "max abs dE_tot |", "|---|---|---|---|---|"]
     for check in (True, False):
@@ -205,14 +215,22 @@ def main(argv=None):
                          "interleaved (section 'Whole machine: the package on one core and "
                          "on all')")
     ap.add_argument("--repeats", type=int, default=2, help="with --compare-workers")
+    ap.add_argument("--compilation-cache", action="store_true",
+                    help="with --compare-workers: keep compiled programs in a new, empty "
+                         "directory (as the command line does), so that the spawned workers "
+                         "load the programs this process compiled (its own section)")
     ap.add_argument("--results", default=os.path.join(_report.RESULTS_DIR, "RESULTS.md"))
     ap.add_argument("--json", default=None,
                     help="raw rows (default machine.json beside --results)")
     args = ap.parse_args(argv)
+    if args.compilation_cache:
+        cache.enable_compilation_cache(tempfile.mkdtemp(prefix="jax-cache-"))
     workers = args.workers or parallel.available_cores()
     results_dir, results_name = os.path.split(os.path.abspath(args.results))
     raw_path = args.json or os.path.join(results_dir, "machine.json")
-    title = "Whole machine"
+    # A title no other section's heading contains: write_section replaces
+    # every section whose heading contains it.
+    title = "Whole machine: the package, LAMMPS and SciPy"
     raw = dict(side=args.side, tol=args.tol, workers=workers)
 
     def write(lines):
@@ -226,7 +244,7 @@ def main(argv=None):
     pts = [(float(c), float(b)) for c in cs for b in cb]
     n = len(pts)
     command = "python benchmarks/machine.py" + (f" --side {args.side}" if args.side != 8 else "")
-    lines = [f"## {title}: the package, LAMMPS and SciPy each given every core", "",
+    lines = [f"## {title} each given every core", "",
              f"Command: `{command}` (`make bench`). " + header(workers), "",
              f"Grid of {n} points ({args.side} x {args.side}, C_s in [100, 900] x C_b in "
              f"[2, 12]), N = 812, float64, the same start, max |grad E| <= {args.tol:g} "
