@@ -283,11 +283,20 @@ def relax_batch(params: Params, x0, mesh: Mesh, scene: Scene, config: SolverConf
     benchmarks/results/RESULTS.md, "One shell per call"). ``vmapped=True``
     keeps the vmapped program at B = 1 (the memory estimate's line through
     B = 1 and 2 is of that program)."""
-    if x0.shape[0] == 1 and not vmapped:
-        one = relax_one(jax.tree_util.tree_map(lambda a: a[0], params), x0[0], mesh, scene,
-                        config)
+    return _map_batch(lambda p, x: relax_one(p, x, mesh, scene, config), params, x0,
+                      vmapped=vmapped)
+
+
+def _map_batch(fn, *args, vmapped=False):
+    """``fn`` over the leading batch axis of ``args`` (pytrees): ``jax.vmap``,
+    or for a batch of one (unless ``vmapped``) ``fn`` called on the one member
+    and its outputs given the batch axis back. The same arithmetic as the
+    vmapped program, which XLA:CPU runs dearer at batch one (:func:`relax_batch`;
+    the minimum check, ``stability._check``)."""
+    if jax.tree_util.tree_leaves(args)[0].shape[0] == 1 and not vmapped:
+        one = fn(*jax.tree_util.tree_map(lambda a: a[0], args))
         return jax.tree_util.tree_map(lambda a: a[None], one)
-    return jax.vmap(lambda p, x: relax_one(p, x, mesh, scene, config))(params, x0)
+    return jax.vmap(fn)(*args)
 
 
 def relax(params: Params, mesh: Mesh | None = None, *, scene: Scene = PAPER_SCENE,

@@ -54,7 +54,7 @@ from .implicit import zero_modes
 from .mesh import Mesh
 from .optim import Status, lanczos, lobpcg
 from .precondition import DEFAULT_DEGREE, laplacian_preconditioner, resolved_degree
-from .solve import relax_batch, shape_at
+from .solve import _map_batch, relax_batch, shape_at
 
 __all__ = ["Minimum", "Modes", "lowest_modes", "relax_to_minimum", "screen", "MinimumCheck",
            "CheckResult", "check_minima", "verify_batch", "select"]
@@ -456,14 +456,11 @@ def _check(params, positions, start, cap, mesh, scene, negative, decide=True, vm
         return CheckResult(theta, out.eigenvectors.reshape(v0.shape), res, _bound(theta, res),
                            decided(theta, res, None), out.iterations)
 
-    if positions.shape[0] == 1 and not vmapped:
-        # One state (a chunk of one row, a loop over points): called directly,
-        # not under vmap, whose batched form of the preconditioned block
-        # iteration is slower per iteration at N = 812 (``vmapped=True``
-        # forces it; benchmarks/results/RESULTS.md, "Minimum check").
-        first = jax.tree_util.tree_map(lambda a: a[0], (params, positions, start, cap))
-        return jax.tree_util.tree_map(lambda a: a[None], one(*first))
-    return jax.vmap(one)(params, positions, start, cap)
+    # One state (a chunk of one row, a loop over points): called directly,
+    # not under vmap, whose batched form of the preconditioned block
+    # iteration is slower per iteration at N = 812 (``vmapped=True`` forces
+    # it; benchmarks/results/RESULTS.md, "Minimum check").
+    return _map_batch(one, params, positions, start, cap, vmapped=vmapped)
 
 
 def random_start(key, batch: int, mesh: Mesh, block: int, dtype=jnp.float64):

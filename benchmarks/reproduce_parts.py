@@ -98,22 +98,23 @@ def main(argv=None):
              f"from summary.json: Figure 2 {summary['timings']['figure2_s']:.0f} s, branches "
              f"{summary['timings']['branches_s']:.0f} s.", "",
              "| part | wall s | share | calls | iterations |", "|---|---|---|---|---|"]
-    rows = (("continuation steps (relaxations, refinement included)", "step", "step"),
-            ("minimum checks, warm starts", None, "check_warm"),
-            ("minimum checks, cold starts", None, "check_cold"),
-            ("pushes off a saddle (two relaxations each)", "push", "push"))
-    for name, part, key in rows:
-        sec = parts.get(part, 0.0) if part else None
-        lines.append(f"| {name} | {'' if sec is None else f'{sec:.0f}'} | "
-                     f"{'' if sec is None else f'{sec / wall:.0%}'} | "
-                     f"{COUNTS[key + '_calls']} | {COUNTS[key + '_iterations']} |")
-    lines.append(f"| minimum checks, all | {parts.get('check', 0.0):.0f} | "
-                 f"{parts.get('check', 0.0) / wall:.0%} | "
-                 f"{COUNTS['check_warm_calls'] + COUNTS['check_cold_calls']} | "
-                 f"{COUNTS['check_warm_iterations'] + COUNTS['check_cold_iterations']} |")
-    lines.append(f"| the rest (Figure 2, compilations, analysis, figures) | {rest:.0f} | "
-                 f"{rest / wall:.0%} | | |")
-    lines.append(f"| whole run | {wall:.0f} | 100% | | |")
+
+    def counted(*keys):
+        return (sum(COUNTS[f"{k}_calls"] for k in keys),
+                sum(COUNTS[f"{k}_iterations"] for k in keys))
+
+    rows = (("continuation steps (relaxations, refinement included)", parts.get("step", 0.0),
+             counted("step")),
+            ("minimum checks, warm starts", None, counted("check_warm")),
+            ("minimum checks, cold starts", None, counted("check_cold")),
+            ("pushes off a saddle (two relaxations each)", parts.get("push", 0.0),
+             counted("push")),
+            ("minimum checks, all", parts.get("check", 0.0), counted("check_warm", "check_cold")),
+            ("the rest (Figure 2, compilations, analysis, figures)", rest, ("", "")),
+            ("whole run", wall, ("", "")))
+    for name, sec, (calls, iterations) in rows:
+        timed = "|  |  |" if sec is None else f"| {sec:.0f} | {sec / wall:.0%} |"
+        lines.append(f"| {name} {timed} {calls} | {iterations} |")
     _report.write_section("RESULTS.md", "Where reproduce's time goes", lines)
     print("\n".join(lines))
     print(json.dumps({"wall": wall, **parts, **COUNTS}))
