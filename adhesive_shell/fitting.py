@@ -224,7 +224,9 @@ class FitResult:
     many iterations and why), ``iterations`` (Levenberg-Marquardt
     iterations), ``history`` (its loss per accepted iteration, the start's
     first) and ``clipped`` (per accepted iteration, whether its step was
-    clipped at the step limit, a factor e in a constant);
+    clipped at the step limit, a factor e in a constant), ``pose_searches``
+    (how often it went on from a pose searched again at its end,
+    :data:`POSE_SEARCHES`);
     ``positions``: the fitted shape (N, 3),
     sigma; ``cov_log``: the (2, 2) covariance of (log C_s, log C_b), pose
     marginalised (None where J^T J is singular); ``pose``: for a point cloud,
@@ -737,7 +739,7 @@ def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, r
     x, corr, r, _ = _best_candidate([(x, ok)], q[2:], problem, res)
     run = dict(q=q, x=x, corr=corr, r=np.asarray(r), lam=LM_DAMPING, history=[],
                iterations=0)
-    return _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol)
+    return _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol, pose_jac)
 
 
 #: A start (and each point of the profile) has converged once a Gauss-Newton
@@ -761,7 +763,17 @@ def _residual_variance(problem):
 LM_DAMPING = inspect.signature(levenberg_marquardt).parameters["lam0"].default
 
 
-def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol):
+#: A run that converges searches its pose again (:func:`_start_pose`, at its
+#: final shape) and, where that finds a pose that fits better by more than
+#: one unit of chi^2 (s^2), goes on from there; at most this many times.
+#: Measured on a disc (150, 9) of the paper's mesh (benchmarks/fit_time.py's
+#: cloud): the start from (1000, 1000), whose first pose was chosen on a
+#: nearly spherical shape, converged at loss 1.80e-6 on the disc at a pose
+#: 75 degrees off; at the pose searched again on its final shape, 1.04e-6.
+POSE_SEARCHES = 2
+
+
+def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol, pose_jac=None):
     """Levenberg-Marquardt from a run's state (q, x, corr, r, lam: a start's,
     or a run stopped at an iteration limit) for at most ``max_iterations``
     more iterations. The state is all the iteration carries, so a run
@@ -773,7 +785,10 @@ def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol):
     the accepted state misses a measured shape (:func:`model_fits`), also
     from the seeded fresh start (module docstring): once the accepted state
     fits the data to their noise, no other minimum can fit them better than
-    the noise, so the fresh relaxation, the dearest of the two, is skipped."""
+    the noise, so the fresh relaxation, the dearest of the two, is skipped.
+
+    ``pose_jac`` (a measured shape with a pose): once the run converges, its
+    pose is searched again at its final shape (:data:`POSE_SEARCHES`)."""
 
     def fits(r):
         """:func:`_model_fits` of r, None for observables."""
@@ -809,6 +824,26 @@ def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol):
                clipped=run.get("clipped", []) + out.clipped, J=out.jacobian)
     if model_fits is not None:
         out["model_fits"] = model_fits  # of r: what _run_fits would compute
+    out["pose_searches"] = run.get("pose_searches", 0)
+    if (out["converged"] and problem.n_pose and pose_jac is not None
+            and out["pose_searches"] < POSE_SEARCHES):
+        # The pose a start began with was chosen for its first shape; a shape
+        # that has changed since (a sphere become a disc) may fit the data
+        # better at a pose in another basin of the angle, which the iteration,
+        # local in the pose, cannot reach. Search the pose again at the end,
+        # and go on from a better one.
+        pose = _start_pose(problem, res, pose_jac, x)
+        found = _best_candidate([(x, True)], pose, problem, res)
+        r_end = out["r"]
+        s2 = float(r_end @ r_end) / max(len(r_end) - len(out["q"]), 1)
+        if found is not None and found[3] < float(r_end @ r_end) - s2:
+            again = dict(out, q=np.concatenate([out["q"][:2], pose]), corr=found[1],
+                         r=np.asarray(found[2]), lam=LM_DAMPING,
+                         pose_searches=out["pose_searches"] + 1)
+            again.pop("model_fits", None)
+            used = out["iterations"] - run["iterations"]
+            return _run_lm(again, problem, res, relax_at, jacobian,
+                           max(max_iterations - used, 1), rtol, pose_jac)
     return out
 
 
@@ -1182,7 +1217,7 @@ def _continue_task(target, mesh, settings, run, max_iterations, rtol):
     worker process (:func:`_run_lm`)."""
     ctx = _worker_setup(target, mesh, settings)
     return _as_numpy(_run_lm(run, ctx.problem, ctx.res, ctx.relax_at, ctx.jacobian,
-                             max_iterations, rtol))
+                             max_iterations, rtol, ctx.pose_jac))
 
 
 def _profile_task(target, mesh, settings, best, k, sign, threshold, step0, max_iterations,
@@ -1375,7 +1410,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
             else:
                 for i, task in enumerate(tasks):
                     continued(i, _run_lm(task[3], problem, res, relax_at, jacobian, task[4],
-                                         rtol))
+                                         rtol, pose_jac))
         # Buckled targets: while the best fit misses the data, hop from the model
         # pulled onto the data (_hop) and fit again from the best state found.
         for _ in range(hops if tether is not None else 0):
@@ -1471,6 +1506,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                                   hop=bool(o.get("hop", False)),
                                   retired=bool(o.get("retired", False)),
                                   iterations=int(o.get("iterations", 0)),
+                                  pose_searches=int(o.get("pose_searches", 0)),
                                   history=[float(v) for v in o["history"]],
                                   clipped=[bool(v) for v in o.get("clipped", [])])
                              for o in runs],

@@ -214,28 +214,26 @@ def sensitivity(params: Params, mesh: Mesh, positions, names=("C_s", "C_b"), *,
     x = shape_at(positions, mesh, scene)
     dt = x.dtype
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dt), params)
-    solved = _sensitivity(mesh.astype(dt), scene, tuple(names), linear_tol,
-                          linear_max_iterations)(p, x)
-    solves = [jax.tree_util.tree_map(lambda a: a[k], solved) for k in range(len(names))]
-    return solved.solution, solves
+    solve = _sensitivity(mesh.astype(dt), scene, linear_tol, linear_max_iterations)
+    zero = jax.tree_util.tree_map(jnp.zeros_like, p)
+    # One solve per name, by one program whose direction is an argument: a fit
+    # asks for (C_s, C_b) and, along its profile, each alone, and compiles it
+    # once instead of once per set of names.
+    solves = [solve(p, x, dataclasses.replace(zero, **{name: jnp.ones((), dt)}))
+              for name in names]
+    return jnp.stack([s.solution for s in solves]), solves
 
 
 @functools.lru_cache(maxsize=32)
-def _sensitivity(mesh: Mesh, scene: Scene, names: tuple, linear_tol: float,
-                 linear_max_iterations: int):
-    """Jitted forward-mode tangents for :func:`sensitivity`."""
+def _sensitivity(mesh: Mesh, scene: Scene, linear_tol: float, linear_max_iterations: int):
+    """Jitted forward-mode tangent for :func:`sensitivity`: the solve of
+    H dx = -(d/dt grad_x E) along one direction of the parameters."""
     grad_x, hvp = gradient_and_hvp(scene, mesh)
 
     @jax.jit
-    def run(p, x):
-        modes = zero_modes(x)
-        outs = []
-        for name in names:
-            direction = jax.tree_util.tree_map(jnp.zeros_like, p)
-            direction = dataclasses.replace(direction, **{name: jnp.ones((), x.dtype)})
-            mixed = jax.jvp(lambda q: grad_x(x, q), (p,), (direction,))[1]
-            outs.append(linear_cg(hvp, -mixed, (x, p), tol=linear_tol,
-                                  max_iterations=linear_max_iterations, modes=modes))
-        return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *outs)
+    def run(p, x, direction):
+        mixed = jax.jvp(lambda q: grad_x(x, q), (p,), (direction,))[1]
+        return linear_cg(hvp, -mixed, (x, p), tol=linear_tol,
+                         max_iterations=linear_max_iterations, modes=zero_modes(x))
 
     return run

@@ -273,19 +273,83 @@ def _segment_distance2(p, a, b):
     return _dot(d, d)
 
 
+#: Points per block of :func:`nearest_triangle`.
+_BLOCK = 4096
+
+
+def _centre_distance2(pts, centres):
+    """Squared distances (M, C) of points (M, 3) to centres (C, 3), one
+    component at a time (faster than (M, C, 3) at once, the same sums)."""
+    d2 = 0.0
+    for i in range(3):
+        d = pts[:, i, None] - centres[None, :, i]
+        d2 = d2 + d * d
+    return d2
+
+
+def _nearest_centres(centres, tri, pts, k):
+    """The k triangles with the nearest centres to each point (M, k), sorted
+    by index: the k nearest among every centre, found in a grid of cubes of
+    side h (1.5 mean edge lengths) over the centres. A point's candidates are
+    the centres in its cube and the 26 around it, which hold every centre
+    within h of it; where the k-th nearest of those is farther than h (a
+    point far from the surface) the point is looked up among all centres."""
+    m, n = len(pts), len(centres)
+    if n <= k:
+        return np.broadcast_to(np.arange(n), (m, n)).copy()
+    cand = np.zeros((m, k), np.int64)
+    exact = np.zeros(m, bool)
+    if n > 4 * k and m:
+        edge = np.sqrt(_dot(tri[:, 1] - tri[:, 0], tri[:, 1] - tri[:, 0])).mean()
+        h = 1.5 * edge
+        lo = centres.min(axis=0)
+        dims = np.floor((centres.max(axis=0) - lo) / h).astype(np.int64) + 3  # a margin cube
+        cell = np.floor((centres - lo) / h).astype(np.int64) + 1
+        key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+        order = np.argsort(key, kind="stable")
+        first = np.searchsorted(key[order], np.arange(dims.prod() + 1))  # cube c: first[c]...
+        pc = np.floor((pts - lo) / h).astype(np.int64) + 1
+        inside = np.all((pc >= 1) & (pc <= dims - 2), axis=1)
+        pc = np.clip(pc, 1, dims - 2)
+        off = np.stack(np.meshgrid(*([np.arange(-1, 2)] * 3), indexing="ij"),
+                       axis=-1).reshape(-1, 3)
+        nb = pc[:, None, :] + off[None]  # (M, 27, 3)
+        nkey = (nb[..., 0] * dims[1] + nb[..., 1]) * dims[2] + nb[..., 2]
+        start, count = first[nkey], first[nkey + 1] - first[nkey]
+        width = int(count.max())
+        if 27 * width >= k:
+            valid = (np.arange(width) < count[..., None]).reshape(m, -1)
+            idx = order[np.minimum(start[..., None] + np.arange(width), n - 1)].reshape(m, -1)
+            diff = pts[:, None, :] - centres[idx]
+            d2 = np.where(valid, _dot(diff, diff), np.inf)
+            part = np.argpartition(d2, k - 1, axis=1)[:, :k]
+            rows = np.arange(m)[:, None]
+            cand = idx[rows, part]
+            exact = inside & (d2[rows, part].max(axis=1) <= h * h)
+    if not exact.all():
+        far = np.flatnonzero(~exact)
+        cand[far] = np.argpartition(_centre_distance2(pts[far], centres), k - 1, axis=1)[:, :k]
+    return np.sort(cand, axis=1)
+
+
 def nearest_triangle(x, faces, pts, candidates: int = 8):
     """For points (M, 3), the index of the triangle of shape x (N, 3) nearest
     to each by exact point-to-triangle distance, among the ``candidates``
     triangles with the nearest centres (the nearest triangle is among them
-    unless the triangles differ in size by far more than a mesh's do)."""
+    unless the triangles differ in size by far more than a mesh's do).
+
+    The nearest centres are looked up in a grid of cubes over the centres
+    (:func:`_nearest_centres`), not among every triangle: the same
+    candidates, found several times faster (a fit renews its
+    correspondences hundreds of times)."""
     tri = np.asarray(x, dtype=np.float64)[np.asarray(faces)]
+    pts = np.asarray(pts, dtype=np.float64)
+    if len(pts) > _BLOCK:  # bounded memory: (block, candidates) arrays
+        return np.concatenate([nearest_triangle(x, faces, pts[i:i + _BLOCK], candidates)
+                               for i in range(0, len(pts), _BLOCK)])
     centres = tri.mean(axis=1)
-    d2 = 0.0
-    for i in range(3):  # (M, F) per component: faster than (M, F, 3) at once, the same sums
-        d = pts[:, i, None] - centres[None, :, i]
-        d2 = d2 + d * d
     k = min(candidates, len(tri))
-    cand = np.argpartition(d2, k - 1, axis=1)[:, :k]
+    cand = _nearest_centres(centres, tri, pts, k)
     t = tri[cand]  # (M, k, 3, 3)
     a, b, c = t[..., 0, :], t[..., 1, :], t[..., 2, :]
     p = pts[:, None, :]

@@ -306,9 +306,12 @@ def test_levenberg_marquardt_goes_on_from_where_it_stopped_as_if_it_had_not():
 def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
     """fit's race (the default): a start with over RACE_FACTOR times the loss
     of a start that converged on a fit of the data after a round
-    (RACE_ROUNDS) stops there (retired, and says why); the fit's result is
-    the one of every start run to its end, to the bit (icosphere(4), a disc
-    (100, 4))."""
+    (RACE_ROUNDS) stops there (retired, and says why); the starts that go on
+    are the runs without the race, to the bit, and the result is the one of
+    every start run to its end, to within STD_TOL standard errors: run to its
+    end, the far start reaches the same minimum, its pose searched again at
+    its end (POSE_SEARCHES), and stops a little elsewhere in its tolerance
+    (icosphere(4), a disc (100, 4))."""
     from adhesive_shell import fitting
 
     small = a.icosphere(4, 0.75)
@@ -319,8 +322,10 @@ def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
     raced = a.fit(cloud, small, **options)  # the default: the race
     every = a.fit(cloud, small, race=False, **options)  # every start to its end
     assert raced.converged and raced.model_fits
-    assert (raced.C_s, raced.C_b, raced.loss) == (every.C_s, every.C_b, every.loss)
-    np.testing.assert_array_equal(raced.positions, every.positions)
+    for name in ("C_s", "C_b"):
+        assert (abs(getattr(raced, name) - getattr(every, name))
+                <= fitting.STD_TOL * getattr(raced, f"{name}_std")), name
+    assert abs(raced.loss - every.loss) < 1e-2 * raced.loss
     good, far = raced.starts
     assert not good["retired"] and good == every.starts[0]
     assert far["retired"] and not far["converged"] and "stopped after" in far["message"]
@@ -328,6 +333,7 @@ def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
     assert far["iterations"] in fitting.RACE_ROUNDS and good["converged"]
     assert good["iterations"] <= far["iterations"]  # it had converged by that round
     assert not any(s["retired"] for s in every.starts) and every.starts[1]["converged"]
+    assert every.starts[1]["pose_searches"] >= 1
     with pytest.raises(ValueError, match="race must be True or False"):
         a.fit(cloud, small, race="yes")
 

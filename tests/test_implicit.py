@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import adhesive_shell as a
-from adhesive_shell.implicit import equilibrium, zero_modes
+from adhesive_shell import implicit
+from adhesive_shell.implicit import equilibrium, sensitivity, zero_modes
 from adhesive_shell.optim import Status, linear_cg
 
 TOL = 1e-10  # forward relaxations this tight so finite differences resolve 1e-4
@@ -56,6 +57,38 @@ def test_energy_derivative_is_hellmann_feynman(shell):
     dE = jax.grad(lambda p: a.PAPER_SCENE.energy(equilibrium(p, shell, x0=x, tol=TOL)[0], p, shell))(p0)
     E_b = a.PAPER_SCENE.components(x, p0, shell)["E_b"]
     np.testing.assert_allclose(float(dE.C_b), float(E_b) / 9.0, rtol=1e-7)
+
+
+def test_sensitivity_matches_finite_differences_and_compiles_once(shell):
+    """sensitivity's dx*/dC (one Hessian solve per name) against central
+    differences of relaxations from the minimum, zero modes projected out of
+    both; every set of names is served by one compiled program, and a name's
+    tangent is the same whichever set it is asked in."""
+    p0 = a.Params.create(150.0, 9.0)
+    x, ok = equilibrium(p0, shell, tol=TOL)
+    assert bool(ok)
+    implicit._sensitivity.cache_clear()
+    both, solves = sensitivity(p0, shell, x, ("C_s", "C_b"))
+    assert all(bool(s.converged) for s in solves)
+    modes = np.asarray(zero_modes(x))
+
+    def free(v):  # v without its zero-mode components
+        v = np.asarray(v)
+        return v - np.einsum("k,kij->ij", np.einsum("kij,ij->k", modes, v), modes)
+
+    for k, (name, h) in enumerate((("C_s", 1e-3 * 150.0), ("C_b", 1e-3 * 9.0))):
+        up, dn = dict(C_s=150.0, C_b=9.0), dict(C_s=150.0, C_b=9.0)
+        up[name] += h
+        dn[name] -= h
+        xu, _ = equilibrium(a.Params.create(**up), shell, x0=x, tol=TOL)
+        xd, _ = equilibrium(a.Params.create(**dn), shell, x0=x, tol=TOL)
+        fd = free((np.asarray(xu) - np.asarray(xd)) / (2 * h))
+        err = np.abs(free(both[k]) - fd).max() / np.abs(fd).max()
+        assert err < 1e-5, f"dx/d{name}: relative error {err:.2e} against finite differences"
+        alone, _ = sensitivity(p0, shell, x, name)
+        np.testing.assert_array_equal(alone[0], both[k])
+    (solve,) = [implicit._sensitivity(shell.astype(x.dtype), a.PAPER_SCENE, 1e-10, 50000)]
+    assert solve._cache_size() == 1
 
 
 def test_zero_modes_are_orthonormal_null_directions(shell):

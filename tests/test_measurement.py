@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import adhesive_shell as a
-from adhesive_shell import cli
+from adhesive_shell import cli, measurement
 from adhesive_shell.fitting import _HeightMap, _Silhouette, fit, sample_cloud
 from adhesive_shell.implicit import equilibrium
 from adhesive_shell.measurement import HeightMap, Silhouette, edges, height_map, silhouette
@@ -206,10 +206,25 @@ def test_nearest_triangle_and_segment_are_the_exact_nearest():
     faces = np.asarray(m.faces)
     pts = x[rng.integers(len(x), size=120)] + rng.normal(0, 0.03, (120, 3))
     pts[:10] = x[:10]
+    pts[10:20] *= 3.0  # far from the surface: looked up among every triangle,
+    pts[20:30] = 0.3 * pts[20:30]  # as are points deep inside the shell
     got = nearest_triangle(x, faces, pts)
     for p, k in zip(pts, got):
         d = [_point_triangle_distance(p, *x[f]) for f in faces]
         assert _point_triangle_distance(p, *x[faces[k]]) <= min(d) + 1e-12
+    # The candidates, looked up in a grid, are the nearest centres among all.
+    tri = x[faces]
+    centres = tri.mean(axis=1)
+    d2 = ((pts[:, None, :] - centres[None]) ** 2).sum(axis=2)
+    nearest = np.sort(np.argsort(d2, axis=1)[:, :8], axis=1)
+    np.testing.assert_array_equal(measurement._nearest_centres(centres, tri, pts, 8), nearest)
+    # In blocks of points (bounded memory), the same triangles.
+    monkey = pytest.MonkeyPatch()
+    monkey.setattr(measurement, "_BLOCK", 7)
+    try:
+        np.testing.assert_array_equal(nearest_triangle(x, faces, pts), got)
+    finally:
+        monkey.undo()
     seg, q = rng.normal(size=(30, 2, 2)), rng.normal(size=(50, 2))
     k, d2 = nearest_segment(seg, q)
     for p, kk, dd in zip(q, k, d2):
