@@ -315,13 +315,19 @@ def _nearest_centres(centres, tri, pts, k):
                        axis=-1).reshape(-1, 3)
         nb = pc[:, None, :] + off[None]  # (M, 27, 3)
         nkey = (nb[..., 0] * dims[1] + nb[..., 1]) * dims[2] + nb[..., 2]
-        start, count = first[nkey], first[nkey + 1] - first[nkey]
-        width = int(count.max())
-        if 27 * width >= k:
-            valid = (np.arange(width) < count[..., None]).reshape(m, -1)
-            idx = order[np.minimum(start[..., None] + np.arange(width), n - 1)].reshape(m, -1)
+        # Each point's centres from its 27 cubes, side by side in a row (padded).
+        count = (first[nkey + 1] - first[nkey]).ravel()
+        total = count.sum(axis=None)
+        per_point = count.reshape(m, 27).sum(axis=1)
+        width = int(per_point.max())
+        if width >= k:
+            within = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
+            src = order[np.repeat(first[nkey].ravel(), count) + within]
+            col = np.arange(total) - np.repeat(np.cumsum(per_point) - per_point, per_point)
+            idx = np.zeros((m, width), np.int64)
+            idx[np.repeat(np.arange(m), per_point), col] = src
             diff = pts[:, None, :] - centres[idx]
-            d2 = np.where(valid, _dot(diff, diff), np.inf)
+            d2 = np.where(np.arange(width) < per_point[:, None], _dot(diff, diff), np.inf)
             part = np.argpartition(d2, k - 1, axis=1)[:, :k]
             rows = np.arange(m)[:, None]
             cand = idx[rows, part]
