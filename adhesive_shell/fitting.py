@@ -35,8 +35,10 @@ iteration), never from back-propagating through the solver.
   pose: a rotation phi about z and a translation (tx, ty). The pose is
   fitted together with the constants (q = (log C_s, log C_b, phi, tx, ty)),
   starting from the best of 72 angles with matched x/y centroids, each
-  refined by Gauss-Newton in the pose alone (:func:`_start_pose`); nearest
-  triangles are recomputed at every iteration. Only measured-to-model
+  refined by Gauss-Newton in the pose alone (:func:`_start_pose`), and
+  searched so again at the end of a start whose shape has changed since
+  (:data:`POSE_SEARCHES`); nearest triangles are recomputed at every
+  iteration. Only measured-to-model
   distances enter, so a cloud that covers part of the shell (a confocal
   stack without its contact region) is fitted as it is. The substrate is
   z = 0 in both, so there is no z translation.
@@ -92,9 +94,8 @@ start was clipped at the step limit in each of its first five steps, and
 the start it lost to had not converged; with this race it runs to its end
 and the fit is the one without the race (the study's last table). A
 stopped start can still have ended level with the best or a little below
-it (notebooks/03_inverse_fit.ipynb: the reported constants 0.003 standard
-errors from the fit without the race); ``race=False`` runs every start to
-its end.
+it, within the stopping tolerance (tests/test_fit.py's race test: 0.001
+standard errors); ``race=False`` runs every start to its end.
 
 Buckled targets: a buckled shell has many minima close together, and near a
 buckled target the relaxations from the seeded start reach the target's
@@ -738,7 +739,7 @@ def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, r
         q = np.concatenate([q, _start_pose(problem, res, pose_jac, x)])
     x, corr, r, _ = _best_candidate([(x, ok)], q[2:], problem, res)
     run = dict(q=q, x=x, corr=corr, r=np.asarray(r), lam=LM_DAMPING, history=[],
-               iterations=0)
+               iterations=0, posed_at=q[:2].copy())
     return _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol, pose_jac)
 
 
@@ -771,6 +772,11 @@ LM_DAMPING = inspect.signature(levenberg_marquardt).parameters["lam0"].default
 #: nearly spherical shape, converged at loss 1.80e-6 on the disc at a pose
 #: 75 degrees off; at the pose searched again on its final shape, 1.04e-6.
 POSE_SEARCHES = 2
+#: ... unless its constants have moved by under this (in log C, each) since
+#: its pose was last searched: its shape is then nearly the one the pose was
+#: chosen for (a start at the target's constants, a run that went on from a
+#: pose searched again).
+POSE_SEARCH_MOVE = float(np.log(1.1))
 
 
 def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol, pose_jac=None):
@@ -825,8 +831,11 @@ def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol, pose_ja
     if model_fits is not None:
         out["model_fits"] = model_fits  # of r: what _run_fits would compute
     out["pose_searches"] = run.get("pose_searches", 0)
+    out["posed_at"] = run.get("posed_at")
+    moved = (np.inf if out["posed_at"] is None
+             else float(np.max(np.abs(out["q"][:2] - out["posed_at"]))))
     if (out["converged"] and problem.n_pose and pose_jac is not None
-            and out["pose_searches"] < POSE_SEARCHES):
+            and out["pose_searches"] < POSE_SEARCHES and moved > POSE_SEARCH_MOVE):
         # The pose a start began with was chosen for its first shape; a shape
         # that has changed since (a sphere become a disc) may fit the data
         # better at a pose in another basin of the angle, which the iteration,
@@ -839,7 +848,7 @@ def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol, pose_ja
         if found is not None and found[3] < float(r_end @ r_end) - s2:
             again = dict(out, q=np.concatenate([out["q"][:2], pose]), corr=found[1],
                          r=np.asarray(found[2]), lam=LM_DAMPING,
-                         pose_searches=out["pose_searches"] + 1)
+                         pose_searches=out["pose_searches"] + 1, posed_at=out["q"][:2].copy())
             again.pop("model_fits", None)
             used = out["iterations"] - run["iterations"]
             return _run_lm(again, problem, res, relax_at, jacobian,
@@ -1242,8 +1251,9 @@ def _as_numpy(out):
 #: travelling across the plane: the creeping starts that later plunged in
 #: the recorded histories were). Where no start has converged on a fit, all
 #: go on. Measured (``python benchmarks/fit_time.py``): on a disc (150, 9) of
-#: the paper's mesh the start from (100, 1.1) runs off to (921.7, 0.22)
-#: without the race, 24 slow iterations that set the fit's time.
+#: the paper's mesh the starts from (150, 2) and (100, 1.1) run off to
+#: (2914, 5.2) and (1602, 1e-7) without the race, 30 slow iterations each
+#: that set the fit's time (243 s against 72 s with the race).
 RACE_ROUNDS = (2, 4, 7, 10)
 RACE_FACTOR = 10.0
 
