@@ -244,8 +244,10 @@ class FitResult:
     errors where they agree with the profile interval, ``inf`` where they do
     not (``cov_log`` keeps the Gauss-Newton covariance as computed).
     ``profile``: the scan, per constant a list of (value, loss) pairs, with
-    the threshold ``delta_loss`` (loss units) and whether each side was
-    bounded; None where no profile was computed.
+    the threshold ``delta_loss`` (loss units), whether each side was
+    bounded (``C_s_bounded``: low, high) and where a side's refit failed
+    (``C_s_failed``: the value, or None; that side is then open and the
+    message says so); None where no profile was computed.
 
     ``misfit_correlation``: the correlation of each measured point's residual
     with its nearest measured neighbour's (None for observables): near 0
@@ -995,7 +997,9 @@ def _profile_side(k, sign, best, problem, res, relax_at, jacobian, threshold, st
     2 step0, 4 step0, ... up to log PROFILE_RANGE), re-fitting the rest at
     each; return (distance in log C_k where the loss has risen by
     ``threshold``, or inf; the (log C_k, loss) points; the lowest
-    (loss, q) met)."""
+    (loss, q) met; the C_k at which a refit failed (a relaxation or Hessian
+    solve: the state followed is no minimum there), which leaves that side
+    open, else None)."""
     q0, loss0 = np.asarray(best["q"], float), float(best["loss"])
     aux = (best["x"], best["corr"])
     points, lowest = [], (loss0, q0)
@@ -1007,7 +1011,7 @@ def _profile_side(k, sign, best, problem, res, relax_at, jacobian, threshold, st
         q[k] = q0[k] + sign * t
         out = _refit(q, k, aux, problem, res, relax_at, jacobian, max_iterations, rtol)
         if out is None:
-            return np.inf, points, lowest
+            return np.inf, points, lowest, float(np.exp(q[k]))
         q, aux, loss = out
         points.append((float(q[k]), float(loss)))
         if loss < lowest[0]:
@@ -1017,10 +1021,11 @@ def _profile_side(k, sign, best, problem, res, relax_at, jacobian, threshold, st
             # Between the last two points: linear in sqrt(rise), exact where the
             # loss is quadratic in log C_k.
             a, b = np.sqrt(d_prev), np.sqrt(rise)
-            return t_prev + (t - t_prev) * (np.sqrt(threshold) - a) / (b - a), points, lowest
+            return (t_prev + (t - t_prev) * (np.sqrt(threshold) - a) / (b - a), points, lowest,
+                    None)
         t_prev, d_prev = t, rise
         t = 2.0 * t
-    return np.inf, points, lowest
+    return np.inf, points, lowest, None
 
 
 def _profile(best, runs, problem, res, relax_at, jacobian, threshold, std_log, max_iterations,
@@ -1043,11 +1048,12 @@ def _profile(best, runs, problem, res, relax_at, jacobian, threshold, std_log, m
     intervals, identified, agree, record = [], [], [], {}
     for k, name in enumerate(("C_s", "C_b")):
         gn = gns[k]
-        sides, pts, bounded = [], [], []
-        for d, p, lowest in done[2 * k:2 * k + 2]:
+        sides, pts, bounded, failed = [], [], [], []
+        for d, p, lowest, fail in done[2 * k:2 * k + 2]:
             sides.append(d)
             pts += p
             bounded.append(bool(np.isfinite(d)))
+            failed.append(None if fail is None else float(fail))
         lo = float(np.exp(q0[k] - sides[0])) if bounded[0] else 0.0
         hi = float(np.exp(q0[k] + sides[1])) if bounded[1] else float("inf")
         ok = all(bounded) and max(sides) <= np.log(PROFILE_IDENTIFIED)
@@ -1066,6 +1072,7 @@ def _profile(best, runs, problem, res, relax_at, jacobian, threshold, std_log, m
         pts.append((float(q0[k]), float(best["loss"])))
         record[name] = sorted((float(np.exp(v)), loss) for v, loss in pts)
         record[f"{name}_bounded"] = {"low": bounded[0], "high": bounded[1]}
+        record[f"{name}_failed"] = {"low": failed[0], "high": failed[1]}
     record["delta_loss"] = float(threshold)
     record["level"] = PROFILE_LEVEL
     return intervals, identified, agree, record
@@ -1495,6 +1502,11 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                              f"{lo:.3g} <= {name} <= {hi:.3g}")
                     message += (f"; {name} is not determined by this target (95% profile: "
                                 f"{bound})")
+                for side, at in record[f"{name}_failed"].items():
+                    if at is not None:
+                        message += (f"; the profile of {name} stopped at {at:.3g}, where a "
+                                    "relaxation or Hessian solve failed (the state followed "
+                                    f"is no minimum there), so its {side} side is open")
     rho, fits = None, True
     if problem.measured is not None and np.isfinite(best["loss"]):
         rho, fits, limit = _run_fits(problem, best)

@@ -437,3 +437,31 @@ def test_no_fresh_relaxation_once_the_model_fits_the_data(monkeypatch):
     far = a.fit(cloud, small, starts=[(300.0, 1.5)], progress=False, profile=False, hops=0,
                 max_iterations=3)
     assert sum(fresh) > 1, far.starts
+
+
+def test_a_profile_side_that_fails_is_open_and_says_where(monkeypatch):
+    """Where a refit along the profile fails (a relaxation or Hessian solve),
+    that side is open, the record says at which value (C_b_failed), and the
+    message says why; the side that did not fail is bounded as before."""
+    from adhesive_shell import fitting
+
+    small = a.icosphere(4, 0.75)
+    x, ok = equilibrium(a.Params.create(100.0, 4.0), small, tol=1e-9, precondition="none")
+    cloud = _measured(np.asarray(x), np.asarray(small.faces), np.random.default_rng(1))
+    options = dict(starts=[(100.0, 4.0)], progress=False, hops=0)
+    good = a.fit(cloud, small, **options)
+    assert good.profile["C_b_failed"] == {"low": None, "high": None}
+    assert 0 < good.C_b_interval[0] and np.isfinite(good.C_b_interval[1])
+    original = fitting._refit
+
+    def failing(q, k, *args, **kw):  # every refit below the fitted C_b fails
+        return None if k == 1 and q[1] < np.log(good.C_b) else original(q, k, *args, **kw)
+
+    monkeypatch.setattr(fitting, "_refit", failing)
+    bad = a.fit(cloud, small, **options)
+    at = bad.profile["C_b_failed"]["low"]
+    assert at is not None and at < good.C_b and bad.profile["C_b_failed"]["high"] is None
+    assert bad.C_b_interval[0] == 0.0 and bad.C_b_interval[1] == pytest.approx(good.C_b_interval[1])
+    assert not bad.C_b_identified and np.isinf(bad.C_b_std)
+    assert f"the profile of C_b stopped at {at:.3g}" in bad.message and "low side is open" in bad.message
+    assert bad.C_s_interval == pytest.approx(good.C_s_interval)
