@@ -1028,6 +1028,14 @@ def _profile_side(k, sign, best, problem, res, relax_at, jacobian, threshold, st
     return np.inf, points, lowest, None
 
 
+def _agrees_with_profile(sides, gn) -> bool:
+    """Whether a Gauss-Newton half-width ``gn`` (1.96 std, in log C) agrees
+    with both ``sides`` of a profile interval (their distances from the fit,
+    in log C) to within PROFILE_AGREEMENT."""
+    return bool(np.isfinite(gn)) and all(
+        1.0 / PROFILE_AGREEMENT <= side / gn <= PROFILE_AGREEMENT for side in sides)
+
+
 def _profile(best, runs, problem, res, relax_at, jacobian, threshold, std_log, max_iterations,
              rtol, run_sides=None):
     """Profile intervals of both constants (module docstring, "Honest
@@ -1067,8 +1075,7 @@ def _profile(best, runs, problem, res, relax_at, jacobian, threshold, std_log, m
                 lo, hi, ok = min(lo, c), max(hi, c), False
         intervals.append((lo, hi))
         identified.append(ok)
-        agree.append(ok and np.isfinite(gn) and all(
-            1.0 / PROFILE_AGREEMENT <= side / gn <= PROFILE_AGREEMENT for side in sides))
+        agree.append(ok and _agrees_with_profile(sides, gn))
         pts.append((float(q0[k]), float(best["loss"])))
         record[name] = sorted((float(np.exp(v)), loss) for v, loss in pts)
         record[f"{name}_bounded"] = {"low": bounded[0], "high": bounded[1]}

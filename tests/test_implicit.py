@@ -87,7 +87,7 @@ def test_sensitivity_matches_finite_differences_and_compiles_once(shell):
         assert err < 1e-5, f"dx/d{name}: relative error {err:.2e} against finite differences"
         alone, _ = sensitivity(p0, shell, x, name)
         np.testing.assert_array_equal(alone[0], both[k])
-    (solve,) = [implicit._sensitivity(shell.astype(x.dtype), a.PAPER_SCENE, 1e-10, 50000)]
+    solve = implicit._sensitivity(shell.astype(x.dtype), a.PAPER_SCENE, 1e-10, 50000)
     assert solve._cache_size() == 1
 
 

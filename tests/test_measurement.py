@@ -194,7 +194,7 @@ def _point_triangle_distance(p, a, b, c):
     return best
 
 
-def test_nearest_triangle_and_segment_are_the_exact_nearest():
+def test_nearest_triangle_and_segment_are_the_exact_nearest(monkeypatch):
     """measurement.nearest_triangle against every triangle of a bumpy shell,
     by the plain point-to-triangle distance (points near the surface, some on
     vertices); nearest_segment against every segment."""
@@ -219,12 +219,8 @@ def test_nearest_triangle_and_segment_are_the_exact_nearest():
     nearest = np.sort(np.argsort(d2, axis=1)[:, :8], axis=1)
     np.testing.assert_array_equal(measurement._nearest_centres(centres, tri, pts, 8), nearest)
     # In blocks of points (bounded memory), the same triangles.
-    monkey = pytest.MonkeyPatch()
-    monkey.setattr(measurement, "_BLOCK", 7)
-    try:
-        np.testing.assert_array_equal(nearest_triangle(x, faces, pts), got)
-    finally:
-        monkey.undo()
+    monkeypatch.setattr(measurement, "_BLOCK", 7)
+    np.testing.assert_array_equal(nearest_triangle(x, faces, pts), got)
     seg, q = rng.normal(size=(30, 2, 2)), rng.normal(size=(50, 2))
     k, d2 = nearest_segment(seg, q)
     for p, kk, dd in zip(q, k, d2):

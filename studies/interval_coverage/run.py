@@ -40,7 +40,7 @@ import common  # noqa: E402  (float64, the package on sys.path, shared helpers)
 import numpy as np
 
 import adhesive_shell as a
-from adhesive_shell.fitting import PROFILE_AGREEMENT, fit, sample_cloud
+from adhesive_shell.fitting import _agrees_with_profile, fit, sample_cloud
 from adhesive_shell.implicit import equilibrium
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -121,15 +121,14 @@ def share(flags):
 
 def _agrees(r, k):
     """Whether the Gauss-Newton half-width 1.96 std of constant k agrees with
-    both sides of its profile interval to within PROFILE_AGREEMENT."""
+    both sides of its profile interval (fitting's own rule)."""
     name = ("C_s", "C_b")[k]
     lo, hi = r[f"{name}_interval"]
     if r["cov_log"] is None or not lo > 0 or hi in (None, np.inf):
         return False
-    gn = 1.96 * np.sqrt(r["cov_log"][k][k])
     c = np.log(r[name])
-    return all(1 / PROFILE_AGREEMENT <= side / gn <= PROFILE_AGREEMENT
-               for side in (c - np.log(lo), np.log(hi) - c))
+    return _agrees_with_profile((c - np.log(lo), np.log(hi) - c),
+                                1.96 * np.sqrt(r["cov_log"][k][k]))
 
 
 def summarise(nu, cs, cb, records):
@@ -147,6 +146,7 @@ def summarise(nu, cs, cb, records):
         z_all.append(dlog / np.sqrt(np.diag(cov)))
         chi2.append(float(dlog @ np.linalg.solve(cov, dlog)))
     z_all = np.asarray(z_all)
+    n_beads = a.icosphere(nu, 0.75).n_beads
     for k, (name, t) in enumerate((("C_s", cs), ("C_b", cb))):
         prof = [r[f"{name}_interval"][0] <= t <= (r[f"{name}_interval"][1] or np.inf)
                 for r in rs]
@@ -163,7 +163,7 @@ def summarise(nu, cs, cb, records):
         opened = len(rs) - len(widths)
         width = (f"{100 * np.median(widths):.3g}%" if widths else "-") + (
             f" ({opened} open)" if opened else "")
-        rows.append(f"| nu={nu} N={a.icosphere(nu, 0.75).n_beads} | ({cs:g}, {cb:g}) | {name} | "
+        rows.append(f"| nu={nu} N={n_beads} | ({cs:g}, {cb:g}) | {name} | "
                     f"{share(prof)} | {share(gn)} | "
                     f"{share(gn_shown) if gn_shown else '-'} | {np.mean(z):+.2f} | "
                     f"{np.std(z, ddof=1):.2f} | {width} | {ident}/{len(rs)} |")
