@@ -1094,6 +1094,9 @@ def _profile(best, runs, problem, res, relax_at, jacobian, threshold, std_log, m
 #: minimum within 1e-8 sigma; at the 3-ridge polygon (100, 1.1), 0.96, the two
 #: minima 1.2e-5 sigma apart.
 WARM_PRECONDITION = "laplacian"
+#: Fresh relaxations a fit keeps, by their constants, to answer the same
+#: relaxation asked for again (``_setup``'s ``relax_at``); 19 kB each at N = 812.
+MEMO_FRESH = 256
 
 
 def _setup(kind, data, mesh, eps, sigma, scene, tol, seed, hops):
@@ -1120,8 +1123,20 @@ def _setup(kind, data, mesh, eps, sigma, scene, tol, seed, hops):
         tethered shell), relaxed as the fresh start is."""
         p = params_at(theta)
         starts = [None] if x_prev is None else [x_prev, None] if fresh else [x_prev]
+        key = np.asarray(theta[:2], dtype=np.float64).tobytes()
+        if memo["from"] is not x_prev or release:
+            memo.update({"from": None if release else x_prev, "warm": {}})
         out = []
         for x0 in starts:
+            # The same relaxation asked for again is answered from memory:
+            # a Levenberg-Marquardt step clipped at the step limit in both
+            # constants gives the same constants for every damping it tries
+            # (only the pose differs), and a fresh relaxation depends on the
+            # constants alone. Same inputs, same (deterministic) result.
+            kept = (memo["fresh"] if x0 is None else memo["warm"] if not release else {})
+            if key in kept:
+                out.append(kept[key])
+                continue
             # From the seeded start (and a release), plain L-BFGS, not the
             # preconditioned default: from the seeded start it reaches the
             # polygons (class d) where the preconditioned run reaches a ring,
@@ -1132,7 +1147,18 @@ def _setup(kind, data, mesh, eps, sigma, scene, tol, seed, hops):
             x, ok = equilibrium(p, mesh, scene=scene, x0=x0, seed=seed, tol=tol,
                                 precondition=WARM_PRECONDITION if warm else "none")
             out.append((x, bool(ok)))
+            if x0 is None:
+                if len(memo["fresh"]) >= MEMO_FRESH:
+                    memo["fresh"].pop(next(iter(memo["fresh"])))
+                memo["fresh"][key] = out[-1]
+            elif not release:
+                memo["warm"][key] = out[-1]
         return out
+
+    # Relaxations kept: fresh ones by their constants (the oldest dropped
+    # beyond MEMO_FRESH), warm ones by their constants while they start from
+    # the same shape (the accepted state of one iteration).
+    memo = {"fresh": {}, "warm": {}, "from": None}
 
     # Jitted once per fit (every start and iteration reuses them): run eagerly,
     # the JVP and the pose Jacobian compile op by op on their first call.

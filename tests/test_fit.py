@@ -465,3 +465,66 @@ def test_a_profile_side_that_fails_is_open_and_says_where(monkeypatch):
     assert not bad.C_b_identified and np.isinf(bad.C_b_std)
     assert f"the profile of C_b stopped at {at:.3g}" in bad.message and "low side is open" in bad.message
     assert bad.C_s_interval == pytest.approx(good.C_s_interval)
+
+
+def test_the_same_relaxation_asked_for_again_is_answered_from_memory(monkeypatch):
+    """A fit relaxes each (constants, start shape) once: a fresh relaxation
+    is kept by its constants, a warm one while it starts from the same shape
+    (a step clipped in both constants repeats them for every damping tried).
+    What memory answers is what the relaxation gives again, to the bit, and
+    a fit started far off asks for no relaxation twice."""
+    from adhesive_shell import fitting
+    from adhesive_shell.energy import PAPER_SCENE
+
+    small = a.icosphere(4, 0.75)
+    x, ok = equilibrium(a.Params.create(100.0, 4.0), small, tol=1e-9, precondition="none")
+    cloud = _measured(np.asarray(x), np.asarray(small.faces), np.random.default_rng(1))
+    calls = []
+    original = fitting.equilibrium
+
+    def counting(params, mesh, *, x0=None, **kw):
+        calls.append((float(params.C_s), float(params.C_b),
+                      None if x0 is None else np.asarray(x0).tobytes(), kw["precondition"]))
+        return original(params, mesh, x0=x0, **kw)
+
+    monkeypatch.setattr(fitting, "equilibrium", counting)
+    ctx = fitting._setup("cloud", cloud, small, 1.0, 1.0, PAPER_SCENE, 1e-8, 0, 0)
+    theta = np.log([100.0, 4.0])
+    (x1, ok1), = ctx.relax_at(theta, None, None)
+    assert len(calls) == 1 and ok1
+    assert ctx.relax_at(theta.copy(), None, None)[0][0] is x1 and len(calls) == 1
+    near = theta + [0.1, -0.1]
+    warm, fresh = ctx.relax_at(near, x1, None)
+    assert len(calls) == 3  # from x1, and fresh at the new constants
+    again = ctx.relax_at(near.copy(), x1, None)
+    assert again[0][0] is warm[0] and again[1][0] is fresh[0] and len(calls) == 3
+    # From another shape (the same values, another array): warm again, fresh from memory.
+    other = ctx.relax_at(near, np.array(x1), None)
+    assert len(calls) == 4 and other[1][0] is fresh[0]
+    # The kept results are what the relaxations give when run again.
+    p = ctx.params_at(near)
+    redo_warm = original(p, small, x0=x1, tol=1e-8, seed=0, precondition="laplacian")[0]
+    redo_fresh = original(p, small, tol=1e-8, seed=0, precondition="none")[0]
+    assert np.array_equal(np.asarray(redo_warm), np.asarray(warm[0]))
+    assert np.array_equal(np.asarray(redo_fresh), np.asarray(fresh[0]))
+    # A start far off, whose steps clip in both constants: relaxations asked
+    # for again (before, 19 relaxations of 13 kinds), each run once.
+    calls.clear()
+    asked = []
+    setup = fitting._setup
+
+    def asking(*args):
+        ctx = setup(*args)
+        relax_at = ctx.relax_at
+
+        def relax_at_asked(theta, x_prev, pose, fresh=True, release=False):
+            asked.append(1 if x_prev is None or not fresh else 2)
+            return relax_at(theta, x_prev, pose, fresh, release)
+
+        ctx.relax_at = relax_at_asked
+        return ctx
+
+    monkeypatch.setattr(fitting, "_setup", asking)
+    a.fit(cloud, small, starts=[(3000.0, 0.05)], progress=False, profile=False, hops=0,
+          max_iterations=4)
+    assert len(calls) == len(set(calls)) and sum(asked) > len(calls) > 4
