@@ -95,7 +95,12 @@ the start it lost to had not converged; with this race it runs to its end
 and the fit is the one without the race (the study's last table). A
 stopped start can still have ended level with the best or a little below
 it, within the stopping tolerance (tests/test_fit.py's race test: 0.001
-standard errors); ``race=False`` runs every start to its end.
+standard errors); ``race=False`` runs every start to its end. With several
+workers a start's next round starts as soon as its round before has
+finished, on whichever worker is free, without waiting for the decision on
+that round (which waits for the slowest start); the rounds so computed
+beyond a decision that stops the start are dropped, so the result is that of
+rounds run one after the other (:func:`_race`).
 
 Buckled targets: a buckled shell has many minima close together, and near a
 buckled target the relaxations from the seeded start reach the target's
@@ -1103,7 +1108,7 @@ def _setup(kind, data, mesh, eps, sigma, scene, tol, seed, hops):
     """What every start, hop and profile point of one fit uses: the problem,
     the relaxations at given constants, the jitted residuals, the Jacobian
     and the tether (None without hops, or for observables). Module level, so
-    that a worker process builds the same for its start (:func:`_start_task`)."""
+    that a worker process builds the same for its start (:func:`_race_task`)."""
     problem = {"observables": lambda: _Observables(data, mesh, sigma),
                "cloud": lambda: _Cloud(data, mesh), "height_map": lambda: _HeightMap(data, mesh),
                "silhouette": lambda: _Silhouette(data, mesh)}[kind]()
@@ -1253,22 +1258,6 @@ def _serving(target, mesh, settings, ctx, on):
             _WORKER_SETUP = None
 
 
-def _start_task(target, mesh, settings, start, max_iterations, rtol):
-    """One start of :func:`fit` in a worker process: its run, as
-    :func:`_fit_start` returns it, with the arrays as NumPy."""
-    ctx = _worker_setup(target, mesh, settings)
-    return _as_numpy(_fit_start(np.log(start), ctx.problem, ctx.res, ctx.pose_jac,
-                                ctx.relax_at, ctx.jacobian, max_iterations, rtol))
-
-
-def _continue_task(target, mesh, settings, run, max_iterations, rtol):
-    """A run of :func:`fit` that goes on after a round of the race, in a
-    worker process (:func:`_run_lm`)."""
-    ctx = _worker_setup(target, mesh, settings)
-    return _as_numpy(_run_lm(run, ctx.problem, ctx.res, ctx.relax_at, ctx.jacobian,
-                             max_iterations, rtol, ctx.pose_jac))
-
-
 def _profile_task(target, mesh, settings, best, k, sign, threshold, step0, max_iterations,
                   rtol):
     """One side of a fit's profile (:func:`_profile_side`) in a worker."""
@@ -1315,6 +1304,122 @@ def _race_losers(runs, problem, max_iterations):
     lose = [k for k in unfinished if not runs[k]["loss"] <= RACE_FACTOR * best
             and runs[k].get("clipped", [])[-1:] != [True]]
     return lose, [k for k in unfinished if k not in lose], best
+
+
+def _race_task(target, mesh, settings, run, start, limit, rtol):
+    """One round of one start of :func:`fit` (in this process or a worker):
+    the start's first (``run`` None: :func:`_fit_start` from ``start``, to
+    ``limit`` iterations) or a later one (:func:`_run_lm` from ``run``, at
+    most ``limit`` more), with the arrays as NumPy."""
+    ctx = _worker_setup(target, mesh, settings)
+    if run is None:
+        return _as_numpy(_fit_start(np.log(start), ctx.problem, ctx.res, ctx.pose_jac,
+                                    ctx.relax_at, ctx.jacobian, limit, rtol))
+    return _as_numpy(_run_lm(run, ctx.problem, ctx.res, ctx.relax_at, ctx.jacobian, limit,
+                             rtol, ctx.pose_jac))
+
+
+def _race(starts, limits, problem, workers, report, max_iterations, task_args):
+    """The starts' runs, each in rounds to the iteration ``limits``, with
+    :func:`_race_losers` deciding after each round which stop; returns each
+    start's run (a stopped one as the round left it, ``retired`` True).
+
+    A start's next round is handed to a free worker as soon as its round
+    before has finished, even while the decision on that round still waits
+    for slower starts (:func:`~adhesive_shell.parallel.run_dynamic`): if the
+    decision then stops the start, the rounds computed beyond it are
+    dropped. Each run depends on its own start alone and each decision on
+    the runs as of its round, so the result is that of rounds run one after
+    the other, whichever worker ran what when. A free worker takes a round
+    that a decision has let go on before one it may not need (the run of
+    lowest loss first among those)."""
+    n = len(starts)
+    states = [[] for _ in range(n)]  # states[k][j]: start k's run after round j
+    retired = [None] * n             # the round after which the race stopped start k
+    decided = [0]                    # rounds whose decision is made
+    busy, told = set(), set()
+
+    def ended(o):
+        return not (o["status"] == int(Status.MAX_ITERATIONS) and o["iterations"] < max_iterations)
+
+    def as_of(k, j):
+        """Start k's run as of round j (None while it is on its way there)."""
+        if retired[k] is not None and retired[k] < j:
+            return states[k][retired[k]]
+        if len(states[k]) > j:
+            return states[k][j]
+        return states[k][-1] if states[k] and ended(states[k][-1]) else None
+
+    def tell(k, j):
+        """Report start k's round j, once it is certain to count."""
+        if (k, j) in told:
+            return
+        told.add((k, j))
+        o, (cs, cb) = states[k][j], starts[k]
+        C = np.exp(o["q"][:2])
+        done = sum(bool(states[i]) for i in range(n))
+        report(done, n, f"start ({cs:g}, {cb:g}) {'went on ' if j else ''}-> "
+                        f"({C[0]:.4g}, {C[1]:.4g}), loss {o['loss']:.3g}")
+
+    def decide():
+        while decided[0] < len(limits) - 1:
+            j = decided[0]
+            runs_j = [as_of(k, j) for k in range(n)]
+            if any(o is None for o in runs_j):
+                return
+            losers, _, best_loss = _race_losers(runs_j, problem, max_iterations)
+            for k in losers:
+                retired[k] = j
+                del states[k][j + 1:]
+                o = states[k][j]
+                o["retired"] = True
+                o["message"] = (f"stopped after {o['iterations']} iterations: its loss "
+                                f"{o['loss']:.3g} is over {RACE_FACTOR:g} times that of a start "
+                                f"that converged at {best_loss:.3g}, whose model fits the data")
+            decided[0] += 1
+            for k in range(n):  # the rounds computed ahead that now count
+                for i in range(1, len(states[k])):
+                    if i <= decided[0] and retired[k] is None:
+                        tell(k, i)
+
+    def schedule():
+        decide()
+        options = []
+        for k in range(n):
+            if k in busy or retired[k] is not None:
+                continue
+            if not states[k]:
+                options.append(((False, 0, float(k)), k, None, limits[0]))
+                continue
+            j, o = len(states[k]) - 1, states[k][-1]
+            if j + 1 >= len(limits) or ended(o):
+                continue
+            needed = decided[0] > j
+            options.append(((not needed, j, float(k) if needed else float(o["loss"])), k, o,
+                            limits[j + 1] - o["iterations"]))
+        if not options:
+            return None
+        _, k, run, limit = min(options, key=lambda t: t[0])
+        busy.add(k)
+        if run is None and workers == 1:  # one start at a time: say which
+            report(sum(bool(states[i]) for i in range(n)), n,
+                   f"start ({starts[k][0]:g}, {starts[k][1]:g})")
+        return (k, len(states[k]) - 1 if run is not None else -1), task_args(run, starts[k], limit)
+
+    def done(key, out):
+        k, j = key
+        busy.discard(k)
+        if retired[k] is not None and retired[k] <= j:
+            return  # computed ahead of a decision that stopped the start
+        out["start"] = (float(starts[k][0]), float(starts[k][1]))
+        states[k].append(out)
+        if j + 1 <= decided[0]:
+            tell(k, j + 1)
+
+    parallel.run_dynamic(_race_task, schedule, workers, done)
+    decide()
+    return [states[k][retired[k]] if retired[k] is not None else states[k][-1]
+            for k in range(n)]
 
 
 def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigma: float = 1.0,
@@ -1405,62 +1510,23 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     problem, params_at, relax_at = ctx.problem, ctx.params_at, ctx.relax_at
     res, pose_jac, jacobian, tether = ctx.res, ctx.pose_jac, ctx.jacobian, ctx.tether
 
-    runs = [None] * len(starts)
     workers = parallel.resolve_workers(workers, len(starts))
     settings = (eps, sigma, scene, tol, seed, 0)
-    # The race (RACE_ROUNDS): every start's first round, then rounds of the
-    # starts that _race_losers keeps, each from where it stopped. Only a
-    # measured shape has a noise for a start to fit to: no race for observables.
+    # The race (RACE_ROUNDS): each start runs in rounds, to these iteration
+    # limits; after each round _race_losers stops the starts fallen behind.
+    # Only a measured shape has a noise for a start to fit to: no race for
+    # observables.
     rounds = ([k for k in RACE_ROUNDS if k < max_iterations]
               if race and len(starts) > 1 and problem.measured is not None else [])
     limits = rounds + [max_iterations]
 
-    def started(k, out):
-        cs, cb = starts[k]
-        out["start"] = (float(cs), float(cb))
-        runs[k] = out
-        C = np.exp(out["q"][:2])
-        report(sum(o is not None for o in runs), len(starts), f"start ({cs:g}, {cb:g}) -> "
-               f"({C[0]:.4g}, {C[1]:.4g}), loss {out['loss']:.3g}")
-
-    # One set of spawned workers for all the rounds and the profile; this
+    # One set of spawned workers for the starts' rounds and the profile; this
     # process's own tasks use this fit's functions.
-    with parallel.keep_workers(workers), _serving(target, mesh, settings, ctx, workers > 1):
+    with parallel.keep_workers(workers), _serving(target, mesh, settings, ctx, True):
         if workers > 1:
             report(0, len(starts), f"{len(starts)} starts, {workers} workers")
-            parallel.run_chunks(_start_task, [(target, mesh, settings, start, limits[0], rtol)
-                                              for start in starts], workers, started)
-        else:
-            for k, (cs, cb) in enumerate(starts):
-                report(k, len(starts), f"start ({cs:g}, {cb:g})")
-                started(k, _fit_start(np.log([cs, cb]), problem, res, pose_jac, relax_at,
-                                      jacobian, limits[0], rtol))
-        for limit in limits[1:]:
-            losers, go_on, best_loss = _race_losers(runs, problem, max_iterations)
-            for k in losers:
-                runs[k]["retired"] = True
-                runs[k]["message"] = (f"stopped after {runs[k]['iterations']} iterations: its "
-                                      f"loss {runs[k]['loss']:.3g} is over {RACE_FACTOR:g} times "
-                                      f"that of a start that converged at {best_loss:.3g}, whose "
-                                      "model fits the data")
-
-            def continued(i, out):
-                k = go_on[i]
-                out["start"] = runs[k]["start"]
-                runs[k] = out
-                C = np.exp(out["q"][:2])
-                report(len(starts), len(starts), f"start ({out['start'][0]:g}, "
-                       f"{out['start'][1]:g}) went on -> ({C[0]:.4g}, {C[1]:.4g}), loss "
-                       f"{out['loss']:.3g}")
-
-            tasks = [(target, mesh, settings, runs[k], limit - runs[k]["iterations"], rtol)
-                     for k in go_on]
-            if workers > 1 and len(tasks) > 1:
-                parallel.run_chunks(_continue_task, tasks, min(workers, len(tasks)), continued)
-            else:
-                for i, task in enumerate(tasks):
-                    continued(i, _run_lm(task[3], problem, res, relax_at, jacobian, task[4],
-                                         rtol, pose_jac))
+        runs = _race(starts, limits, problem, workers, report, max_iterations,
+                     lambda run, start, limit: (target, mesh, settings, run, start, limit, rtol))
         # Buckled targets: while the best fit misses the data, hop from the model
         # pulled onto the data (_hop) and fit again from the best state found.
         for _ in range(hops if tether is not None else 0):

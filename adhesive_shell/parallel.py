@@ -60,7 +60,7 @@ import numpy as np
 from . import checks
 
 __all__ = ["available_cores", "initialize", "is_main_process", "keep_workers",
-           "process_group", "resolve_workers", "run_chunks"]
+           "process_group", "resolve_workers", "run_chunks", "run_dynamic"]
 
 
 def available_cores() -> int:
@@ -234,6 +234,68 @@ def run_chunks(fn, tasks, workers: int, on_done, on_gathered=None) -> None:
     _run_local(fn, tasks, workers, on_done)
 
 
+def _pool(helpers: int):
+    """``helpers`` spawned processes: :func:`keep_workers`' pool where it
+    has as many (left running), else a new pool for the block."""
+    import jax
+
+    if _KEPT is not None and _KEPT[1] >= helpers:
+        return contextlib.nullcontext(_KEPT[0])
+    return concurrent.futures.ProcessPoolExecutor(
+        max_workers=helpers, mp_context=multiprocessing.get_context("spawn"),
+        initializer=_init_worker, initargs=(bool(jax.config.jax_enable_x64),))
+
+
+def run_dynamic(fn, schedule, workers: int, on_done) -> None:
+    """Tasks chosen when a worker is free, for work whose next tasks depend
+    on the results so far: each time one of the ``workers`` is free,
+    ``schedule()`` gives the next task, ``(key, args)``, or None where it
+    has none to give now; ``on_done(key, fn(*args))`` is called here as each
+    task finishes, and ``schedule`` is asked again. Ends when no task runs
+    and ``schedule`` gives None. ``workers == 1``: in this process, one
+    task after another; else this process (a thread of it) and
+    ``workers - 1`` spawned ones (:func:`keep_workers`' where kept), each
+    given one task at a time, so that a task is chosen only once a worker
+    can start it. An exception in a task is raised here. In a job of several
+    JAX processes each process runs all of its own tasks (nothing is divided
+    between them).
+
+    Used by the race between :func:`~adhesive_shell.fitting.fit`'s starts:
+    a start's next round runs on a free worker before the round's decision
+    (which waits for the slowest start), instead of that worker waiting."""
+    if workers <= 1:
+        while (task := schedule()) is not None:
+            on_done(task[0], fn(*task[1]))
+        return
+    with _pool(workers - 1) as pool, concurrent.futures.ThreadPoolExecutor(
+            1, thread_name_prefix="adhesive_shell-here") as here:
+        # JAX releases the interpreter lock while a program runs, so the
+        # thread computes while this one waits for the spawned workers.
+        free = {here: 1, pool: workers - 1}
+        running = {}
+
+        def fill():
+            for executor in (here, pool):
+                while free[executor] and (task := schedule()) is not None:
+                    running[executor.submit(fn, *task[1])] = (task[0], executor)
+                    free[executor] -= 1
+
+        try:
+            fill()
+            while running:
+                done, _ = concurrent.futures.wait(
+                    running, return_when=concurrent.futures.FIRST_COMPLETED)
+                for future in done:
+                    key, executor = running.pop(future)
+                    free[executor] += 1
+                    on_done(key, future.result())
+                fill()
+        except BaseException:
+            for future in running:
+                future.cancel()
+            raise
+
+
 def _run_local(fn, tasks, workers: int, on_done) -> None:
     """:func:`run_chunks` within this process and its own workers: this
     process is one of the ``workers`` (a thread of it takes tasks from the
@@ -242,8 +304,6 @@ def _run_local(fn, tasks, workers: int, on_done) -> None:
         for k, task in enumerate(tasks):
             on_done(k, fn(*task))
         return
-    import jax
-
     pending = list(range(len(tasks)))
     lock = threading.Lock()
     finished = queue.Queue()   # (k, result, error), from the thread and the workers
@@ -263,13 +323,7 @@ def _run_local(fn, tasks, workers: int, on_done) -> None:
                 return
 
     helpers = min(workers, len(tasks)) - 1
-    if _KEPT is not None and _KEPT[1] >= helpers:
-        executor = contextlib.nullcontext(_KEPT[0])  # kept_workers' pool, left running
-    else:
-        executor = concurrent.futures.ProcessPoolExecutor(
-            max_workers=helpers, mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_worker, initargs=(bool(jax.config.jax_enable_x64),))
-    with executor as pool:
+    with _pool(helpers) as pool:
         running = set()
 
         def submit():

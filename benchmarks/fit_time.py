@@ -6,6 +6,7 @@ with the race between the starts (the default) and without it
 
     python benchmarks/fit_time.py                    # ~9 min on 2 cores
     python benchmarks/fit_time.py --runs 2:on,2:on:warm,2:off --targets '150,9;120,5'
+    python benchmarks/fit_time.py --runs 2:on --targets 150,9 --repeats 2 --baseline 43ecb2b
 
 For each target (C_s, C_b) (default the disc (150, 9), which is one of the
 fit's default starts, and (120, 5), which is none): relax it on the
@@ -22,6 +23,12 @@ target's run before it (what every later run sees). Reported: wall s, the
 starts the race stopped, the fitted constants, their 95% profile intervals
 and whether they contain the truth; and whether every run gave the same
 constants.
+
+``--baseline COMMIT``: each run also with the package at COMMIT (a git
+worktree of it first on PYTHONPATH; both as ``python -m
+adhesive_shell.cli``), right after the one with this package, so that the
+two see the same load; ``--repeats R`` does all of it R times. The ratio of
+the medians is reported, and whether the two gave the same constants.
 
 Writes the section "Fit wall time" of benchmarks/results/RESULTS.md, and
 every run's record (each start with its loss history) to
@@ -65,9 +72,18 @@ def main(argv=None):
     ap.add_argument("--targets", default="150,9;120,5",
                     help="C_S,C_B[;C_S,C_B...] (default: a disc at one of the default starts, "
                          "and one between them)")
+    ap.add_argument("--baseline", metavar="COMMIT",
+                    help="also run each fit with the package at this commit, interleaved")
+    ap.add_argument("--repeats", type=int, default=1, help="times to do every run")
     args = ap.parse_args(argv)
     runs = [(int(r.split(":")[0]), r.split(":")[1] == "on", r.split(":")[2:] == ["warm"])
             for r in args.runs.split(",")]
+    packages = [("this package", None)]
+    if args.baseline:
+        base = tempfile.mkdtemp(prefix="fit-time-baseline-")
+        subprocess.run(["git", "worktree", "add", "--detach", base, args.baseline],
+                       cwd=_report.ROOT, check=True, capture_output=True)
+        packages.append((args.baseline, base))
     targets = [tuple(float(v) for v in t.split(",")) for t in args.targets.split(";")]
     mesh = a.icosphere(9, 0.75)
     cmd0 = _report.cli_command()
@@ -78,20 +94,28 @@ def main(argv=None):
         cloud = sample_cloud(np.asarray(x), np.asarray(mesh.faces), np.random.default_rng(0))
         path = os.path.join(tmp, f"cloud_{cs:g}_{cb:g}.npy")
         np.save(path, cloud)
-        cache = None
-        for n, (k, race, warm) in enumerate(runs):
+        cache = {}
+        for n, (k, race, warm), (package, where) in (
+                (n, run, p) for _ in range(args.repeats) for n, run in enumerate(runs)
+                for p in packages):
             out = os.path.join(tmp, f"fit_{cs:g}_{cb:g}_{n}.json")
-            if not (warm and cache):
-                cache = tempfile.mkdtemp(prefix="cache-", dir=tmp)
+            if not (warm and cache.get(package)):
+                cache[package] = tempfile.mkdtemp(prefix="cache-", dir=tmp)
+            env = _report.cache_env(cache[package])
+            cmd = cmd0
+            if args.baseline:
+                cmd = [sys.executable, "-m", "adhesive_shell.cli"]
+                env["PYTHONPATH"] = where or _report.ROOT
             t = time.perf_counter()
-            proc = subprocess.run(cmd0 + ["fit", path, "--json", out, "--workers", str(k),
-                                          "--no-progress"] + ([] if race else ["--no-race"]),
-                                  capture_output=True, text=True,
-                                  env=_report.cache_env(cache))
+            proc = subprocess.run(cmd + ["fit", path, "--json", out, "--workers", str(k),
+                                         "--no-progress"] + ([] if race else ["--no-race"]),
+                                  capture_output=True, text=True, env=env)
             wall = time.perf_counter() - t
             rec = json.load(open(out)) if os.path.exists(out) else {}
+            if os.path.exists(out):
+                os.remove(out)
             rows.append(dict(target=(cs, cb), workers=k, race=race, warm=warm, wall=wall,
-                             rc=proc.returncode,
+                             package=package, rc=proc.returncode,
                              retired=sum(bool(v.get("retired")) for v in rec.get("starts", [])),
                              starts=rec.get("starts", []),
                              C_s=rec.get("C_s"), C_b=rec.get("C_b"),
@@ -100,6 +124,11 @@ def main(argv=None):
                              model_fits=rec.get("model_fits")))
             print(rows[-1], flush=True)
     shutil.rmtree(tmp, ignore_errors=True)
+    if args.baseline:
+        subprocess.run(["git", "worktree", "remove", "--force", base], cwd=_report.ROOT,
+                       capture_output=True)
+    if args.baseline or args.repeats > 1:
+        return _compare(args, targets, runs, packages, rows)
     lines = ["## Fit wall time", "",
              f"Command: `python benchmarks/fit_time.py --runs {args.runs} --targets "
              f"'{args.targets}'`. {_report.machine_line()}", "",
@@ -149,6 +178,39 @@ def main(argv=None):
     with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
                            "fit_time.json"), "w") as f:
         json.dump([dict(r, target=list(r["target"])) for r in rows], f, indent=1)
+
+
+def _compare(args, targets, runs, packages, rows):
+    """The section "Fit time against an earlier commit": medians of the
+    repeats, this package against the baseline's, run by run."""
+    cmd = (f"python benchmarks/fit_time.py --runs {args.runs} --targets '{args.targets}' "
+           f"--repeats {args.repeats}" + (f" --baseline {args.baseline}" if args.baseline else ""))
+    lines = ["## Fit time against an earlier commit", "",
+             f"Command: `{cmd}`. {_report.machine_line()}", "",
+             "`python -m adhesive_shell.cli fit CLOUD.npy --json OUT --workers K` (the clouds of "
+             "the section \"Fit wall time\"), this package and the one at the baseline commit "
+             "(a git worktree first on PYTHONPATH) one right after the other, each with its own "
+             "compilation cache (cold: empty; warm: the one its run before filled); medians of "
+             f"{args.repeats} repeats.", "",
+             "| target (C_s, C_b) | workers | race | compilation cache | "
+             + " | ".join(f"{p} wall s" for p, _ in packages)
+             + (" | this / baseline | same constants |" if len(packages) > 1 else " |"),
+             "|" + "---|" * (4 + len(packages) + (2 if len(packages) > 1 else 0))]
+    for cs, cb in targets:
+        for k, race, warm in runs:
+            sel = {p: [r for r in rows if r["target"] == (cs, cb) and r["package"] == p
+                       and (r["workers"], r["race"], r["warm"]) == (k, race, warm)]
+                   for p, _ in packages}
+            med = {p: float(np.median([r["wall"] for r in v])) for p, v in sel.items()}
+            cells = [f"{med[p]:.1f}" for p, _ in packages]
+            if len(packages) > 1:
+                this, base = packages[0][0], packages[1][0]
+                same = all((r["C_s"], r["C_b"]) == (sel[this][0]["C_s"], sel[this][0]["C_b"])
+                           for v in sel.values() for r in v)
+                cells += [f"{med[this] / med[base]:.2f}", "yes" if same else "no"]
+            lines.append(f"| ({cs:g}, {cb:g}) | {k} | {'on' if race else 'off'} | "
+                         f"{'warm' if warm else 'cold'} | " + " | ".join(cells) + " |")
+    _report.write_section("RESULTS.md", "Fit time against an earlier commit", lines)
 
 
 if __name__ == "__main__":

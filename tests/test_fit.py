@@ -334,6 +334,13 @@ def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
     assert good["iterations"] <= far["iterations"]  # it had converged by that round
     assert not any(s["retired"] for s in every.starts) and every.starts[1]["converged"]
     assert every.starts[1]["pose_searches"] >= 1
+    # In two processes a start's next round may run before the decision on
+    # the round it follows (and be dropped when that decision stops it): the
+    # same result, every start's run to the bit.
+    two = a.fit(cloud, small, workers=2, **options)
+    assert two.starts == raced.starts
+    assert (two.C_s, two.C_b, two.loss, two.C_s_std) == (raced.C_s, raced.C_b, raced.loss,
+                                                         raced.C_s_std)
     with pytest.raises(ValueError, match="race must be True or False"):
         a.fit(cloud, small, race="yes")
 

@@ -86,6 +86,45 @@ def test_a_failing_task_raises_in_the_parent():
         parallel.run_chunks(_fail_one, [(k,) for k in (3, 7)], 2, lambda k, r: got.append(r))
 
 
+def test_run_dynamic_asks_for_each_task_when_a_worker_is_free():
+    """run_dynamic: tasks chosen one at a time as a worker frees up, here
+    chains whose next task exists only once the one before has finished
+    (three chains of three); every task once, each chain in order, in both
+    processes, never more running than workers; one worker: in order, here."""
+    for workers in (2, 1):
+        done, running, most, asked = [], set(), [0], []
+        step = {c: 0 for c in range(3)}
+
+        def schedule():
+            free = [c for c in step if step[c] < 3 and c not in running]
+            asked.append(len(running))
+            if not free:
+                return None
+            c = free[0]
+            running.add(c)
+            most[0] = max(most[0], len(running))
+            return (c, step[c]), (10 * c + step[c],)
+
+        def on_done(key, result):
+            c, i = key
+            running.discard(c)
+            step[c] += 1
+            done.append((key, result))
+
+        parallel.run_dynamic(_slow_square if workers == 2 else _square, schedule, workers,
+                             on_done)
+        assert sorted(k for k, _ in done) == [(c, i) for c in range(3) for i in range(3)]
+        assert all(r[0] == (10 * c + i) ** 2 for (c, i), r in done)
+        for c in range(3):
+            assert [i for (cc, i), _ in done if cc == c] == [0, 1, 2]
+        assert most[0] <= workers and max(asked) < workers
+        pids = {r[1] for _, r in done}
+        assert len(pids) == workers and os.getpid() in pids
+    with pytest.raises(RuntimeError, match="task 7 failed"):
+        tasks = iter([(0, (3,)), (1, (7,))])
+        parallel.run_dynamic(_fail_one, lambda: next(tasks, None), 2, lambda k, r: None)
+
+
 def test_resolve_workers():
     assert parallel.resolve_workers(None, 100) == parallel.available_cores()
     assert parallel.resolve_workers(8, 3) == 3 and parallel.resolve_workers(1, 3) == 1
