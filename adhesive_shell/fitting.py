@@ -729,15 +729,17 @@ def _model_fits(problem, r):
     return rho, bool(rho <= limit or float(r @ r) < MISFIT_FLOOR ** 2), limit
 
 
-def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, rtol, x0=None):
+def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, rtol, x0=None,
+               start=None):
     """One start of the fit: relax at q0 = (log C_s, log C_b), add the initial
     pose, then Levenberg-Marquardt in q = (log C_s, log C_b, *pose)
     (:func:`~adhesive_shell.optim.levenberg_marquardt`, :func:`_run_lm`);
     ``res`` is the jitted ``problem.residuals``, ``jacobian(q, x, corr)`` the
     Jacobian or None. ``x0``: a shape already relaxed at q0, which then holds
-    the pose too (the start of a hop, :func:`_hop`). Returns a dict."""
+    the pose too (the start of a hop, :func:`_hop`). ``start``: the (C_s,
+    C_b) that q0 is the log of, relaxed at as given. Returns a dict."""
     q = np.asarray(q0, float)
-    x, ok = (x0, True) if x0 is not None else relax_at(q[:2], None, None)[0]
+    x, ok = (x0, True) if x0 is not None else relax_at(q[:2], None, None, constants=start)[0]
     if not ok:
         return dict(q=q, x=x, loss=np.inf, history=[], converged=False, n_res=0,
                     status=int(Status.SUBSOLVE_FAILED), iterations=0,
@@ -1116,7 +1118,7 @@ def _setup(kind, data, mesh, eps, sigma, scene, tol, seed, hops):
     def params_at(theta):
         return Params.create(float(np.exp(theta[0])), float(np.exp(theta[1])), eps, sigma)
 
-    def relax_at(theta, x_prev, pose, fresh=True, release=False):
+    def relax_at(theta, x_prev, pose, fresh=True, release=False, constants=None):
         """Candidate minima at theta; the LM keeps the one that fits best. A
         buckled shell has several minima, and the one a fit starts on need not
         be the target's, so besides the continuation from the previous
@@ -1125,10 +1127,14 @@ def _setup(kind, data, mesh, eps, sigma, scene, tol, seed, hops):
         it, was tried and made the class (d) fits worse: the best-fitting
         candidate at the start led the fit onto another branch.)
         ``release``: x_prev is not a minimum but a shape to release (a hop's
-        tethered shell), relaxed as the fresh start is."""
-        p = params_at(theta)
+        tethered shell), relaxed as the fresh start is. ``constants``: (C_s,
+        C_b) to relax at instead of exp(theta), exactly (a start as given:
+        exp(log(100)) is 100.00000000000004, and a fresh relaxation near a
+        buckling shape can end on another minimum for that last digit)."""
+        p = (params_at(theta) if constants is None
+             else Params.create(float(constants[0]), float(constants[1]), eps, sigma))
         starts = [None] if x_prev is None else [x_prev, None] if fresh else [x_prev]
-        key = np.asarray(theta[:2], dtype=np.float64).tobytes()
+        key = np.array([float(p.C_s), float(p.C_b)]).tobytes()
         if memo["from"] is not x_prev or release:
             memo.update({"from": None if release else x_prev, "warm": {}})
         out = []
@@ -1282,7 +1288,7 @@ def _as_numpy(out):
 #: go on. Measured (``python benchmarks/fit_time.py``): on a disc (150, 9) of
 #: the paper's mesh the starts from (150, 2) and (100, 1.1) run off to
 #: (2914, 5.2) and (1602, 1e-7) without the race, 30 slow iterations each
-#: that set the fit's time (243 s against 72 s with the race).
+#: that set the fit's time (146 s against 46 s with the race).
 RACE_ROUNDS = (2, 4, 7, 10)
 RACE_FACTOR = 10.0
 
@@ -1314,7 +1320,7 @@ def _race_task(target, mesh, settings, run, start, limit, rtol):
     ctx = _worker_setup(target, mesh, settings)
     if run is None:
         return _as_numpy(_fit_start(np.log(start), ctx.problem, ctx.res, ctx.pose_jac,
-                                    ctx.relax_at, ctx.jacobian, limit, rtol))
+                                    ctx.relax_at, ctx.jacobian, limit, rtol, start=start))
     return _as_numpy(_run_lm(run, ctx.problem, ctx.res, ctx.relax_at, ctx.jacobian, limit,
                              rtol, ctx.pose_jac))
 

@@ -479,7 +479,8 @@ def test_the_same_relaxation_asked_for_again_is_answered_from_memory(monkeypatch
     is kept by its constants, a warm one while it starts from the same shape
     (a step clipped in both constants repeats them for every damping tried).
     What memory answers is what the relaxation gives again, to the bit, and
-    a fit started far off asks for no relaxation twice."""
+    a fit started far off asks for no relaxation twice, and relaxes its start
+    at the start's constants exactly."""
     from adhesive_shell import fitting
     from adhesive_shell.energy import PAPER_SCENE
 
@@ -524,9 +525,9 @@ def test_the_same_relaxation_asked_for_again_is_answered_from_memory(monkeypatch
         ctx = setup(*args)
         relax_at = ctx.relax_at
 
-        def relax_at_asked(theta, x_prev, pose, fresh=True, release=False):
+        def relax_at_asked(theta, x_prev, pose, fresh=True, release=False, constants=None):
             asked.append(1 if x_prev is None or not fresh else 2)
-            return relax_at(theta, x_prev, pose, fresh, release)
+            return relax_at(theta, x_prev, pose, fresh, release, constants)
 
         ctx.relax_at = relax_at_asked
         return ctx
@@ -535,3 +536,6 @@ def test_the_same_relaxation_asked_for_again_is_answered_from_memory(monkeypatch
     a.fit(cloud, small, starts=[(3000.0, 0.05)], progress=False, profile=False, hops=0,
           max_iterations=4)
     assert len(calls) == len(set(calls)) and sum(asked) > len(calls) > 4
+    # The start is relaxed at its constants as given, not at exp(log(C)), which
+    # for 3000 and 0.05 differs in the last digit.
+    assert calls[0][:2] == (3000.0, 0.05) and np.exp(np.log(3000.0)) != 3000.0

@@ -62,7 +62,7 @@ def test_fit_reports_each_start(monkeypatch):
 
     fit_module = importlib.import_module("adhesive_shell.fitting")
 
-    def fake_start(q0, *args):
+    def fake_start(q0, *args, **kwargs):
         return dict(q=np.asarray(q0) + np.log(2.0), x=None, loss=np.inf, history=[],
                     converged=False, status=1, message="fake", n_res=0)
 
