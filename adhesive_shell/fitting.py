@@ -1286,9 +1286,12 @@ def _as_numpy(out):
 #: travelling across the plane: the creeping starts that later plunged in
 #: the recorded histories were). Where no start has converged on a fit, all
 #: go on. Measured (``python benchmarks/fit_time.py``): on a disc (150, 9) of
-#: the paper's mesh the starts from (150, 2) and (100, 1.1) run off to
+#: the paper's mesh the starts from (150, 2) and (100, 1.1) ran off to
 #: (2914, 5.2) and (1602, 1e-7) without the race, 30 slow iterations each
-#: that set the fit's time (146 s against 46 s with the race).
+#: that set the fit's time (243 s against 72 s with the race), before the
+#: starts were relaxed at their constants exactly; now both reach the best
+#: minimum there, and the race stops them after 2 and 4 iterations (35 s
+#: against 27 s).
 RACE_ROUNDS = (2, 4, 7, 10)
 RACE_FACTOR = 10.0
 

@@ -11,6 +11,9 @@ each finished chunk at once, and a killed run keeps it). The pool hands out
 one task at a time to whichever worker is free (dynamic load balancing: the
 rows of a phase diagram differ several-fold in cost). ``workers == 1`` calls
 ``fn`` in this process, in order, with nothing spawned.
+``run_dynamic(fn, schedule, workers, on_done)`` is the same pool for work
+whose next tasks depend on the results so far: ``schedule()`` is asked for
+a task each time a worker is free (fit's race between its starts).
 
 Decision: processes, not threads or XLA host devices. A relaxation is a
 ``while_loop`` of small kernels whose run time is dispatch and one core's

@@ -107,9 +107,14 @@ def main(argv=None):
                 cmd = [sys.executable, "-m", "adhesive_shell.cli"]
                 env["PYTHONPATH"] = where or _report.ROOT
             t = time.perf_counter()
+            if where is not None and n == 0:  # the baseline's package is the one imported
+                found = subprocess.run(cmd[:1] + ["-c", "import adhesive_shell; "
+                                                  "print(adhesive_shell.__file__)"],
+                                       capture_output=True, text=True, env=env, cwd=tmp)
+                assert found.stdout.startswith(where), (found.stdout, found.stderr)
             proc = subprocess.run(cmd + ["fit", path, "--json", out, "--workers", str(k),
                                          "--no-progress"] + ([] if race else ["--no-race"]),
-                                  capture_output=True, text=True, env=env)
+                                  capture_output=True, text=True, env=env, cwd=tmp)
             wall = time.perf_counter() - t
             rec = json.load(open(out)) if os.path.exists(out) else {}
             if os.path.exists(out):
@@ -129,9 +134,14 @@ def main(argv=None):
                        capture_output=True)
     if args.baseline or args.repeats > 1:
         return _compare(args, targets, runs, packages, rows)
+    _write(args, targets, rows, _report.machine_line())
+
+
+def _write(args, targets, rows, machine):
+    """The section "Fit wall time" and benchmarks/results/fit_time.json."""
     lines = ["## Fit wall time", "",
              f"Command: `python benchmarks/fit_time.py --runs {args.runs} --targets "
-             f"'{args.targets}'`. {_report.machine_line()}", "",
+             f"'{args.targets}'`. {machine}", "",
              "`adhesive-shell fit CLOUD.npy --json OUT --workers K` with its defaults (Figure 2's "
              "four starts with the race between them, the profile, hops where needed; race off: "
              "`--no-race`, every start run to its end), 400 points with 1e-3 sigma noise on "

@@ -2,6 +2,7 @@
 and from shapes seen in part on the paper's mesh?
 
     python studies/fit_recovery/run.py      # writes studies/fit_recovery/report.md
+    python studies/fit_recovery/run.py --default-starts   # its last section alone
 
 Run time: the six fits' wall times are in report.md (2 cores), plus the
 target relaxations. Each fit computes the profile intervals (fit's default).
@@ -21,7 +22,11 @@ whether the model fits the data to their noise), how many fits the hops
 started (fit's docstring, "Buckled targets") and the wall time. Then the
 shapes seen in part (PARTIAL) on the paper's mesh: a disc as a height map, a
 side view and a confocal stack without its contact region, and a ring as a
-height map.
+height map. Last (``--default-starts``, which rewrites that section of
+report.md alone): buckled targets fitted as ``adhesive-shell fit`` does,
+from the default starts (Figure 2's four points, the race, every core):
+those the start 30% off misses, and buckled shapes at constants that are
+none of the starts.
 """
 
 import os
@@ -46,6 +51,12 @@ PARTIAL = [("height map", 150.0, 9.0), ("side view", 150.0, 9.0),
            ("confocal without contact", 150.0, 9.0), ("height map", 150.0, 2.0)]
 
 
+#: Fitted from the default starts: (kind, C_s, C_b), "cloud" as CASES.
+DEFAULT_STARTS = [("cloud", 150.0, 2.0), ("cloud", 100.0, 1.1), ("height map", 150.0, 2.0),
+                  ("cloud", 350.0, 2.0), ("height map", 350.0, 2.0)]
+DEFAULT_TITLE = "## From the default starts"
+
+
 def measure(kind, x, faces, rng):
     return common.measure_partial(kind, x, faces, rng)
 
@@ -68,17 +79,54 @@ def row(label, cls, cs, cb, r, wall):
             f"{hops} | {r.converged} | {wall:.1f} |")
 
 
+def default_starts(report):
+    """The section DEFAULT_TITLE of ``report`` (replaced where present)."""
+    mesh = a.icosphere(9, 0.75)
+    faces = np.asarray(mesh.faces)
+    lines = [DEFAULT_TITLE, "", "Command: `python studies/fit_recovery/run.py --default-starts`. "
+             "Buckled targets on the paper's mesh (nu = 9, N = 812), measured as above (a cloud: "
+             "M = 400, noise 1e-3 sigma; a height map: studies/partial_views's settings), fitted "
+             "as `adhesive-shell fit` does: from the default starts (Figure 2's four points), the "
+             "race between them, every core (`workers=None`), the profile. (350, 2) is none of "
+             "the starts.", "", HEADER.replace("| mesh | class |", "| kind | class |"),
+             HEADER_RULE]
+    for kind, cs, cb in DEFAULT_STARTS:
+        x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9, precondition="none")
+        cls = a.observables.classify(np.asarray(x), mesh)
+        rng = np.random.default_rng(int(cs * cb) + (0 if kind == "cloud" else 7))
+        data = (sample_cloud(np.asarray(x), faces, rng) if kind == "cloud"
+                else measure(kind, np.asarray(x), faces, rng))
+        t = time.perf_counter()
+        r = fit(data, mesh, workers=None, progress=False)
+        wall = time.perf_counter() - t
+        lines.append(row(kind, f"{cls[0]}{'' if cls[0] != 'd' else f' k={cls[1]}'}", cs, cb,
+                         r, wall))
+        print(lines[-1], flush=True)
+    text = open(report).read().split("\n") if os.path.exists(report) else []
+    if DEFAULT_TITLE in text:
+        text = text[:text.index(DEFAULT_TITLE)]
+    while text and not text[-1]:
+        text.pop()
+    common.write_markdown(report, text + [""] + lines)
+
+
+HEADER = ("| mesh | class | true (C_s, C_b) | fitted C_s | fitted C_b | error / std (C_s, C_b) "
+          "| 95% profile C_s | 95% profile C_b | intervals contain the truth | loss | "
+          "neighbour correlation | hop fits | converged | wall s |")
+HEADER_RULE = "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+
+
 def main():
+    report = os.path.join(os.path.dirname(os.path.abspath(__file__)), "report.md")
+    if sys.argv[1:] == ["--default-starts"]:
+        return default_starts(report)
     lines = ["# Fit recovery from a measured shape", "",
              "Question: how well does `fit` recover known constants from a measured point cloud, "
              "and from shapes seen in part on the paper's mesh?",
              "", "Command: `python studies/fit_recovery/run.py`. M = 400 points sampled on the "
              "triangles, random rotation about z and x/y shift, noise 1e-3 sigma; start at "
              "(1.3 C_s, C_b / 1.2); float64.", "",
-             "| mesh | class | true (C_s, C_b) | fitted C_s | fitted C_b | error / std (C_s, C_b) "
-             "| 95% profile C_s | 95% profile C_b | intervals contain the truth | loss | "
-             "neighbour correlation | hop fits | converged | wall s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             HEADER, HEADER_RULE]
     for nu, cases in CASES.items():
         mesh = a.icosphere(nu, 0.75)
         for cs, cb in cases:
@@ -110,10 +158,8 @@ def main():
         lines.append(row(kind, f"{cls[0]}{'' if cls[0] != 'd' else f' k={cls[1]}'}", cs, cb,
                          r, wall))
         print(lines[-1], flush=True)
-        common.write_markdown(os.path.join(os.path.dirname(os.path.abspath(__file__)),
-                                           "report.md"), lines)
-    common.write_markdown(os.path.join(os.path.dirname(os.path.abspath(__file__)), "report.md"),
-                          lines)
+        common.write_markdown(report, lines)
+    default_starts(report)
 
 
 if __name__ == "__main__":
