@@ -1250,18 +1250,16 @@ def _worker_setup(target, mesh, settings, ctx=None):
 
 
 @contextlib.contextmanager
-def _serving(target, mesh, settings, ctx, on):
-    """Within the block (where ``on``), this process's tasks of the fit of
-    ``target`` use ``ctx``, the fit's own :func:`_setup`; after it, nothing
-    of the fit is kept."""
+def _serving(target, mesh, settings, ctx):
+    """Within the block, this process's tasks of the fit of ``target`` use
+    ``ctx``, the fit's own :func:`_setup`; after it, nothing of the fit is
+    kept."""
     global _WORKER_SETUP
-    if on:
-        _worker_setup(target, mesh, settings, ctx)
+    _worker_setup(target, mesh, settings, ctx)
     try:
         yield
     finally:
-        if on:
-            _WORKER_SETUP = None
+        _WORKER_SETUP = None
 
 
 def _profile_task(target, mesh, settings, best, k, sign, threshold, step0, max_iterations,
@@ -1348,6 +1346,9 @@ def _race(starts, limits, problem, workers, report, max_iterations, task_args):
     decided = [0]                    # rounds whose decision is made
     busy, told = set(), set()
 
+    def begun():
+        return sum(bool(runs) for runs in states)
+
     def ended(o):
         return not (o["status"] == int(Status.MAX_ITERATIONS) and o["iterations"] < max_iterations)
 
@@ -1366,8 +1367,7 @@ def _race(starts, limits, problem, workers, report, max_iterations, task_args):
         told.add((k, j))
         o, (cs, cb) = states[k][j], starts[k]
         C = np.exp(o["q"][:2])
-        done = sum(bool(states[i]) for i in range(n))
-        report(done, n, f"start ({cs:g}, {cb:g}) {'went on ' if j else ''}-> "
+        report(begun(), n, f"start ({cs:g}, {cb:g}) {'went on ' if j else ''}-> "
                         f"({C[0]:.4g}, {C[1]:.4g}), loss {o['loss']:.3g}")
 
     def decide():
@@ -1411,8 +1411,7 @@ def _race(starts, limits, problem, workers, report, max_iterations, task_args):
         _, k, run, limit = min(options, key=lambda t: t[0])
         busy.add(k)
         if run is None and workers == 1:  # one start at a time: say which
-            report(sum(bool(states[i]) for i in range(n)), n,
-                   f"start ({starts[k][0]:g}, {starts[k][1]:g})")
+            report(begun(), n, f"start ({starts[k][0]:g}, {starts[k][1]:g})")
         return (k, len(states[k]) - 1 if run is not None else -1), task_args(run, starts[k], limit)
 
     def done(key, out):
@@ -1531,7 +1530,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
 
     # One set of spawned workers for the starts' rounds and the profile; this
     # process's own tasks use this fit's functions.
-    with parallel.keep_workers(workers), _serving(target, mesh, settings, ctx, True):
+    with parallel.keep_workers(workers), _serving(target, mesh, settings, ctx):
         if workers > 1:
             report(0, len(starts), f"{len(starts)} starts, {workers} workers")
         runs = _race(starts, limits, problem, workers, report, max_iterations,

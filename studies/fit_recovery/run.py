@@ -61,6 +61,26 @@ def measure(kind, x, faces, rng):
     return common.measure_partial(kind, x, faces, rng)
 
 
+def fitted_row(label, kind, mesh, cs, cb, **options):
+    """Relax the target at (cs, cb) on ``mesh`` (plain L-BFGS, as the fit's
+    own relaxations and tests/test_fit.py: from the seeded start it reaches
+    the polygon at (150, 0.6) on nu = 5), measure it as ``kind`` ("cloud":
+    sample_cloud; else measure), fit it with ``options`` and return the
+    report's row, printed."""
+    x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9, precondition="none")
+    cls = a.observables.classify(np.asarray(x), mesh)
+    rng = np.random.default_rng(int(cs * cb) + (0 if kind == "cloud" else 7))
+    faces = np.asarray(mesh.faces)
+    data = (sample_cloud(np.asarray(x), faces, rng) if kind == "cloud"
+            else measure(kind, np.asarray(x), faces, rng))
+    t = time.perf_counter()
+    r = fit(data, mesh, **options)
+    wall = time.perf_counter() - t
+    line = row(label, f"{cls[0]}{'' if cls[0] != 'd' else f' k={cls[1]}'}", cs, cb, r, wall)
+    print(line, flush=True)
+    return line
+
+
 def interval(bounds, identified):
     lo, hi = bounds
     return f"({lo:.4g}, {hi:.4g}){'' if identified else ' not identified'}"
@@ -82,7 +102,6 @@ def row(label, cls, cs, cb, r, wall):
 def default_starts(report):
     """The section DEFAULT_TITLE of ``report`` (replaced where present)."""
     mesh = a.icosphere(9, 0.75)
-    faces = np.asarray(mesh.faces)
     lines = [DEFAULT_TITLE, "", "Command: `python studies/fit_recovery/run.py --default-starts`. "
              "Buckled targets on the paper's mesh (nu = 9, N = 812), measured as above (a cloud: "
              "M = 400, noise 1e-3 sigma; a height map: studies/partial_views's settings), fitted "
@@ -91,17 +110,7 @@ def default_starts(report):
              "the starts.", "", HEADER.replace("| mesh | class |", "| kind | class |"),
              HEADER_RULE]
     for kind, cs, cb in DEFAULT_STARTS:
-        x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9, precondition="none")
-        cls = a.observables.classify(np.asarray(x), mesh)
-        rng = np.random.default_rng(int(cs * cb) + (0 if kind == "cloud" else 7))
-        data = (sample_cloud(np.asarray(x), faces, rng) if kind == "cloud"
-                else measure(kind, np.asarray(x), faces, rng))
-        t = time.perf_counter()
-        r = fit(data, mesh, workers=None, progress=False)
-        wall = time.perf_counter() - t
-        lines.append(row(kind, f"{cls[0]}{'' if cls[0] != 'd' else f' k={cls[1]}'}", cs, cb,
-                         r, wall))
-        print(lines[-1], flush=True)
+        lines.append(fitted_row(kind, kind, mesh, cs, cb, workers=None, progress=False))
     text = open(report).read().split("\n") if os.path.exists(report) else []
     if DEFAULT_TITLE in text:
         text = text[:text.index(DEFAULT_TITLE)]
@@ -130,34 +139,16 @@ def main():
     for nu, cases in CASES.items():
         mesh = a.icosphere(nu, 0.75)
         for cs, cb in cases:
-            rng = np.random.default_rng(int(cs * cb))
-            # Plain L-BFGS, as the fit's own relaxations and tests/test_fit.py: from the
-            # seeded start it reaches the polygon at (150, 0.6) on nu = 5.
-            x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9, precondition="none")
-            cls = a.observables.classify(np.asarray(x), mesh)
-            cloud = sample_cloud(np.asarray(x), np.asarray(mesh.faces), rng)
-            t = time.perf_counter()
-            r = fit(cloud, mesh, starts=[(cs * 1.3, cb / 1.2)])
-            wall = time.perf_counter() - t
-            lines.append(row(f"nu={nu} N={mesh.n_beads}",
-                             f"{cls[0]}{'' if cls[0] != 'd' else f' k={cls[1]}'}", cs, cb, r, wall))
-            print(lines[-1], flush=True)
+            lines.append(fitted_row(f"nu={nu} N={mesh.n_beads}", "cloud", mesh, cs, cb,
+                                    starts=[(cs * 1.3, cb / 1.2)]))
     lines += ["", "Shapes seen in part on the paper's mesh (nu = 9, N = 812), fitted from the "
               "same start (1.3 C_s, C_b / 1.2) with the profile; the settings of each kind are "
               "studies/partial_views's (run.py's PARTIAL).", "",
               lines[6].replace("| mesh | class |", "| kind | class |"), lines[7]]
     mesh = a.icosphere(9, 0.75)
-    faces = np.asarray(mesh.faces)
     for kind, cs, cb in PARTIAL:
-        x, ok = equilibrium(a.Params.create(cs, cb), mesh, tol=1e-9, precondition="none")
-        cls = a.observables.classify(np.asarray(x), mesh)
-        data = measure(kind, np.asarray(x), faces, np.random.default_rng(int(cs * cb) + 7))
-        t = time.perf_counter()
-        r = fit(data, mesh, starts=[(cs * 1.3, cb / 1.2)], progress=False)
-        wall = time.perf_counter() - t
-        lines.append(row(kind, f"{cls[0]}{'' if cls[0] != 'd' else f' k={cls[1]}'}", cs, cb,
-                         r, wall))
-        print(lines[-1], flush=True)
+        lines.append(fitted_row(kind, kind, mesh, cs, cb, starts=[(cs * 1.3, cb / 1.2)],
+                                progress=False))
         common.write_markdown(report, lines)
     default_starts(report)
 
