@@ -100,7 +100,9 @@ workers a start's next round starts as soon as its round before has
 finished, on whichever worker is free, without waiting for the decision on
 that round (which waits for the slowest start); the rounds so computed
 beyond a decision that stops the start are dropped, so the result is that of
-rounds run one after the other (:func:`_race`).
+rounds run one after the other (:func:`_race`). Such a round runs in pieces
+of :data:`RACE_PIECE` iterations, so that a start stopped by the decision
+costs at most one piece beyond it.
 
 Buckled targets: a buckled shell has many minima close together, and near a
 buckled target the relaxations from the seeded start reach the target's
@@ -1292,6 +1294,16 @@ def _as_numpy(out):
 #: against 27 s).
 RACE_ROUNDS = (2, 4, 7, 10)
 RACE_FACTOR = 10.0
+#: Levenberg-Marquardt iterations per task of a round computed ahead of the
+#: decision on the round before (with several workers: :func:`_race`). A
+#: round that the decision then stops is dropped, and a task already running
+#: cannot be: so the work run ahead goes in pieces this long, and a stopped
+#: start wastes at most one. Measured (a scratch timeline of
+#: ``studies/fit_recovery/run.py --default-starts``' polygon (100, 1.1), two
+#: workers): the start from (1000, 1000), stopped after 10 iterations, had
+#: its last round of 20 iterations at (1.8, 71) computed ahead in one task;
+#: the fit waited 81 s for it, of its 155 s.
+RACE_PIECE = 1
 
 
 def _race_losers(runs, problem, max_iterations):
@@ -1326,7 +1338,8 @@ def _race_task(target, mesh, settings, run, start, limit, rtol):
                              rtol, ctx.pose_jac))
 
 
-def _race(starts, limits, problem, workers, report, max_iterations, task_args):
+def _race(starts, limits, problem, workers, report, max_iterations, task_args,
+          task=_race_task):
     """The starts' runs, each in rounds to the iteration ``limits``, with
     :func:`_race_losers` deciding after each round which stop; returns each
     start's run (a stopped one as the round left it, ``retired`` True).
@@ -1339,9 +1352,17 @@ def _race(starts, limits, problem, workers, report, max_iterations, task_args):
     the runs as of its round, so the result is that of rounds run one after
     the other, whichever worker ran what when. A free worker takes a round
     that a decision has let go on before one it may not need (the run of
-    lowest loss first among those)."""
+    lowest loss first among those), none for a start that the decision will
+    stop whatever the slower starts report (it loses against a run already
+    certain to count), and a round it may not need in pieces
+    of :data:`RACE_PIECE` iterations, each a task, so that a decision that
+    stops the start waits for at most one piece (a task once begun runs to
+    its end); a run continued piece by piece is the uninterrupted run.
+    ``task``: the function a worker runs, ``task(*task_args(run, start,
+    limit))`` (:func:`_race_task`; a test's stand-in)."""
     n = len(starts)
     states = [[] for _ in range(n)]  # states[k][j]: start k's run after round j
+    partial = [None] * n             # start k's run part way through its next round
     retired = [None] * n             # the round after which the race stopped start k
     decided = [0]                    # rounds whose decision is made
     busy, told = set(), set()
@@ -1380,6 +1401,7 @@ def _race(starts, limits, problem, workers, report, max_iterations, task_args):
             for k in losers:
                 retired[k] = j
                 del states[k][j + 1:]
+                partial[k] = None
                 o = states[k][j]
                 o["retired"] = True
                 o["message"] = (f"stopped after {o['iterations']} iterations: its loss "
@@ -1390,6 +1412,16 @@ def _race(starts, limits, problem, workers, report, max_iterations, task_args):
                 for i in range(1, len(states[k])):
                     if i <= decided[0] and retired[k] is None:
                         tell(k, i)
+
+    def certain_loser(k, j):
+        """Whether the decision on round j will stop start k whatever the
+        slower starts report: k's run as of round j loses against a run that
+        ended in a round whose decision is made (such a run counts in every
+        later decision, and a decision's best loss only falls as more runs
+        come in)."""
+        final = [states[c][-1] for c in range(n) if c != k and states[c]
+                 and ended(states[c][-1]) and len(states[c]) - 1 <= decided[0]]
+        return 0 in _race_losers([states[k][j]] + final, problem, max_iterations)[0]
 
     def schedule():
         decide()
@@ -1404,8 +1436,13 @@ def _race(starts, limits, problem, workers, report, max_iterations, task_args):
             if j + 1 >= len(limits) or ended(o):
                 continue
             needed = decided[0] > j
+            if not needed and certain_loser(k, j):
+                continue
+            o = partial[k] or o
+            left = limits[j + 1] - o["iterations"]
+            # A round that may yet be dropped runs in pieces (RACE_PIECE).
             options.append(((not needed, j, float(k) if needed else float(o["loss"])), k, o,
-                            limits[j + 1] - o["iterations"]))
+                            left if needed else min(left, RACE_PIECE)))
         if not options:
             return None
         _, k, run, limit = min(options, key=lambda t: t[0])
@@ -1420,11 +1457,15 @@ def _race(starts, limits, problem, workers, report, max_iterations, task_args):
         if retired[k] is not None and retired[k] <= j:
             return  # computed ahead of a decision that stopped the start
         out["start"] = (float(starts[k][0]), float(starts[k][1]))
+        if j >= 0 and not ended(out) and out["iterations"] < limits[j + 1]:
+            partial[k] = out  # a piece of round j + 1
+            return
+        partial[k] = None
         states[k].append(out)
         if j + 1 <= decided[0]:
             tell(k, j + 1)
 
-    parallel.run_dynamic(_race_task, schedule, workers, done)
+    parallel.run_dynamic(task, schedule, workers, done)
     decide()
     return [states[k][retired[k]] if retired[k] is not None else states[k][-1]
             for k in range(n)]

@@ -10,6 +10,7 @@ import adhesive_shell as a
 from adhesive_shell import cli
 from adhesive_shell.fitting import contact_radius, fit, observable_values, sample_cloud
 from adhesive_shell.implicit import equilibrium
+from adhesive_shell.optim import Status
 
 MESH_NU = 5
 
@@ -343,6 +344,92 @@ def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
                                                          raced.C_s_std)
     with pytest.raises(ValueError, match="race must be True or False"):
         a.fit(cloud, small, race="yes")
+
+
+#: Made-up starts of the race, (cost per iteration, loss): iterations to converge.
+_MADE_UP = {(10.0, 1e-3): 2, (1.0, 1.0): 30, (1.0, 2e-3): 1, (1.0, 3.0): 30}
+
+
+def _made_up_round(run, start, limit):
+    """A round of a made-up start of the race (_MADE_UP): its loss falls a
+    little each iteration, its steps never clipped, its model fitting the
+    data; ``cost``: the round's iterations times the start's cost."""
+    cost, loss = start
+    converge = _MADE_UP[start]
+    done = 0 if run is None else run["iterations"]
+    it = min(done + limit, converge)
+    status = Status.CONVERGED if it >= converge else Status.MAX_ITERATIONS
+    return dict(q=[float(np.log(cost)), float(np.log(loss))], loss=loss * (1 + 1 / (1 + it)),
+                iterations=it, status=int(status), clipped=[False] * it,
+                model_fits=(0.0, True, 0.3), cost=cost * (it - done))
+
+
+def test_the_race_runs_ahead_of_its_decision_in_pieces_and_not_for_a_certain_loser():
+    """With two workers, a start's round computed ahead of the decision on
+    the round before runs in pieces of RACE_PIECE iterations (1 here): when
+    the decision stops the start, the race waits for at most one piece, not
+    for the rest of its run. And a start that the decision will stop
+    whatever the slower starts report (it loses against a start that has
+    converged already) runs nothing ahead. Either way the runs are those of
+    one worker, round after round. On a made-up clock (run_dynamic simulated
+    for two workers; each task's cost its iterations times its start's):
+    the start of cost 10 converges on a fit at t = 20; the one 1000 times
+    behind runs ahead until then (before the pieces, its last round of 20
+    iterations ran on to t = 30); beside a start that converged at t = 1, it
+    runs its first round alone."""
+    import heapq
+    import types
+
+    from adhesive_shell import fitting
+
+    problem = types.SimpleNamespace(measured=np.zeros((3, 3)))
+    limits = list(fitting.RACE_ROUNDS) + [30]
+
+    def race(starts, run_dynamic):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(fitting.parallel, "run_dynamic", run_dynamic)
+            mp.setattr(fitting, "RACE_PIECE", 1)
+            return fitting._race(starts, limits, problem, 2, lambda *a: None, 30,
+                                 lambda run, start, limit: (run, start, limit),
+                                 task=_made_up_round)
+
+    def two_workers(fn, schedule, workers, on_done):
+        now, running, order = 0.0, [], 0
+        clock["cost"] = {}
+        while True:
+            while len(running) < workers and (task := schedule()) is not None:
+                out = fn(*task[1])
+                k = task[0][0]
+                clock["cost"][k] = clock["cost"].get(k, 0.0) + out["cost"]
+                heapq.heappush(running, (now + out["cost"], order, task[0], out))
+                order += 1
+            if not running:
+                break
+            now, _, key, out = heapq.heappop(running)
+            if key == (0, -1):
+                clock["decision"] = now
+            on_done(key, out)
+        clock["end"] = now
+
+    def one_worker(fn, schedule, workers, on_done):
+        while (task := schedule()) is not None:
+            on_done(task[0], fn(*task[1]))
+
+    def lean(runs):
+        return [{k: v for k, v in r.items() if k != "cost"} for r in runs]
+
+    clock = {}
+    slow, behind, quick, far = list(_MADE_UP)
+    two = race([slow, behind], two_workers)
+    assert lean(two) == lean(race([slow, behind], one_worker))
+    assert two[0]["status"] == int(Status.CONVERGED)
+    assert two[1]["retired"] and two[1]["iterations"] == fitting.RACE_ROUNDS[0]
+    assert clock["decision"] == 20.0
+    assert clock["end"] <= clock["decision"] + 1.0  # one piece: 1 iteration
+    three = race([quick, far, slow], two_workers)
+    assert lean(three) == lean(race([quick, far, slow], one_worker))
+    assert three[1]["retired"] and three[1]["iterations"] == fitting.RACE_ROUNDS[0]
+    assert clock["cost"][1] == fitting.RACE_ROUNDS[0]  # its first round, nothing more
 
 
 def test_the_race_waits_for_a_converged_fit_and_spares_travelling_starts():
