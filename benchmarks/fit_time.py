@@ -191,11 +191,13 @@ def _write(args, targets, rows, machine):
 
 
 def _compare(args, targets, runs, packages, rows):
-    """The section "Fit time against an earlier commit": medians of the
-    repeats, this package against the baseline's, run by run."""
+    """The section "Fit time against commit COMMIT" (one per baseline):
+    medians of the repeats, this package against the baseline's, run by
+    run."""
     cmd = (f"python benchmarks/fit_time.py --runs {args.runs} --targets '{args.targets}' "
            f"--repeats {args.repeats}" + (f" --baseline {args.baseline}" if args.baseline else ""))
-    lines = ["## Fit time against an earlier commit", "",
+    title = f"Fit time against commit {args.baseline}" if args.baseline else "Fit time, repeated"
+    lines = [f"## {title}", "",
              f"Command: `{cmd}`. {_report.machine_line()}", "",
              "`python -m adhesive_shell.cli fit CLOUD.npy --json OUT --workers K` (the clouds of "
              "the section \"Fit wall time\"), this package and the one at the baseline commit "
@@ -220,7 +222,7 @@ def _compare(args, targets, runs, packages, rows):
                 cells += [f"{med[this] / med[base]:.2f}", "yes" if same else "no"]
             lines.append(f"| ({cs:g}, {cb:g}) | {k} | {'on' if race else 'off'} | "
                          f"{'warm' if warm else 'cold'} | " + " | ".join(cells) + " |")
-    _report.write_section("RESULTS.md", "Fit time against an earlier commit", lines)
+    _report.write_section("RESULTS.md", title, lines)
 
 
 if __name__ == "__main__":
