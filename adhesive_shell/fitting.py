@@ -227,7 +227,9 @@ class FitResult:
     SUBSOLVE_FAILED: a relaxation or Hessian solve failed); ``starts``: per
     start its initial and final constants, loss, convergence and status,
     ``hop``: whether a hop started it (the hop's starting constants are
-    its initial ones; module docstring, "Buckled targets"), and
+    its initial ones; module docstring, "Buckled targets"), ``profile``:
+    whether it went on from a point of the profile below the best fit
+    (:data:`PROFILE_RESTARTS`; its initial constants are that point's), and
     ``retired``: whether the race stopped it (its message says after how
     many iterations and why), ``iterations`` (Levenberg-Marquardt
     iterations), ``history`` (its loss per accepted iteration, the start's
@@ -958,12 +960,37 @@ PROFILE_IDENTIFIED = 2.0
 #: Gauss-Newton and profile agree when each side of the profile interval is
 #: within this factor of the Gauss-Newton half-width (1.96 std in log C).
 PROFILE_AGREEMENT = 2.0
+#: A profile step where the loss rises by more than this factor times the
+#: larger of the threshold and the rise the Gauss-Newton curvature predicts
+#: there has jumped (the refit may have followed another state); it is
+#: halved, at most PROFILE_BISECTIONS times (:func:`_profile_side`). Where
+#: the loss is quadratic, as the Gauss-Newton curvature says, no step jumps
+#: (the rise at a doubled step is under 4 times the one before it).
+#: Measured (a scratch run of ``studies/fit_recovery/run.py
+#: --default-starts``' 6-ridge polygon (350, 2) seen from above, fitted at
+#: (323.5, 2.26)): the first step of C_b down, to 1.944, rose 75 times the
+#: threshold and bounded C_b at 2.22, while the fit from the truth itself
+#: ends at (332.9, 2.18) and its loss at (350, 2), 4.31e-6, is within the
+#: threshold (6.0e-8) of the fit's 4.29e-6.
+PROFILE_JUMP = 4.0
+PROFILE_BISECTIONS = 3
+#: Where a profile scan meets a point whose loss is below the fit's by more
+#: than the profile's threshold, the fit was no minimum: it goes on from
+#: that point (Levenberg-Marquardt, as a start; ``starts[i]["profile"]``
+#: True) and the profile is computed again, at most this many times.
+#: Measured (a scratch run of ``studies/fit_recovery/run.py
+#: --default-starts``' 6-ridge polygon (350, 2) seen from above): every
+#: start stopped at its iteration limit, the best at (204.8, 2.80), loss
+#: 4.85e-6, and the profile of C_s met 4.29e-6 at (323.5, 2.26), with the
+#: threshold 6.8e-8; the fit reported (204.8, 2.80) and intervals that
+#: excluded the truth.
+PROFILE_RESTARTS = 2
 
 
 def _refit(q, k, aux, problem, res, relax_at, jacobian, max_iterations, rtol):
     """The loss minimised over every parameter but q[k] (log C_k, held),
     warm-started from ``aux`` = (shape, correspondences) at nearby constants:
-    one point of a profile. Returns (q, aux, loss) or None where a
+    one point of a profile. Returns (q, aux, loss, residuals) or None where a
     relaxation or Hessian solve failed."""
     free = np.array([i for i in range(len(q)) if i != k])
     held = np.asarray(q, float)
@@ -997,23 +1024,45 @@ def _refit(q, k, aux, problem, res, relax_at, jacobian, max_iterations, rtol):
                               residual_variance=_residual_variance(problem))
     if out.status == int(Status.SUBSOLVE_FAILED) and not out.history[1:]:
         return None
-    return full(out.q), out.aux, out.loss
+    return full(out.q), out.aux, out.loss, np.asarray(out.residuals)
 
 
 def _profile_side(k, sign, best, problem, res, relax_at, jacobian, threshold, step0,
-                  max_iterations, rtol):
+                  max_iterations, rtol, gn=np.inf):
     """Walk log C_k away from the fit in direction ``sign`` (steps step0,
     2 step0, 4 step0, ... up to log PROFILE_RANGE), re-fitting the rest at
-    each; return (distance in log C_k where the loss has risen by
-    ``threshold``, or inf; the (log C_k, loss) points; the lowest
-    (loss, q) met; the C_k at which a refit failed (a relaxation or Hessian
-    solve: the state followed is no minimum there), which leaves that side
-    open, else None)."""
+    each, warm-started from the point before; return (distance in log C_k
+    where the loss has risen by ``threshold``, or inf; the (log C_k, loss)
+    points; the lowest point met, (loss, q, (shape, correspondences),
+    residuals), or None where none is below the fit's loss; the C_k at which
+    a refit failed (a relaxation or Hessian solve: the state followed is no
+    minimum there), which leaves that side open, else None).
+
+    A step where the loss rises by more than PROFILE_JUMP times the larger
+    of the threshold and the rise the Gauss-Newton half-width ``gn`` (1.96
+    std in log C_k) predicts there is halved, from the point before, up to
+    PROFILE_BISECTIONS times: a refit that far off may have followed
+    another state (a buckled shell's states lie close together). Where the
+    last step still jumps, the bound is put at its end."""
     q0, loss0 = np.asarray(best["q"], float), float(best["loss"])
     aux = (best["x"], best["corr"])
-    points, lowest = [], (loss0, q0)
+    points, lowest = [], None
     t_prev, d_prev = 0.0, 0.0
     t, limit = step0, float(np.log(PROFILE_RANGE))
+    far, bisections = None, 0  # far: (t, rise) of a step that jumped
+
+    def jumped(t, rise):
+        predicted = threshold * (t / gn) ** 2 if np.isfinite(gn) and gn > 0 else 0.0
+        return rise > PROFILE_JUMP * max(predicted, threshold)
+
+    def crossing(t0, d0, t1, d1):
+        # Linear in sqrt(rise) between the two points, exact where the loss
+        # is quadratic in log C_k; at the far one where the loss jumped there.
+        if jumped(t1, d1):
+            return t1
+        a, b = np.sqrt(d0), np.sqrt(d1)
+        return t0 + (t1 - t0) * (np.sqrt(threshold) - a) / (b - a)
+
     while t_prev < limit:
         t = min(t, limit)
         q = q0.copy()
@@ -1021,18 +1070,25 @@ def _profile_side(k, sign, best, problem, res, relax_at, jacobian, threshold, st
         out = _refit(q, k, aux, problem, res, relax_at, jacobian, max_iterations, rtol)
         if out is None:
             return np.inf, points, lowest, float(np.exp(q[k]))
-        q, aux, loss = out
+        q, aux_t, loss, r = out
         points.append((float(q[k]), float(loss)))
-        if loss < lowest[0]:
-            lowest = (float(loss), q)
+        if loss < (loss0 if lowest is None else lowest[0]):
+            lowest = (float(loss), q, aux_t, r)
         rise = max(loss - loss0, 0.0)
         if rise >= threshold:
-            # Between the last two points: linear in sqrt(rise), exact where the
-            # loss is quadratic in log C_k.
-            a, b = np.sqrt(d_prev), np.sqrt(rise)
-            return (t_prev + (t - t_prev) * (np.sqrt(threshold) - a) / (b - a), points, lowest,
-                    None)
-        t_prev, d_prev = t, rise
+            if jumped(t, rise) and bisections < PROFILE_BISECTIONS:
+                bisections += 1
+                far = (t, rise)
+                t = 0.5 * (t_prev + t)
+                continue
+            return crossing(t_prev, d_prev, t, rise), points, lowest, None
+        t_prev, d_prev, aux = t, rise, aux_t
+        if far is not None:  # inside a bracket: halve it again, or close it
+            if bisections < PROFILE_BISECTIONS:
+                bisections += 1
+                t = 0.5 * (t + far[0])
+                continue
+            return crossing(t_prev, d_prev, *far), points, lowest, None
         t = 2.0 * t
     return np.inf, points, lowest, None
 
@@ -1048,18 +1104,21 @@ def _agrees_with_profile(sides, gn) -> bool:
 def _profile(best, runs, problem, res, relax_at, jacobian, threshold, std_log, max_iterations,
              rtol, run_sides=None):
     """Profile intervals of both constants (module docstring, "Honest
-    uncertainty"). Returns (intervals, identified, agree, record).
+    uncertainty"). Returns (intervals, identified, agree, record, lower):
+    ``lower`` the lowest point the scans met, as :func:`_profile_side`
+    gives it, where its loss is below the fit's by more than ``threshold``
+    (the fit is then no minimum: :data:`PROFILE_RESTARTS`), else None.
 
-    ``run_sides(sides)``, given [(k, sign, step0), ...], returns
+    ``run_sides(sides)``, given [(k, sign, step0, gn), ...], returns
     :func:`_profile_side`'s result for each; default here, one after the
     other (``fit`` with workers hands the four sides to its workers)."""
     q0 = np.asarray(best["q"], float)
     gns = [1.96 * std_log[k] if np.isfinite(std_log[k]) else np.inf for k in (0, 1)]
-    todo = [(k, sign, float(np.clip(gns[k] if np.isfinite(gns[k]) else 0.05, 0.01, 0.5)))
-            for k in (0, 1) for sign in (-1.0, 1.0)]
+    todo = [(k, sign, float(np.clip(gns[k] if np.isfinite(gns[k]) else 0.05, 0.01, 0.5)),
+             gns[k]) for k in (0, 1) for sign in (-1.0, 1.0)]
     if run_sides is None:
         done = [_profile_side(k, sign, best, problem, res, relax_at, jacobian, threshold,
-                              step0, max_iterations, rtol) for k, sign, step0 in todo]
+                              step0, max_iterations, rtol, gn) for k, sign, step0, gn in todo]
     else:
         done = run_sides(todo)
     intervals, identified, agree, record = [], [], [], {}
@@ -1091,7 +1150,11 @@ def _profile(best, runs, problem, res, relax_at, jacobian, threshold, std_log, m
         record[f"{name}_failed"] = {"low": failed[0], "high": failed[1]}
     record["delta_loss"] = float(threshold)
     record["level"] = PROFILE_LEVEL
-    return intervals, identified, agree, record
+    met = [side[2] for side in done if side[2] is not None]
+    lower = min(met, key=lambda m: m[0]) if met else None
+    if lower is not None and not lower[0] < float(best["loss"]) - threshold:
+        lower = None
+    return intervals, identified, agree, record, lower
 
 
 #: The preconditioner of a fit's warm relaxations, those from the previous
@@ -1265,11 +1328,11 @@ def _serving(target, mesh, settings, ctx):
 
 
 def _profile_task(target, mesh, settings, best, k, sign, threshold, step0, max_iterations,
-                  rtol):
+                  rtol, gn):
     """One side of a fit's profile (:func:`_profile_side`) in a worker."""
     ctx = _worker_setup(target, mesh, settings)
     return _as_numpy(_profile_side(k, sign, best, ctx.problem, ctx.res, ctx.relax_at,
-                                   ctx.jacobian, threshold, step0, max_iterations, rtol))
+                                   ctx.jacobian, threshold, step0, max_iterations, rtol, gn))
 
 
 def _as_numpy(out):
@@ -1601,60 +1664,84 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                     break  # found a state the model fits: the other candidates need no fit
             if not found or min(o["loss"] for o in runs) >= best["loss"]:
                 break
-        best = min(runs, key=lambda o: o["loss"])
-        C_s, C_b = (float(v) for v in np.exp(best["q"][:2]))
-        std = (float("inf"), float("inf"))
-        cov_log = None
-        # Residual variance per degree of freedom: the noise level of a cloud.
-        s2 = (best["loss"] / max(best["n_res"] - len(best["q"]), 1) if kind != "observables"
-              else 1.0)
-        if np.isfinite(best["loss"]):
-            J = best.get("J")  # the run's own where it ended at the point it evaluated it
-            if J is None:
-                J = jacobian(best["q"], best["x"], best["corr"])  # at the optimum itself
-            if J is not None:
-                cov_log = marginal_covariance(J, 2, s2)
-                if cov_log is not None:
-                    std = (C_s * float(np.sqrt(cov_log[0, 0])),
-                           C_b * float(np.sqrt(cov_log[1, 1])))
-        message = best["message"]
-        if not np.isfinite(std[0]):
-            message += "; C_s and C_b are not both determined by this target (J^T J singular)"
-        intervals = [(0.0, float("inf"))] * 2
-        identified, record = [False, False], None
-        if profile and np.isfinite(best["loss"]):
-            std_log = (np.sqrt(np.diag(cov_log)) if cov_log is not None
-                       else np.array([np.inf, np.inf]))
-            report(len(starts), len(starts), "profile of the loss")
-            threshold = PROFILE_DCHI2 * s2
-            if workers > 1:  # the four sides at once, in the fit's workers
-                lean = _as_numpy({k: best[k] for k in ("q", "x", "corr", "loss")})
+        for restart in range(PROFILE_RESTARTS + 1):
+            best = min(runs, key=lambda o: o["loss"])
+            C_s, C_b = (float(v) for v in np.exp(best["q"][:2]))
+            std = (float("inf"), float("inf"))
+            cov_log = None
+            # Residual variance per degree of freedom: the noise level of a cloud.
+            s2 = (best["loss"] / max(best["n_res"] - len(best["q"]), 1) if kind != "observables"
+                  else 1.0)
+            if np.isfinite(best["loss"]):
+                J = best.get("J")  # the run's own where it ended at the point it evaluated it
+                if J is None:
+                    J = jacobian(best["q"], best["x"], best["corr"])  # at the optimum itself
+                if J is not None:
+                    cov_log = marginal_covariance(J, 2, s2)
+                    if cov_log is not None:
+                        std = (C_s * float(np.sqrt(cov_log[0, 0])),
+                               C_b * float(np.sqrt(cov_log[1, 1])))
+            message = best["message"]
+            if not np.isfinite(std[0]):
+                message += ("; C_s and C_b are not both determined by this target (J^T J "
+                            "singular)")
+            intervals = [(0.0, float("inf"))] * 2
+            identified, record, lower = [False, False], None, None
+            if profile and np.isfinite(best["loss"]):
+                std_log = (np.sqrt(np.diag(cov_log)) if cov_log is not None
+                           else np.array([np.inf, np.inf]))
+                report(len(starts), len(starts), "profile of the loss")
+                threshold = PROFILE_DCHI2 * s2
+                if workers > 1:  # the four sides at once, in the fit's workers
+                    lean = _as_numpy({k: best[k] for k in ("q", "x", "corr", "loss")})
 
-                def run_sides(todo):
-                    done = [None] * len(todo)
-                    parallel.run_chunks(
-                        _profile_task, [(target, mesh, settings, lean, k, sign, threshold, step0,
-                                         profile_iterations, rtol) for k, sign, step0 in todo],
-                        workers, done.__setitem__)
-                    return done
-            else:
-                run_sides = None
-            intervals, identified, agree, record = _profile(
-                best, runs, problem, res, relax_at, jacobian, threshold, std_log,
-                profile_iterations, rtol, run_sides)
-            std = tuple(v if a_ else float("inf") for v, a_ in zip(std, agree))
-            for name, ok, (lo, hi) in zip(("C_s", "C_b"), identified, intervals):
-                if not ok:
-                    bound = (f"{name} > {lo:.3g}" if np.isinf(hi) and lo > 0 else
-                             f"{name} < {hi:.3g}" if lo == 0 and np.isfinite(hi) else
-                             f"{lo:.3g} <= {name} <= {hi:.3g}")
-                    message += (f"; {name} is not determined by this target (95% profile: "
-                                f"{bound})")
-                for side, at in record[f"{name}_failed"].items():
-                    if at is not None:
-                        message += (f"; the profile of {name} stopped at {at:.3g}, where a "
-                                    "relaxation or Hessian solve failed (the state followed "
-                                    f"is no minimum there), so its {side} side is open")
+                    def run_sides(todo, lean=lean, threshold=threshold):
+                        done = [None] * len(todo)
+                        parallel.run_chunks(
+                            _profile_task, [(target, mesh, settings, lean, k, sign, threshold,
+                                             step0, profile_iterations, rtol, gn)
+                                            for k, sign, step0, gn in todo],
+                            workers, done.__setitem__)
+                        return done
+                else:
+                    run_sides = None
+                intervals, identified, agree, record, lower = _profile(
+                    best, runs, problem, res, relax_at, jacobian, threshold, std_log,
+                    profile_iterations, rtol, run_sides)
+                std = tuple(v if a_ else float("inf") for v, a_ in zip(std, agree))
+                for name, ok, (lo, hi) in zip(("C_s", "C_b"), identified, intervals):
+                    if not ok:
+                        bound = (f"{name} > {lo:.3g}" if np.isinf(hi) and lo > 0 else
+                                 f"{name} < {hi:.3g}" if lo == 0 and np.isfinite(hi) else
+                                 f"{lo:.3g} <= {name} <= {hi:.3g}")
+                        message += (f"; {name} is not determined by this target (95% profile: "
+                                    f"{bound})")
+                    for side, at in record[f"{name}_failed"].items():
+                        if at is not None:
+                            message += (f"; the profile of {name} stopped at {at:.3g}, where a "
+                                        "relaxation or Hessian solve failed (the state followed "
+                                        f"is no minimum there), so its {side} side is open")
+            if lower is None or restart == PROFILE_RESTARTS:
+                break
+            # The profile met a clearly lower loss: the best run was no
+            # minimum (PROFILE_RESTARTS). Go on from there, as from a start.
+            loss_p, q_p, (x_p, corr_p), r_p = lower
+            C = np.exp(q_p[:2])
+            report(len(starts), len(starts), f"the profile met a lower loss, {loss_p:.3g}, "
+                   f"at ({C[0]:.4g}, {C[1]:.4g}): the fit goes on from there")
+            out = _run_lm(dict(q=np.asarray(q_p, float), x=x_p, corr=corr_p,
+                               r=np.asarray(r_p), lam=LM_DAMPING, history=[], iterations=0,
+                               posed_at=np.asarray(q_p[:2], float).copy()),
+                          problem, res, relax_at, jacobian, max_iterations, rtol, pose_jac)
+            out["start"] = (float(C[0]), float(C[1]))
+            out["profile"] = True
+            runs.append(out)
+        minimum = lower is None
+        if not minimum:
+            C = np.exp(lower[1][:2])
+            message += (f"; the profile met a lower loss, {lower[0]:.3g} at ({C[0]:.4g}, "
+                        f"{C[1]:.4g}), after {PROFILE_RESTARTS} fits from such points: this "
+                        "fit is no minimum of the loss")
     rho, fits = None, True
     if problem.measured is not None and np.isfinite(best["loss"]):
         rho, fits, limit = _run_fits(problem, best)
@@ -1666,7 +1753,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                         "which count noise only, are too narrow and no constant is reported "
                         "identified")
     return FitResult(C_s=C_s, C_b=C_b, C_s_std=std[0], C_b_std=std[1], loss=best["loss"],
-                     converged=bool(best["converged"]), message=message,
+                     converged=bool(best["converged"]) and minimum, message=message,
                      status=int(best["status"]),
                      history=best["history"],
                      starts=[dict(start_C_s=o["start"][0], start_C_b=o["start"][1],
@@ -1674,6 +1761,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                                   loss=o["loss"], converged=bool(o["converged"]),
                                   status=int(o["status"]), message=o["message"],
                                   hop=bool(o.get("hop", False)),
+                                  profile=bool(o.get("profile", False)),
                                   retired=bool(o.get("retired", False)),
                                   iterations=int(o.get("iterations", 0)),
                                   pose_searches=int(o.get("pose_searches", 0)),

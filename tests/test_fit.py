@@ -346,6 +346,64 @@ def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
         a.fit(cloud, small, race="yes")
 
 
+def test_a_profile_that_meets_a_lower_loss_goes_on_from_there():
+    """A fit whose best run is no minimum (here stopped after one iteration):
+    its profile meets a loss lower by more than the profile's threshold, so
+    the fit goes on from that point (PROFILE_RESTARTS; listed in ``starts``
+    with ``profile`` True) and reports that run, whose loss is below the
+    start's; without the profile the start's run is the result
+    (icosphere(4), a disc (100, 4))."""
+    small = a.icosphere(4, 0.75)
+    x, ok = equilibrium(a.Params.create(100.0, 4.0), small, tol=1e-9, precondition="none")
+    cloud = _measured(np.asarray(x), np.asarray(small.faces), np.random.default_rng(1))
+    options = dict(starts=[(130.0, 3.3)], max_iterations=1, progress=False)
+    plain = a.fit(cloud, small, profile=False, **options)
+    r = a.fit(cloud, small, **options)
+    first, *later = r.starts
+    assert not first["profile"] and later and all(s["profile"] for s in later)
+    assert first["loss"] == plain.loss and first["C_s"] == plain.C_s
+    assert r.loss == min(s["loss"] for s in r.starts) < first["loss"] - r.profile["delta_loss"]
+    assert r.loss == later[-1]["loss"] and (r.C_s, r.C_b) == (later[-1]["C_s"], later[-1]["C_b"])
+    # The run from the profile started where the profile met the lower loss,
+    # not where the start ended.
+    assert (later[0]["start_C_s"], later[0]["start_C_b"]) != (first["C_s"], first["C_b"])
+    assert not r.converged  # one iteration: the iteration limit, said so
+
+
+def test_a_profile_step_that_jumps_is_halved():
+    """_profile_side on a made-up loss (each refit answers at once): where
+    the loss is the quadratic the Gauss-Newton half-width gn predicts, the
+    crossing is found from the first step, exactly; where it jumps to 100
+    times the threshold beyond 0.07 (a refit that followed another state),
+    the step is halved (PROFILE_BISECTIONS times) and the bound put at the
+    end of the last step, past the jump and within the last bracket, where
+    interpolating the one far step would have put it at 0.001."""
+    import types
+
+    from adhesive_shell import fitting
+
+    q0 = np.array([np.log(100.0), np.log(2.0)])
+    best = dict(q=q0, loss=1.0, x=None, corr=None)
+    threshold, gn = 0.01, 0.1
+
+    def side(jump):
+        def refit(q, k, aux, *args):
+            t = abs(q[k] - q0[k])
+            loss = 1.0 + (100 * threshold if t > jump else threshold * (t / gn) ** 2)
+            return q, aux, loss, np.zeros(3)
+
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(fitting, "_refit", refit)
+            return fitting._profile_side(1, -1.0, best, types.SimpleNamespace(), None, None, None,
+                                         threshold, 0.1, 8, 1e-6, gn)
+
+    d, points, lowest, failed = side(np.inf)
+    assert d == pytest.approx(gn) and len(points) == 1 and lowest is None and failed is None
+    d, points, lowest, failed = side(0.07)
+    assert len(points) == 1 + fitting.PROFILE_BISECTIONS
+    assert 0.07 < d <= 0.07 + 0.1 / 2 ** fitting.PROFILE_BISECTIONS
+
+
 #: Made-up starts of the race, (cost per iteration, loss): iterations to converge.
 _MADE_UP = {(10.0, 1e-3): 2, (1.0, 1.0): 30, (1.0, 2e-3): 1, (1.0, 3.0): 30}
 
