@@ -646,7 +646,8 @@ def _cmd_fit(args):
     for s in result.starts:
         note = (" (stopped by the race)" if s["retired"] else
                 "" if s["converged"] else " (not converged)")
-        print(f"  start ({s['start_C_s']:g}, {s['start_C_b']:g}) -> ({s['C_s']:.4g}, "
+        kind = "hop from" if s["hop"] else "from the profile at" if s["profile"] else "start"
+        print(f"  {kind} ({s['start_C_s']:.4g}, {s['start_C_b']:.4g}) -> ({s['C_s']:.4g}, "
               f"{s['C_b']:.4g}), loss {s['loss']:.3g}{note}")
     if args.json:
         _write_json(args.json, json_safe(result.as_dict()))

@@ -147,8 +147,14 @@ of M points: the noise level the fit itself estimates; 1 for observables
 with given uncertainties), or until it is a factor ``PROFILE_RANGE`` = 100
 away (that side then open: a one-sided bound). The crossing is interpolated
 linearly in sqrt(rise) between the last two points (exact for a quadratic
-loss). The interval is widened to every other start that ended within
-delta_loss of the best loss. A constant is *identified* when its interval is
+loss), except where a step rises by more than PROFILE_JUMP times the
+larger of delta_loss and the Gauss-Newton prediction: that step is halved,
+at most PROFILE_BISECTIONS times, and a last step that still jumps puts the
+bound at its end (a refit that far off may have followed another state).
+Where a scan meets a loss below the best's by more than delta_loss, the fit
+goes on from that point and is profiled again (PROFILE_RESTARTS). The
+interval is widened to every other start that ended within delta_loss of
+the best loss. A constant is *identified* when its interval is
 bounded and within a factor ``PROFILE_IDENTIFIED`` = 2 of the fit on both
 sides, and no such start lies outside; the Gauss-Newton standard error is
 reported only where the constant is identified and the profile's two sides
@@ -1752,8 +1758,15 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                         "minimum, or a mesh coarser than the measured shape), so the intervals, "
                         "which count noise only, are too narrow and no constant is reported "
                         "identified")
+    converged = bool(best["converged"]) and minimum
+    if not converged and any(identified):
+        # Intervals about a point that is no minimum of the loss are no
+        # confidence intervals: nothing is reported identified.
+        identified, std = [False, False], (float("inf"), float("inf"))
+        message += ("; the fit has not converged, so its intervals are not confidence "
+                    "intervals and no constant is reported identified")
     return FitResult(C_s=C_s, C_b=C_b, C_s_std=std[0], C_b_std=std[1], loss=best["loss"],
-                     converged=bool(best["converged"]) and minimum, message=message,
+                     converged=converged, message=message,
                      status=int(best["status"]),
                      history=best["history"],
                      starts=[dict(start_C_s=o["start"][0], start_C_b=o["start"][1],

@@ -367,7 +367,10 @@ def test_a_profile_that_meets_a_lower_loss_goes_on_from_there():
     # The run from the profile started where the profile met the lower loss,
     # not where the start ended.
     assert (later[0]["start_C_s"], later[0]["start_C_b"]) != (first["C_s"], first["C_b"])
-    assert not r.converged  # one iteration: the iteration limit, said so
+    # One iteration: the iteration limit, said so; intervals about a point
+    # that is no minimum are no confidence intervals, so nothing is identified.
+    assert not r.converged and "not converged" in r.message
+    assert not (r.C_s_identified or r.C_b_identified) and np.isinf(r.C_s_std)
 
 
 def test_a_profile_step_that_jumps_is_halved():
