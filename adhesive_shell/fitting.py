@@ -85,7 +85,9 @@ start has converged on a fit, all go on. Why these conditions: a start far
 behind early can still end best. On a side view of a disc (100, 4)
 (``python studies/partial_views/run.py 6``, the fits from the default
 starts) the start from (1000, 1000) had 70 times the loss of the best after
-one iteration and ended 21% below it, at (97.5, 4.31); a race against the
+one iteration and ended 21% below it, at (97.5, 4.31) (before the starts
+were relaxed at their constants exactly; now three starts end at (101.1,
+3.80), level); a race against the
 best start so far, whether or not it had converged, stopped it, and the fit
 reported C_s = 106.5 with a 95% interval, (100.5, 112.3), that excludes the
 truth (the check that the model fits, whose limit is 5/sqrt(M) for
