@@ -127,7 +127,7 @@ studies/fit_hop). The runs of the hops are in ``starts`` (``hop: True``).
 Chosen over the linear least-squares estimate of (C_s, C_b) from the
 equilibrium condition at the tethered shape, which was tried first: on the
 ring of the paper's mesh its estimates drifted away from the truth (C_s/C_b
-from 119 to 282 in eight rounds, for 75: studies/fit_hop) because the
+from 119 to 278 in eight rounds, for 75: studies/fit_hop) because the
 tangential placement of the beads and the data's noise enter its forces;
 and over a coarse scan of the plane, which needs a grid point within a few
 percent of the truth.
