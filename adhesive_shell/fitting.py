@@ -998,7 +998,7 @@ PROFILE_RESTARTS = 2
 def _refit(q, k, aux, problem, res, relax_at, jacobian, max_iterations, rtol):
     """The loss minimised over every parameter but q[k] (log C_k, held),
     warm-started from ``aux`` = (shape, correspondences) at nearby constants:
-    one point of a profile. Returns (q, aux, loss, residuals) or None where a
+    one point of a profile. Returns (q, aux, loss) or None where a
     relaxation or Hessian solve failed."""
     free = np.array([i for i in range(len(q)) if i != k])
     held = np.asarray(q, float)
@@ -1032,7 +1032,7 @@ def _refit(q, k, aux, problem, res, relax_at, jacobian, max_iterations, rtol):
                               residual_variance=_residual_variance(problem))
     if out.status == int(Status.SUBSOLVE_FAILED) and not out.history[1:]:
         return None
-    return full(out.q), out.aux, out.loss, np.asarray(out.residuals)
+    return full(out.q), out.aux, out.loss
 
 
 def _profile_side(k, sign, best, problem, res, relax_at, jacobian, threshold, step0,
@@ -1041,8 +1041,8 @@ def _profile_side(k, sign, best, problem, res, relax_at, jacobian, threshold, st
     2 step0, 4 step0, ... up to log PROFILE_RANGE), re-fitting the rest at
     each, warm-started from the point before; return (distance in log C_k
     where the loss has risen by ``threshold``, or inf; the (log C_k, loss)
-    points; the lowest point met, (loss, q, (shape, correspondences),
-    residuals), or None where none is below the fit's loss; the C_k at which
+    points; the lowest point met, (loss, q, shape), or None where none is
+    below the fit's loss; the C_k at which
     a refit failed (a relaxation or Hessian solve: the state followed is no
     minimum there), which leaves that side open, else None).
 
@@ -1078,10 +1078,10 @@ def _profile_side(k, sign, best, problem, res, relax_at, jacobian, threshold, st
         out = _refit(q, k, aux, problem, res, relax_at, jacobian, max_iterations, rtol)
         if out is None:
             return np.inf, points, lowest, float(np.exp(q[k]))
-        q, aux_t, loss, r = out
+        q, aux_t, loss = out
         points.append((float(q[k]), float(loss)))
         if loss < (loss0 if lowest is None else lowest[0]):
-            lowest = (float(loss), q, aux_t, r)
+            lowest = (float(loss), q, aux_t[0])
         rise = max(loss - loss0, 0.0)
         if rise >= threshold:
             if jumped(t, rise) and bisections < PROFILE_BISECTIONS:
@@ -1361,8 +1361,8 @@ def _as_numpy(out):
 #: (2914, 5.2) and (1602, 1e-7) without the race, 30 slow iterations each
 #: that set the fit's time (243 s against 72 s with the race), before the
 #: starts were relaxed at their constants exactly; now both reach the best
-#: minimum there, and the race stops them after 2 and 4 iterations (35 s
-#: against 27 s).
+#: minimum there, and the race stops them after 2 and 4 iterations (31 s
+#: against 26 s).
 RACE_ROUNDS = (2, 4, 7, 10)
 RACE_FACTOR = 10.0
 #: Levenberg-Marquardt iterations per task of a round computed ahead of the
@@ -1703,7 +1703,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                 if workers > 1:  # the four sides at once, in the fit's workers
                     lean = _as_numpy({k: best[k] for k in ("q", "x", "corr", "loss")})
 
-                    def run_sides(todo, lean=lean, threshold=threshold):
+                    def run_sides(todo):
                         done = [None] * len(todo)
                         parallel.run_chunks(
                             _profile_task, [(target, mesh, settings, lean, k, sign, threshold,
@@ -1732,15 +1732,14 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
             if lower is None or restart == PROFILE_RESTARTS:
                 break
             # The profile met a clearly lower loss: the best run was no
-            # minimum (PROFILE_RESTARTS). Go on from there, as from a start.
-            loss_p, q_p, (x_p, corr_p), r_p = lower
+            # minimum (PROFILE_RESTARTS). Go on from there, as from a hop's
+            # shape (the profile's point holds its pose).
+            loss_p, q_p, x_p = lower
             C = np.exp(q_p[:2])
             report(len(starts), len(starts), f"the profile met a lower loss, {loss_p:.3g}, "
                    f"at ({C[0]:.4g}, {C[1]:.4g}): the fit goes on from there")
-            out = _run_lm(dict(q=np.asarray(q_p, float), x=x_p, corr=corr_p,
-                               r=np.asarray(r_p), lam=LM_DAMPING, history=[], iterations=0,
-                               posed_at=np.asarray(q_p[:2], float).copy()),
-                          problem, res, relax_at, jacobian, max_iterations, rtol, pose_jac)
+            out = _fit_start(q_p, problem, res, pose_jac, relax_at, jacobian, max_iterations,
+                             rtol, x0=x_p)
             out["start"] = (float(C[0]), float(C[1]))
             out["profile"] = True
             runs.append(out)

@@ -393,7 +393,7 @@ def test_a_profile_step_that_jumps_is_halved():
         def refit(q, k, aux, *args):
             t = abs(q[k] - q0[k])
             loss = 1.0 + (100 * threshold if t > jump else threshold * (t / gn) ** 2)
-            return q, aux, loss, np.zeros(3)
+            return q, aux, loss
 
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(fitting, "_refit", refit)
