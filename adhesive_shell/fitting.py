@@ -20,7 +20,9 @@ relaxes from the previous accepted minimum (the same branch) and, since a
 buckled shell has several minima, also from the seeded fresh start, which may
 reach the target's; the better fit is kept. Once the accepted state fits a
 measured shape to its noise (:func:`model_fits`), the fresh relaxation is
-skipped: no other minimum can fit the data better than their noise. The loss is a
+skipped: no other minimum can fit the data better than their noise; so it is
+where the accepted state is the seeded start's own at nearby constants
+(:data:`SEEDED_MOVE`). The loss is a
 sum of squared residuals, minimised by Levenberg-Marquardt (damped
 Gauss-Newton) in theta: two parameters and a least-squares loss make
 Gauss-Newton steps far cheaper in relaxations than a first-order optax loop
@@ -759,8 +761,11 @@ def _fit_start(q0, problem, res, pose_jac, relax_at, jacobian, max_iterations, r
     if problem.n_pose and q.size == 2:
         q = np.concatenate([q, _start_pose(problem, res, pose_jac, x)])
     x, corr, r, _ = _best_candidate([(x, ok)], q[2:], problem, res)
+    # A start relaxed here from the seeded start is that start's state at q0
+    # (SEEDED_MOVE); a given shape (a hop's, the profile's) is not.
     run = dict(q=q, x=x, corr=corr, r=np.asarray(r), lam=LM_DAMPING, history=[],
-               iterations=0, posed_at=q[:2].copy())
+               iterations=0, posed_at=q[:2].copy(),
+               seeded_at=None if x0 is not None else q[:2].copy())
     return _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol, pose_jac)
 
 
@@ -779,6 +784,27 @@ def _residual_variance(problem):
     """s^2 for STD_TOL: 1 for observables (residuals in units of their
     uncertainties), else None (the estimate loss / (m - p))."""
     return 1.0 if problem.measured is None else None
+
+
+#: A trial step skips the relaxation from the seeded start where the
+#: accepted state is that start's own state at constants within this of the
+#: trial's (in log C, each: ``seeded_at``, set where the seeded relaxation
+#: won or reached the same shape, :data:`SEEDED_SAME`): nearby, the seeded
+#: start reaches that same state, which the warm relaxation follows. Further
+#: away (a buckling threshold may lie between), the seeded relaxation is
+#: tried again. Measured (a scratch trace of the start from (100, 1.1) of
+#: ``studies/fit_recovery/run.py --default-starts``' 6-ridge polygon
+#: (350, 2) seen as a cloud): after the seeded relaxation won the first step,
+#: the two candidates of each of the next 29 trial steps were the same
+#: shape to 5e-6 sigma, over constants from (205, 3.07) to (346, 2.06); the
+#: seeded relaxations, 0.93 s each against 0.21 s for the warm one, were 29 s
+#: of the start's 53 s (one worker, the profile included); with this rule, 11
+#: seeded relaxations instead of 31, and 40 s, to the same minimum.
+SEEDED_MOVE = float(np.log(1.25))
+#: Two relaxed candidates are the same state where no bead differs by more
+#: than this (sigma): the relaxation's own spread is ~1e-6 there, another
+#: state differs by ~0.1.
+SEEDED_SAME = 1e-3
 
 
 #: Levenberg-Marquardt's initial damping in a fit: its own default.
@@ -823,32 +849,42 @@ def _run_lm(run, problem, res, relax_at, jacobian, max_iterations, rtol, pose_ja
 
     def residuals(y, args):
         """The best fitting candidate at q, warm-started from the accepted
-        shape: ``((r, (x, corr, fits)) or None, failed relaxations)``."""
-        q, (x_prev, _, fitted) = y
-        candidates = relax_at(q[:2], x_prev, q[2:], fresh=not (fitted and fitted[1]))
+        shape: ``((r, (x, corr, fits, seeded_at)) or None, failed
+        relaxations)``; seeded_at: the constants where the accepted state was
+        the seeded start's own (:data:`SEEDED_MOVE`), or None."""
+        q, (x_prev, _, fitted, seeded_at) = y
+        near = (seeded_at is not None
+                and float(np.max(np.abs(q[:2] - seeded_at))) < SEEDED_MOVE)
+        candidates = relax_at(q[:2], x_prev, q[2:],
+                              fresh=not (fitted and fitted[1]) and not near)
         best = _best_candidate(candidates, q[2:], problem, res)
         failed = sum(not ok_try for _, ok_try in candidates)
         if best is None:
             return None, failed
-        return (best[2], (best[0], best[1], fits(best[2]))), failed
+        if len(candidates) == 2:  # the warm one and the seeded one
+            (x_warm, ok_warm), (x_seeded, ok_seeded) = candidates
+            same = ok_warm and float(jnp.max(jnp.abs(x_warm - x_seeded))) < SEEDED_SAME
+            seeded_at = q[:2].copy() if ok_seeded and (best[0] is x_seeded or same) else None
+        return (best[2], (best[0], best[1], fits(best[2]), seeded_at)), failed
 
     def jacobian_at(y, args):
-        q, (x, corr, _) = y
+        q, (x, corr, *_) = y
         return jacobian(q, x, corr)
 
     start_fits = run["model_fits"] if "model_fits" in run else fits(run["r"])
     out = levenberg_marquardt(residuals, jacobian_at, run["q"],
-                              (run["x"], run["corr"], start_fits), run["r"],
-                              max_iterations=max_iterations, rtol=rtol,
+                              (run["x"], run["corr"], start_fits, run.get("seeded_at")),
+                              run["r"], max_iterations=max_iterations, rtol=rtol,
                               max_step=1.0, n_bounded=2, step_tol=1e-5, lam0=run["lam"],
                               std_tol=STD_TOL, residual_variance=_residual_variance(problem))
-    x, corr, model_fits = out.aux
+    x, corr, model_fits, seeded_at = out.aux
     history = run["history"] + out.history[1:] if run["history"] else out.history
     out = dict(q=out.q, x=x, loss=out.loss, history=history, converged=out.converged,
                status=out.status, message=out.message, n_res=len(out.residuals), corr=corr,
                r=np.asarray(out.residuals), lam=out.lam,
                iterations=run["iterations"] + out.iterations,
-               clipped=run.get("clipped", []) + out.clipped, J=out.jacobian)
+               clipped=run.get("clipped", []) + out.clipped, J=out.jacobian,
+               seeded_at=seeded_at)
     if model_fits is not None:
         out["model_fits"] = model_fits  # of r: what _run_fits would compute
     out["pose_searches"] = run.get("pose_searches", 0)

@@ -59,6 +59,42 @@ def test_fit_observables_recovers_constants_within_uncertainty(mesh):
         assert abs(got - true) / true < 0.05, (name, got, true)
 
 
+def test_a_trial_step_near_the_seeded_state_skips_the_seeded_relaxation(mesh, monkeypatch):
+    """A trial step within SEEDED_MOVE of constants where the seeded start
+    gave the accepted state relaxes from the accepted state alone: from a
+    start 10% off, every trial step of a fit of observables lies that near
+    the start, which was relaxed from the seeded start, so the fit relaxes
+    from the seeded start at most once (the start itself), against once per
+    trial step with SEEDED_MOVE = 0; the same constants, the two candidates
+    being the same state there."""
+    from adhesive_shell import fitting
+
+    x, ok = equilibrium(a.Params.create(100.0, 4.0), mesh, tol=1e-9)
+    obs = {k: float(v) for k, v in observable_values(x, mesh).items()}
+    target = {"H_over_R": (obs["H_over_R"], 1e-5), "Delta": (obs["Delta"], 1e-3 * obs["Delta"]),
+              "contact_radius": (obs["contact_radius"], 1e-4)}
+    seeded = []
+    real = fitting.equilibrium
+
+    def counting(*args, **kwargs):
+        seeded.append(kwargs.get("x0") is None)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(fitting, "equilibrium", counting)
+    options = dict(starts=[(110.0, 3.7)], profile=False, progress=False, workers=1)
+    near = fit(target, mesh, **options)
+    n_near, trials_near = sum(seeded), len(seeded)
+    seeded.clear()
+    monkeypatch.setattr(fitting, "SEEDED_MOVE", 0.0)
+    every = fit(target, mesh, **options)
+    assert near.converged and every.converged
+    assert n_near <= 1 and trials_near >= 3
+    assert sum(seeded) >= len(seeded) // 2 >= 2  # a seeded and a warm one per trial step
+    for name in ("C_s", "C_b"):
+        assert (abs(getattr(near, name) - getattr(every, name))
+                <= 1e-3 * getattr(near, f"{name}_std")), name
+
+
 def test_one_observable_cannot_pin_two_constants(mesh):
     x, _ = equilibrium(a.Params.create(100.0, 4.0), mesh, tol=1e-9)
     target = {"H_over_R": float(observable_values(x, mesh)["H_over_R"])}
