@@ -14,6 +14,8 @@ rows of a phase diagram differ several-fold in cost). ``workers == 1`` calls
 ``run_dynamic(fn, schedule, workers, on_done)`` is the same pool for work
 whose next tasks depend on the results so far: ``schedule()`` is asked for
 a task each time a worker is free (fit's race between its starts).
+A worker whose parent has died (killed outright, no clean-up run) ends
+itself within :data:`ORPHAN_POLL` seconds instead of finishing its task.
 
 Decision: processes, not threads or XLA host devices. A relaxation is a
 ``while_loop`` of small kernels whose run time is dispatch and one core's
@@ -57,6 +59,7 @@ import os
 import pickle
 import queue
 import threading
+import time
 
 import numpy as np
 
@@ -104,9 +107,7 @@ def keep_workers(workers: int):
         return
     import jax
 
-    pool = concurrent.futures.ProcessPoolExecutor(
-        max_workers=workers - 1, mp_context=multiprocessing.get_context("spawn"),
-        initializer=_init_worker, initargs=(bool(jax.config.jax_enable_x64),))
+    pool = _new_pool(workers - 1)
     _KEPT = (pool, workers - 1)
     try:
         yield
@@ -115,10 +116,39 @@ def keep_workers(workers: int):
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _init_worker(x64: bool):
+def _new_pool(helpers: int):
+    """``helpers`` spawned worker processes with this process's float64
+    setting, each watching that this process lives (:data:`ORPHAN_POLL`)."""
+    import jax
+
+    return concurrent.futures.ProcessPoolExecutor(
+        max_workers=helpers, mp_context=multiprocessing.get_context("spawn"),
+        initializer=_init_worker, initargs=(bool(jax.config.jax_enable_x64), os.getpid()))
+
+
+#: Seconds between a worker's checks that the process that spawned it still
+#: runs. A parent killed outright (SIGKILL, or SIGTERM's default, which runs
+#: no clean-up) cannot stop its workers, and a worker would otherwise finish
+#: its task, a whole round of a fit's start or a row of a sweep, for nobody,
+#: holding a core: so a worker whose parent has gone ends itself.
+ORPHAN_POLL = 1.0
+
+
+def _init_worker(x64: bool, parent: int | None = None):
     import jax
 
     jax.config.update("jax_enable_x64", bool(x64))
+    if parent is not None:
+        threading.Thread(target=_end_with, args=(parent,), daemon=True,
+                         name="adhesive_shell-parent").start()
+
+
+def _end_with(parent: int):
+    """End this worker once ``parent`` is no longer its parent (it has
+    died, and the worker was handed to another)."""
+    while os.getppid() == parent:
+        time.sleep(ORPHAN_POLL)
+    os._exit(1)
 
 
 def initialize(coordinator_address: str | None = None, num_processes: int | None = None,
@@ -240,13 +270,9 @@ def run_chunks(fn, tasks, workers: int, on_done, on_gathered=None) -> None:
 def _pool(helpers: int):
     """``helpers`` spawned processes: :func:`keep_workers`' pool where it
     has as many (left running), else a new pool for the block."""
-    import jax
-
     if _KEPT is not None and _KEPT[1] >= helpers:
         return contextlib.nullcontext(_KEPT[0])
-    return concurrent.futures.ProcessPoolExecutor(
-        max_workers=helpers, mp_context=multiprocessing.get_context("spawn"),
-        initializer=_init_worker, initargs=(bool(jax.config.jax_enable_x64),))
+    return _new_pool(helpers)
 
 
 def run_dynamic(fn, schedule, workers: int, on_done) -> None:

@@ -2,6 +2,9 @@
 the same numbers as one process, every chunk written, errors raised."""
 
 import os
+import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -151,3 +154,60 @@ def test_two_workers_give_the_grid_of_one(tmp_path):
     again = a.phase_diagrams(cs, cb, ("down", "up"), mesh=mesh, workers=2, out_dir=tmp_path,
                              progress=False)
     np.testing.assert_array_equal(again["up"]["E_tot"], two["up"]["E_tot"])
+
+
+_ORPHAN_PARENT = '''
+import os, sys, time
+from adhesive_shell import parallel
+
+def work(path):
+    with open(path, "w") as f:
+        f.write(str(os.getpid()))
+    time.sleep(120)
+
+if __name__ == "__main__":
+    tasks = iter([(k, (os.path.join(sys.argv[1], f"task{k}"),)) for k in range(2)])
+    parallel.run_dynamic(work, lambda: next(tasks, None), 2, lambda k, r: None)
+'''
+
+
+def _running(pid):
+    """Whether process pid runs (not ended, not a zombie), from /proc."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads /proc")
+def test_a_worker_ends_when_its_parent_is_killed(tmp_path):
+    """A parent killed outright (SIGKILL: none of its clean-up runs) leaves
+    no worker computing its task for nobody: the worker, in the middle of a
+    two-minute task, sees its parent gone and ends (parallel.ORPHAN_POLL)."""
+    script = tmp_path / "parent.py"
+    script.write_text(_ORPHAN_PARENT)
+    parent = subprocess.Popen([sys.executable, str(script), str(tmp_path)])
+    try:
+        files = [tmp_path / f"task{k}" for k in range(2)]
+        deadline = time.monotonic() + 120
+        while not all(f.exists() and f.read_text() for f in files):
+            assert time.monotonic() < deadline and parent.poll() is None
+            time.sleep(0.1)
+        pids = {int(f.read_text()) for f in files}
+        workers = pids - {parent.pid}
+        assert len(workers) == 1 and parent.pid in pids  # one task here, one in the worker
+        worker = workers.pop()
+        assert _running(worker)
+        parent.kill()
+        parent.wait()
+        deadline = time.monotonic() + 10 * parallel.ORPHAN_POLL + 5
+        while _running(worker) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _running(worker)
+    finally:
+        parent.kill()
+        for f in tmp_path.glob("task*"):
+            pid = int(f.read_text() or 0)
+            if pid and pid != parent.pid and _running(pid):
+                os.kill(pid, signal.SIGKILL)
