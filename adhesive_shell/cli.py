@@ -251,8 +251,8 @@ def _parser():
                    help="skip the profile intervals of the constants (faster; the standard "
                         "errors are then the Gauss-Newton ones, unchecked)")
     p.add_argument("--no-race", dest="race", action="store_false",
-                   help="run every start to its end; by default, after 2, 4, 7 and 10 "
-                        "iterations the starts over 10 times the loss of a start that "
+                   help="run every start to its end; by default, after 2, 4, 7, 10, 15, 20 "
+                        "and 25 iterations the starts over 10 times the loss of a start that "
                         "converged on a fit of the data stop, unless still travelling at the "
                         "step limit")
     _add_progress(p)

@@ -1398,8 +1398,15 @@ def _as_numpy(out):
 #: that set the fit's time (243 s against 72 s with the race), before the
 #: starts were relaxed at their constants exactly; now both reach the best
 #: minimum there, and the race stops them after 2 and 4 iterations (31 s
-#: against 26 s).
-RACE_ROUNDS = (2, 4, 7, 10)
+#: against 26 s). Rounds every 5 iterations after the 10th, because the best
+#: start may converge only there: on a 6-ridge polygon (350, 2) (fit_time's
+#: cloud) the starts from (150, 2) and (100, 1.1) converged after 13 and 17
+#: iterations, and the starts from (1000, 1000) and (150, 9), 36 times behind
+#: on another state, ran on to 30 and 25 iterations; with these rounds they
+#: stop after 15, and the fit takes 67 s against 110 s, the same fit
+#: (``--targets '350,2;100,1.1;150,9' --baseline da29567``, section "Fit time
+#: against commit da29567" of benchmarks/results/RESULTS.md).
+RACE_ROUNDS = (2, 4, 7, 10, 15, 20, 25)
 RACE_FACTOR = 10.0
 #: Levenberg-Marquardt iterations per task of a round computed ahead of the
 #: decision on the round before (with several workers: :func:`_race`). A
