@@ -591,10 +591,14 @@ class _HeightMap(_Cloud):
         return jnp.where(over, vertical * self.scale, super().residuals(x, pose, face))
 
     def correspond(self, x, pose):
-        top, _ = measurement.top_surface(x, self.faces, *self.moved_now(pose)[:, :2].T)
-        near = super().correspond(x, pose)
+        """The topmost triangle over each moved pixel, else (beyond the
+        outline) the nearest triangle, found for those pixels alone."""
+        x, moved = np.asarray(x), self.moved_now(pose)
+        top, _ = measurement.top_surface(x, self.faces, *moved[:, :2].T)
         over = top >= 0
-        return np.where(over, top, near), over
+        if not over.all():
+            top[~over] = measurement.nearest_triangle(x, self.faces, moved[~over])
+        return top, over
 
 
 class _Silhouette(_Problem):

@@ -148,22 +148,76 @@ class Silhouette:
 
 def top_surface(x, faces, px, py):
     """For points (px, py): the index of the topmost triangle of shape x over
-    each point (-1 where none) and its height there."""
+    each point (-1 where none) and its height there.
+
+    Each point is tested against the triangles whose xy bounding box may hold
+    it, found in a grid of squares of side the largest box's (a triangle is
+    filed under the square of its box's lower corner, and a point looks in
+    its square and the three below and to the left of it), not against every
+    triangle: the same answer, ties included (the lowest index among equal
+    heights), several times faster on the paper's mesh for a height map's
+    pixels, whose correspondences a fit renews hundreds of times."""
     tri = np.asarray(x, dtype=np.float64)[np.asarray(faces)]
+    px, py = np.asarray(px, dtype=np.float64), np.asarray(py, dtype=np.float64)
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     d = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
     ok = np.abs(d) > 1e-14
     d = np.where(ok, d, 1.0)
-    qx = px[:, None] - a[None, :, 0]
-    qy = py[:, None] - a[None, :, 1]
-    l1 = (qx * (c[None, :, 1] - a[None, :, 1]) - qy * (c[None, :, 0] - a[None, :, 0])) / d
-    l2 = (qy * (b[None, :, 0] - a[None, :, 0]) - qx * (b[None, :, 1] - a[None, :, 1])) / d
-    inside = ok[None, :] & (l1 >= 0) & (l2 >= 0) & (l1 + l2 <= 1)
-    h = a[None, :, 2] + l1 * (b[None, :, 2] - a[None, :, 2]) + l2 * (c[None, :, 2] - a[None, :, 2])
-    h = np.where(inside, h, -np.inf)
-    top = np.argmax(h, axis=1)
-    height = h[np.arange(len(px)), top]
+    m = len(px)
+    if m == 0 or not len(tri):
+        return np.full(m, -1), np.full(m, -np.inf)
+    cand = _box_candidates(tri[:, :, :2], px, py)  # (m, w), -1 padded
+    i = np.maximum(cand, 0)
+    t, dt = tri[i], d[i]  # (m, w, 3, 3), (m, w)
+    ta, ab, ac = t[..., 0, :], t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :]
+    qx, qy = px[:, None] - ta[..., 0], py[:, None] - ta[..., 1]
+    l1 = (qx * ac[..., 1] - qy * ac[..., 0]) / dt
+    l2 = (qy * ab[..., 0] - qx * ab[..., 1]) / dt
+    inside = (cand >= 0) & ok[i] & (l1 >= 0) & (l2 >= 0) & (l1 + l2 <= 1)
+    h = np.where(inside, ta[..., 2] + l1 * ab[..., 2] + l2 * ac[..., 2], -np.inf)
+    height = h.max(axis=1)
+    # The lowest index among equal heights, as argmax over every triangle.
+    top = np.where(h == height[:, None], cand, np.iinfo(np.int64).max).min(axis=1)
     return np.where(np.isfinite(height), top, -1), height
+
+
+def _box_candidates(tri2, px, py):
+    """For points (px, py), the triangles (F, 3, 2 in xy) whose bounding box
+    may hold each: (M, W) indices, -1 padded. Squares of side h,
+    1.001 times the largest box side (so a box spans at most two squares
+    each way, with room for rounding); a triangle is filed under the square
+    of its box's lower corner, and a point in square (i, j) may lie in the
+    boxes filed under (i - 1 or i, j - 1 or j)."""
+    lo, hi = tri2.min(axis=1), tri2.max(axis=1)
+    h = 1.001 * max(float(np.max(hi - lo)), 1e-12)
+    origin = lo.min(axis=0)
+    cell = np.floor((lo - origin) / h).astype(np.int64)
+    ny = int(cell[:, 1].max()) + 2
+    n_cells = (int(cell[:, 0].max()) + 2) * ny
+    key = cell[:, 0] * ny + cell[:, 1]
+    order = np.argsort(key, kind="stable")
+    first = np.searchsorted(key[order], np.arange(n_cells + 1))
+    pi = np.floor((np.stack([px, py], axis=1) - origin) / h).astype(np.int64)
+    keys, valid = [], []
+    for di in (-1, 0):
+        for dj in (-1, 0):
+            ci, cj = pi[:, 0] + di, pi[:, 1] + dj
+            inside = (ci >= 0) & (cj >= 0) & (ci * ny + cj < n_cells) & (cj < ny)
+            keys.append(np.where(inside, ci * ny + cj, 0))
+            valid.append(inside)
+    keys, valid = np.stack(keys, axis=1), np.stack(valid, axis=1)  # (M, 4)
+    count = np.where(valid, first[keys + 1] - first[keys], 0)
+    per_point = count.sum(axis=1)
+    m, width = len(px), max(int(per_point.max()), 1)
+    out = np.full((m, width), -1, np.int64)
+    flat = count.ravel()
+    total = int(flat.sum())
+    if total:
+        within = np.arange(total) - np.repeat(np.cumsum(flat) - flat, flat)
+        src = order[np.repeat(first[keys].ravel(), flat) + within]
+        col = np.arange(total) - np.repeat(np.cumsum(per_point) - per_point, per_point)
+        out[np.repeat(np.arange(m), per_point), col] = src
+    return out
 
 
 def height_map(x, faces, rng=None, *, spacing: float = 0.1, noise: float = 0.0,

@@ -194,6 +194,44 @@ def _point_triangle_distance(p, a, b, c):
     return best
 
 
+def _top_over_every_triangle(x, faces, px, py):
+    """The topmost triangle over each point by a plain loop over every
+    triangle in order (the first of equal heights), and its height."""
+    top, height = np.full(len(px), -1), np.full(len(px), -np.inf)
+    for k, (p, q) in enumerate(zip(px, py)):
+        for f, (a_, b_, c_) in enumerate(x[faces]):
+            d = (b_[0] - a_[0]) * (c_[1] - a_[1]) - (c_[0] - a_[0]) * (b_[1] - a_[1])
+            if abs(d) <= 1e-14:
+                continue
+            l1 = ((p - a_[0]) * (c_[1] - a_[1]) - (q - a_[1]) * (c_[0] - a_[0])) / d
+            l2 = ((q - a_[1]) * (b_[0] - a_[0]) - (p - a_[0]) * (b_[1] - a_[1])) / d
+            if l1 >= 0 and l2 >= 0 and l1 + l2 <= 1:
+                z = a_[2] + l1 * (b_[2] - a_[2]) + l2 * (c_[2] - a_[2])
+                if z > height[k]:
+                    top[k], height[k] = f, z
+    return top, height
+
+
+def test_top_surface_is_the_topmost_triangle_over_every_one():
+    """measurement.top_surface, which tests each point against the triangles
+    whose bounding boxes may hold it (a grid), against a loop over every
+    triangle of a bumpy shell: points over it and beyond its outline, on its
+    vertices and on the midpoints of its edges (where triangles tie: the
+    lowest index)."""
+    rng = np.random.default_rng(4)
+    m = a.icosphere(4, 0.75)
+    x = np.asarray(m.rest_positions) * (1 + 0.05 * rng.normal(size=(m.n_beads, 1)))
+    faces = np.asarray(m.faces)
+    lo, hi = x[:, :2].min(axis=0) - 0.5, x[:, :2].max(axis=0) + 0.5
+    pts = np.concatenate([rng.uniform(lo, hi, (150, 2)), x[:20, :2],
+                          0.5 * (x[faces[:20, 0], :2] + x[faces[:20, 1], :2])])
+    top, height = measurement.top_surface(x, faces, pts[:, 0], pts[:, 1])
+    want_top, want_height = _top_over_every_triangle(x, faces, pts[:, 0], pts[:, 1])
+    assert (want_top >= 0).sum() > 50 and (want_top < 0).sum() > 20
+    np.testing.assert_array_equal(top, want_top)
+    np.testing.assert_allclose(height, want_height, rtol=0, atol=1e-12)
+
+
 def test_nearest_triangle_and_segment_are_the_exact_nearest(monkeypatch):
     """measurement.nearest_triangle against every triangle of a bumpy shell,
     by the plain point-to-triangle distance (points near the surface, some on
