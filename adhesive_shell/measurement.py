@@ -194,9 +194,7 @@ def _box_candidates(tri2, px, py):
     cell = np.floor((lo - origin) / h).astype(np.int64)
     ny = int(cell[:, 1].max()) + 2
     n_cells = (int(cell[:, 0].max()) + 2) * ny
-    key = cell[:, 0] * ny + cell[:, 1]
-    order = np.argsort(key, kind="stable")
-    first = np.searchsorted(key[order], np.arange(n_cells + 1))
+    order, first = _file_by_cell(cell[:, 0] * ny + cell[:, 1], n_cells)
     pi = np.floor((np.stack([px, py], axis=1) - origin) / h).astype(np.int64)
     keys, valid = [], []
     for di in (-1, 0):
@@ -205,19 +203,34 @@ def _box_candidates(tri2, px, py):
             inside = (ci >= 0) & (cj >= 0) & (ci * ny + cj < n_cells) & (cj < ny)
             keys.append(np.where(inside, ci * ny + cj, 0))
             valid.append(inside)
-    keys, valid = np.stack(keys, axis=1), np.stack(valid, axis=1)  # (M, 4)
-    count = np.where(valid, first[keys + 1] - first[keys], 0)
-    per_point = count.sum(axis=1)
-    m, width = len(px), max(int(per_point.max()), 1)
-    out = np.full((m, width), -1, np.int64)
+    return _cell_members(order, first, np.stack(keys, axis=1), np.stack(valid, axis=1))[0]
+
+
+def _file_by_cell(key, n_cells):
+    """Items filed by their cell's key (0 .. n_cells - 1): ``(order,
+    first)``, the items of cell c being ``order[first[c]:first[c + 1]]``."""
+    order = np.argsort(key, kind="stable")
+    return order, np.searchsorted(key[order], np.arange(n_cells + 1))
+
+
+def _cell_members(order, first, keys, valid=None):
+    """For each row of cell keys (M, K) (those ``valid``, all where None),
+    the items filed under them (:func:`_file_by_cell`), side by side in a
+    row: ``(members (M, W) padded with -1, each row's count (M,))``."""
+    count = first[keys + 1] - first[keys]
+    if valid is not None:
+        count = np.where(valid, count, 0)
+    per_row = count.sum(axis=1)
+    m = len(keys)
+    out = np.full((m, max(int(per_row.max(initial=0)), 1)), -1, np.int64)
     flat = count.ravel()
     total = int(flat.sum())
     if total:
         within = np.arange(total) - np.repeat(np.cumsum(flat) - flat, flat)
         src = order[np.repeat(first[keys].ravel(), flat) + within]
-        col = np.arange(total) - np.repeat(np.cumsum(per_point) - per_point, per_point)
-        out[np.repeat(np.arange(m), per_point), col] = src
-    return out
+        col = np.arange(total) - np.repeat(np.cumsum(per_row) - per_row, per_row)
+        out[np.repeat(np.arange(m), per_row), col] = src
+    return out, per_row
 
 
 def height_map(x, faces, rng=None, *, spacing: float = 0.1, noise: float = 0.0,
@@ -359,9 +372,8 @@ def _nearest_centres(centres, tri, pts, k):
         lo = centres.min(axis=0)
         dims = np.floor((centres.max(axis=0) - lo) / h).astype(np.int64) + 3  # a margin cube
         cell = np.floor((centres - lo) / h).astype(np.int64) + 1
-        key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
-        order = np.argsort(key, kind="stable")
-        first = np.searchsorted(key[order], np.arange(dims.prod() + 1))  # cube c: first[c]...
+        order, first = _file_by_cell((cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2],
+                                     int(dims.prod()))
         pc = np.floor((pts - lo) / h).astype(np.int64) + 1
         inside = np.all((pc >= 1) & (pc <= dims - 2), axis=1)
         pc = np.clip(pc, 1, dims - 2)
@@ -370,18 +382,10 @@ def _nearest_centres(centres, tri, pts, k):
         nb = pc[:, None, :] + off[None]  # (M, 27, 3)
         nkey = (nb[..., 0] * dims[1] + nb[..., 1]) * dims[2] + nb[..., 2]
         # Each point's centres from its 27 cubes, side by side in a row (padded).
-        count = (first[nkey + 1] - first[nkey]).ravel()
-        total = count.sum(axis=None)
-        per_point = count.reshape(m, 27).sum(axis=1)
-        width = int(per_point.max())
-        if width >= k:
-            within = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
-            src = order[np.repeat(first[nkey].ravel(), count) + within]
-            col = np.arange(total) - np.repeat(np.cumsum(per_point) - per_point, per_point)
-            idx = np.zeros((m, width), np.int64)
-            idx[np.repeat(np.arange(m), per_point), col] = src
+        idx, per_point = _cell_members(order, first, nkey)
+        if per_point.max() >= k:
             diff = pts[:, None, :] - centres[idx]
-            d2 = np.where(np.arange(width) < per_point[:, None], _dot(diff, diff), np.inf)
+            d2 = np.where(idx >= 0, _dot(diff, diff), np.inf)
             part = np.argpartition(d2, k - 1, axis=1)[:, :k]
             rows = np.arange(m)[:, None]
             cand = idx[rows, part]

@@ -105,8 +105,6 @@ def keep_workers(workers: int):
     if workers <= 1 or _KEPT is not None:
         yield
         return
-    import jax
-
     pool = _new_pool(workers - 1)
     _KEPT = (pool, workers - 1)
     try:
@@ -134,13 +132,12 @@ def _new_pool(helpers: int):
 ORPHAN_POLL = 1.0
 
 
-def _init_worker(x64: bool, parent: int | None = None):
+def _init_worker(x64: bool, parent: int):
     import jax
 
     jax.config.update("jax_enable_x64", bool(x64))
-    if parent is not None:
-        threading.Thread(target=_end_with, args=(parent,), daemon=True,
-                         name="adhesive_shell-parent").start()
+    threading.Thread(target=_end_with, args=(parent,), daemon=True,
+                     name="adhesive_shell-parent").start()
 
 
 def _end_with(parent: int):
