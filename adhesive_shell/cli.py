@@ -254,7 +254,11 @@ def _parser():
                    help="run every start to its end; by default, after 2, 4, 7, 10, 15, 20 "
                         "and 25 iterations the starts over 10 times the loss of a start that "
                         "converged on a fit of the data stop, unless still travelling at the "
-                        "step limit")
+                        "step limit and within 1000 times that loss")
+    p.add_argument("--no-fallback", dest="fallback", action="store_false",
+                   help="with --start: fit from those starts alone; by default, where none of "
+                        "them converges on a fit of the data, the default starts are fitted "
+                        "too")
     _add_progress(p)
 
     p = _command(sub, "reproduce", "Figures 2-5, summary.json and table.md (paper vs ours)", (
@@ -638,7 +642,8 @@ def _cmd_fit(args):
 
     mesh = icosphere(args.nu, args.radius)
     options = dict(starts=starts, eps=args.eps, sigma=args.sigma,
-                   max_iterations=args.max_iterations, profile=args.profile, race=args.race)
+                   max_iterations=args.max_iterations, profile=args.profile, race=args.race,
+                   fallback=args.fallback)
     if len(targets) > 1:
         return _fit_population(args, [path for _, path in files], targets, mesh, options)
     result = fit(targets[0], mesh, progress=args.progress, workers=args.workers, **options)
@@ -646,7 +651,8 @@ def _cmd_fit(args):
     for s in result.starts:
         note = (" (stopped by the race)" if s["retired"] else
                 "" if s["converged"] else " (not converged)")
-        kind = "hop from" if s["hop"] else "from the profile at" if s["profile"] else "start"
+        kind = ("hop from" if s["hop"] else "from the profile at" if s["profile"] else
+                "default start" if s["fallback"] else "start")
         print(f"  {kind} ({s['start_C_s']:.4g}, {s['start_C_b']:.4g}) -> ({s['C_s']:.4g}, "
               f"{s['C_b']:.4g}), loss {s['loss']:.3g}{note}")
     if args.json:

@@ -81,7 +81,8 @@ state whose model fits the data (residuals uncorrelated,
 :func:`model_fits`), the unfinished starts over :data:`RACE_FACTOR` times its
 loss stop there (``retired: True`` in ``starts``), except a start whose last
 step was clipped at the step limit (a factor e in a constant: it is still
-travelling across the plane); the others go on from where they stopped,
+travelling across the plane) while it is within :data:`RACE_TRAVEL_FACTOR`
+(1000) times that loss; the others go on from where they stopped,
 exactly as if they had not (the iteration carries its damping). Where no
 start has converged on a fit, all go on. Why these conditions: a start far
 behind early can still end best. On a side view of a disc (100, 4)
@@ -114,7 +115,13 @@ state only within a few percent of its constants (at (195, 1.67), 30% from a
 ring at (150, 2), five of six seeds reach a 6-ridge polygon:
 studies/fit_basins). A start farther away converges on another minimum,
 whose residuals are correlated over the surface (:data:`MISFIT_CORRELATION`).
-Then the fit *hops* (at most ``hops`` times): the model shell is pulled onto
+With starts given (``starts=``) of which none converged on a fit of the data,
+the fit first *falls back* on the default starts not among them
+(``fallback=True``, the default; they race as the given starts do): Figure
+2's four points, one per shape class, set the fit in each class's basin,
+which a start 30% off a buckled target may lie outside (studies/fit_recovery:
+the default starts recover the buckled targets its starts 30% off miss).
+Where the best fit still misses the data, the fit *hops* (at most ``hops`` times): the model shell is pulled onto
 the data, minimising E(x) + k/2 sum_i d_i^2 (:data:`TETHER_STIFFNESS` k per
 measured point, d_i the residuals as distances, correspondences renewed
 :data:`TETHER_ROUNDS` times), so that it takes the measured shape with the
@@ -1412,6 +1419,23 @@ def _as_numpy(out):
 #: against commit da29567" of benchmarks/results/RESULTS.md).
 RACE_ROUNDS = (2, 4, 7, 10, 15, 20, 25)
 RACE_FACTOR = 10.0
+#: A start whose last step was clipped at the step limit (still travelling)
+#: is spared by the race only while its loss is within this factor of the
+#: converged fit's. The reference has converged on a fit of the data to its
+#: noise (its neighbouring residuals uncorrelated), so its loss is within a
+#: small factor of the noise floor, and no state lies far below it: a start
+#: 1000 times behind has to fall three decades only to come level. The
+#: recorded starts that ended best from far behind were 70 times behind (the
+#: side view of the module docstring, before any start had converged) and
+#: 4700 times (the start from (1000, 1000) at (120, 5) after its first step,
+#: ``benchmarks/results/fit_time.json``, when no start had converged: the
+#: race stops nothing then). Measured (a scratch timeline of
+#: ``studies/fit_recovery/run.py --default-starts``' 3-ridge polygon
+#: (100, 1.1), two workers): the starts from (1000, 1000) and (150, 9),
+#: 3e4 times behind the converged start from (100, 1.1) at the decision on
+#: round 2, travelled on to (1.8, 71) and (1.7, 77), where each relaxation is
+#: slow, and stopped only after 10 and 7 iterations, 47 s later.
+RACE_TRAVEL_FACTOR = 1000.0
 #: Levenberg-Marquardt iterations per task of a round computed ahead of the
 #: decision on the round before (with several workers: :func:`_race`). A
 #: round that the decision then stops is dropped, and a task already running
@@ -1427,7 +1451,7 @@ RACE_PIECE = 1
 def _race_losers(runs, problem, max_iterations):
     """Indices of the runs that stop after a round of the race (loss over
     RACE_FACTOR times that of the best run that converged on a fit of the
-    data, last step not clipped), and of those that go on (stopped at the
+    data, last step not clipped; clipped, over RACE_TRAVEL_FACTOR times), and of those that go on (stopped at the
     round's iteration limit, iterations left, not stopped by an earlier
     round), and that best loss (None where no run converged on a fit)."""
     unfinished = [k for k, o in enumerate(runs)
@@ -1439,7 +1463,8 @@ def _race_losers(runs, problem, max_iterations):
         return [], unfinished, None
     best = min(done, key=lambda o: o["loss"])["loss"]
     lose = [k for k in unfinished if not runs[k]["loss"] <= RACE_FACTOR * best
-            and runs[k].get("clipped", [])[-1:] != [True]]
+            and (runs[k].get("clipped", [])[-1:] != [True]
+                 or not runs[k]["loss"] <= RACE_TRAVEL_FACTOR * best)]
     return lose, [k for k in unfinished if k not in lose], best
 
 
@@ -1522,8 +1547,10 @@ def _race(starts, limits, problem, workers, report, max_iterations, task_args,
                 partial[k] = None
                 o = states[k][j]
                 o["retired"] = True
+                factor = (RACE_TRAVEL_FACTOR if o.get("clipped", [])[-1:] == [True]
+                          else RACE_FACTOR)
                 o["message"] = (f"stopped after {o['iterations']} iterations: its loss "
-                                f"{o['loss']:.3g} is over {RACE_FACTOR:g} times that of a start "
+                                f"{o['loss']:.3g} is over {factor:g} times that of a start "
                                 f"that converged at {best_loss:.3g}, whose model fits the data")
             decided[0] += 1
             for k in range(n):  # the rounds computed ahead that now count
@@ -1593,7 +1620,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         scene: Scene = PAPER_SCENE, tol: float = 1e-8, max_iterations: int = 30,
         rtol: float = 1e-6, seed: int = 0, progress=None, profile: bool = True,
         profile_iterations: int = 8, hops: int = MAX_HOPS,
-        workers: int | None = 1, race: bool = True) -> FitResult:
+        workers: int | None = 1, race: bool = True, fallback: bool = True) -> FitResult:
     """Fit (C_s, C_b) to a point cloud or to observables (module docstring).
 
     Args:
@@ -1624,6 +1651,12 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         neighbouring residuals correlated, :data:`MISFIT_CORRELATION`), the
         searches from the model pulled onto the data at most (module
         docstring, "Buckled targets"); 0 for none.
+      fallback: with ``starts`` given, where the best of their fits has not
+        converged on a state whose model fits the measured shape, fit from
+        the default starts not among them too, with the race between them,
+        before any hop (module docstring, "Buckled targets"; their runs are
+        in ``starts`` with ``fallback: True``); ``False``: the given starts
+        (and their hops) alone.
       workers: processes the starts run in (default 1, in this process, as
         the package's other Python functions; None: every available core; at
         most one per start; :mod:`~adhesive_shell.parallel`), each start a
@@ -1660,16 +1693,23 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
     hops = checks.integer(hops, "hops", minimum=0)
     if not isinstance(race, (bool, np.bool_)):
         raise ValueError(f"race must be True or False, got race={race!r}")
+    if not isinstance(fallback, (bool, np.bool_)):
+        raise ValueError(f"fallback must be True or False, got fallback={fallback!r}")
     if workers is not None:
         workers = checks.integer(workers, "workers", minimum=1)
+    defaults = [(p[1], p[2]) for p in FIGURE2_POINTS]
+    extra = []  # the fallback starts
     if starts is None:
-        starts = [(p[1], p[2]) for p in FIGURE2_POINTS]
+        starts = defaults
     else:
         starts = checks.real_array(starts, "starts", finite=False)
         if starts.ndim != 2 or starts.shape[1] != 2 or len(starts) == 0:
             raise ValueError("starts must be a non-empty sequence of (C_s, C_b) pairs, got "
                              f"shape {starts.shape}")
         starts = [tuple(float(v) for v in row) for row in starts]
+        if fallback:
+            extra = [d for d in defaults
+                     if not any(np.allclose(d, t, rtol=1e-9, atol=0.0) for t in starts)]
     for cs, cb in starts:
         Params.create(cs, cb, eps, sigma)  # validates
     report = resolve_progress(progress, len(starts), "fit")
@@ -1679,21 +1719,40 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
 
     workers = parallel.resolve_workers(workers, len(starts))
     settings = (eps, sigma, scene, tol, seed, 0)
-    # The race (RACE_ROUNDS): each start runs in rounds, to these iteration
-    # limits; after each round _race_losers stops the starts fallen behind.
-    # Only a measured shape has a noise for a start to fit to: no race for
-    # observables.
-    rounds = ([k for k in RACE_ROUNDS if k < max_iterations]
-              if race and len(starts) > 1 and problem.measured is not None else [])
-    limits = rounds + [max_iterations]
+
+    def limits_for(n):
+        """The race's iteration limits for n starts (RACE_ROUNDS): each start
+        runs in rounds to these; after each round _race_losers stops the starts
+        fallen behind. Only a measured shape has a noise for a start to fit
+        to: no race for observables."""
+        rounds = ([k for k in RACE_ROUNDS if k < max_iterations]
+                  if race and n > 1 and problem.measured is not None else [])
+        return rounds + [max_iterations]
+
+    def task_args(run, start, limit):
+        return target, mesh, settings, run, start, limit, rtol
 
     # One set of spawned workers for the starts' rounds and the profile; this
     # process's own tasks use this fit's functions.
     with parallel.keep_workers(workers), _serving(target, mesh, settings, ctx):
         if workers > 1:
             report(0, len(starts), f"{len(starts)} starts, {workers} workers")
-        runs = _race(starts, limits, problem, workers, report, max_iterations,
-                     lambda run, start, limit: (target, mesh, settings, run, start, limit, rtol))
+        runs = _race(starts, limits_for(len(starts)), problem, workers, report,
+                     max_iterations, task_args)
+        # Given starts that found no converged fit of a measured shape: the
+        # default starts too, before any hop.
+        best = min(runs, key=lambda o: o["loss"])
+        if extra and problem.measured is not None and not (
+                np.isfinite(best["loss"]) and best["converged"] and _run_fits(problem, best)[1]):
+            C = np.exp(best["q"][:2])
+            report(len(starts), len(starts), f"no converged fit of the data from the starts given "
+                   f"(best at ({C[0]:.4g}, {C[1]:.4g}), loss {best['loss']:.3g}): the default "
+                   f"starts too, {', '.join(f'({cs:g}, {cb:g})' for cs, cb in extra)}")
+            more = _race(extra, limits_for(len(extra)), problem, workers, report,
+                         max_iterations, task_args)
+            for o in more:
+                o["fallback"] = True
+            runs += more
         # Buckled targets: while the best fit misses the data, hop from the model
         # pulled onto the data (_hop) and fit again from the best state found.
         for _ in range(hops if tether is not None else 0):
@@ -1822,6 +1881,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
                                   loss=o["loss"], converged=bool(o["converged"]),
                                   status=int(o["status"]), message=o["message"],
                                   hop=bool(o.get("hop", False)),
+                                  fallback=bool(o.get("fallback", False)),
                                   profile=bool(o.get("profile", False)),
                                   retired=bool(o.get("retired", False)),
                                   iterations=int(o.get("iterations", 0)),

@@ -370,6 +370,8 @@ def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
     assert far["iterations"] in fitting.RACE_ROUNDS and good["converged"]
     assert good["iterations"] <= far["iterations"]  # it had converged by that round
     assert not any(s["retired"] for s in every.starts) and every.starts[1]["converged"]
+    # A given start converged on a fit: no default start was added.
+    assert len(raced.starts) == 2 and not any(s["fallback"] for s in raced.starts)
     assert every.starts[1]["pose_searches"] >= 1
     # In two processes a start's next round may run before the decision on
     # the round it follows (and be dropped when that decision stops it): the
@@ -382,17 +384,43 @@ def test_the_race_stops_a_start_far_behind_and_changes_nothing_else():
         a.fit(cloud, small, race="yes")
 
 
+def test_given_starts_without_a_converged_fit_fall_back_on_the_default_starts():
+    """fit(starts=...): where none of the given starts converges on a fit of
+    the data (here: one iteration each), the default starts not among them
+    are fitted too, marked ``fallback``; ``fallback=False`` keeps to the given
+    starts (icosphere(4), a disc (100, 4), no hops)."""
+    from adhesive_shell.paper import FIGURE2_POINTS
+
+    small = a.icosphere(4, 0.75)
+    x, ok = equilibrium(a.Params.create(100.0, 4.0), small, tol=1e-9, precondition="none")
+    cloud = _measured(np.asarray(x), np.asarray(small.faces), np.random.default_rng(1))
+    given = [(130.0, 3.3), (150.0, 9.0)]  # the second is a default start
+    options = dict(starts=given, progress=False, profile=False, hops=0, max_iterations=1)
+    r = a.fit(cloud, small, **options)
+    assert not r.converged
+    starts = [(s["start_C_s"], s["start_C_b"]) for s in r.starts]
+    defaults = [(p[1], p[2]) for p in FIGURE2_POINTS]
+    assert starts[:2] == given and not any(s["fallback"] for s in r.starts[:2])
+    assert starts[2:] == [d for d in defaults if d != (150.0, 9.0)]
+    assert all(s["fallback"] for s in r.starts[2:])
+    alone = a.fit(cloud, small, fallback=False, **options)
+    assert [(s["start_C_s"], s["start_C_b"]) for s in alone.starts] == given
+    assert alone.starts == r.starts[:2]
+    with pytest.raises(ValueError, match="fallback must be True or False"):
+        a.fit(cloud, small, fallback=1)
+
+
 def test_a_profile_that_meets_a_lower_loss_goes_on_from_there():
     """A fit whose best run is no minimum (here stopped after one iteration):
     its profile meets a loss lower by more than the profile's threshold, so
     the fit goes on from that point (PROFILE_RESTARTS; listed in ``starts``
     with ``profile`` True) and reports that run, whose loss is below the
     start's; without the profile the start's run is the result
-    (icosphere(4), a disc (100, 4))."""
+    (icosphere(4), a disc (100, 4); the given start alone, fallback=False)."""
     small = a.icosphere(4, 0.75)
     x, ok = equilibrium(a.Params.create(100.0, 4.0), small, tol=1e-9, precondition="none")
     cloud = _measured(np.asarray(x), np.asarray(small.faces), np.random.default_rng(1))
-    options = dict(starts=[(130.0, 3.3)], max_iterations=1, progress=False)
+    options = dict(starts=[(130.0, 3.3)], max_iterations=1, progress=False, fallback=False)
     plain = a.fit(cloud, small, profile=False, **options)
     r = a.fit(cloud, small, **options)
     first, *later = r.starts
@@ -534,7 +562,8 @@ def test_the_race_waits_for_a_converged_fit_and_spares_travelling_starts():
     converged on a state whose model fits the data (a fit still on its way,
     or a converged misfit, is no reference); then the unfinished starts over
     RACE_FACTOR times its loss stop, except one whose last step was clipped
-    at the step limit (still travelling), and those within the factor go on."""
+    at the step limit (still travelling) while it is within
+    RACE_TRAVEL_FACTOR, and those within the factor go on."""
     import types
 
     from adhesive_shell import fitting
@@ -558,6 +587,11 @@ def test_the_race_waits_for_a_converged_fit_and_spares_travelling_starts():
     losers, go_on, best = fitting._race_losers([run(1e-3, done), far, travelling, near],
                                                problem, 30)
     assert (losers, go_on, best) == ([1], [2, 3], 1e-3)
+    # Travelling, but farther behind than RACE_TRAVEL_FACTOR: it stops too.
+    far_off = run(1e-3 * fitting.RACE_TRAVEL_FACTOR * 1.5, going, last_clipped=True)
+    assert fitting.RACE_TRAVEL_FACTOR > fitting.RACE_FACTOR
+    assert fitting._race_losers([run(1e-3, done), far_off, travelling], problem, 30)[:2] == (
+        [1], [2])
     # A start at its iteration limit is not "unfinished".
     assert fitting._race_losers([run(1e-3, done), run(1.0, going, iterations=30)],
                                 problem, 30)[:2] == ([], [])
