@@ -19,7 +19,8 @@ errors, the errors in units of those, the 95% profile intervals (and whether
 each constant is identified, and whether both contain the truth), the loss,
 the correlation of neighbouring residuals (fitting.misfit_correlation:
 whether the model fits the data to their noise), how many fits the hops
-started (fit's docstring, "Buckled targets") and the wall time. Then the
+started and how many default starts the fit fell back on (fit's docstring,
+"Buckled targets") and the wall time. Then the
 shapes seen in part (PARTIAL) on the paper's mesh: a disc as a height map, a
 side view and a confocal stack without its contact region, and a ring as a
 height map. Last (``--default-starts``, which rewrites that section of
@@ -89,6 +90,7 @@ def interval(bounds, identified):
 def row(label, cls, cs, cb, r, wall):
     ok = all(lo <= t <= hi for (lo, hi), t in zip((r.C_s_interval, r.C_b_interval), (cs, cb)))
     hops = sum(s["hop"] for s in r.starts)
+    fallback = sum(s["fallback"] for s in r.starts)
     return (f"| {label} | {cls} | ({cs:g}, {cb:g}) | {r.C_s:.4g} ± {r.C_s_std:.2g} | "
             f"{r.C_b:.4g} ± {r.C_b_std:.2g} | "
             f"{(r.C_s - cs) / r.C_s_std:+.2f}, {(r.C_b - cb) / r.C_b_std:+.2f} | "
@@ -96,7 +98,7 @@ def row(label, cls, cs, cb, r, wall):
             f"{interval(r.C_b_interval, r.C_b_identified)} | {'yes' if ok else 'no'} | "
             f"{r.loss:.3g} | "
             f"{r.misfit_correlation:.2f}{'' if r.model_fits else ' (model misses data)'} | "
-            f"{hops} | {r.converged} | {wall:.1f} |")
+            f"{hops} | {fallback} | {r.converged} | {wall:.1f} |")
 
 
 def default_starts(report):
@@ -121,8 +123,8 @@ def default_starts(report):
 
 HEADER = ("| mesh | class | true (C_s, C_b) | fitted C_s | fitted C_b | error / std (C_s, C_b) "
           "| 95% profile C_s | 95% profile C_b | intervals contain the truth | loss | "
-          "neighbour correlation | hop fits | converged | wall s |")
-HEADER_RULE = "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+          "neighbour correlation | hop fits | default starts fitted | converged | wall s |")
+HEADER_RULE = "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
 
 
 def main():
