@@ -134,6 +134,15 @@ def test_cli_fit_json_and_errors(tmp_path, mesh):
         assert lo is not None and lo <= record[name] and (hi is None or record[name] <= hi)
         assert isinstance(record[f"{name}_identified"], bool)
     assert record["profile"]["delta_loss"] > 0
+    # A given start that finds no fit: the default starts are fitted too,
+    # unless --no-fallback (one iteration each, no profile).
+    start = ["--start", "130,3.3", "--max-iterations", "1", "--no-profile", "--workers", "1"]
+    for extra, fallbacks in (([], 4), (["--no-fallback"], 0)):
+        assert cli.main(["fit", str(path), "--nu", str(MESH_NU), "--json", str(out)] + start
+                        + extra) == 1
+        record = json.loads(out.read_text())
+        assert sum(s["fallback"] for s in record["starts"]) == fallbacks
+        assert record["starts"][0]["start_C_s"] == 130.0 and not record["starts"][0]["fallback"]
     bad = tmp_path / "bad.npy"
     np.save(bad, np.zeros((4, 2)))
     assert cli.main(["fit", str(bad)]) == 2
