@@ -1934,7 +1934,7 @@ def _fit_one(target, mesh, options):
 
 #: Bumped whenever what :func:`fit_many` stores per shape or how a fit is
 #: computed changes, so that a rerun recomputes rather than mixes.
-FIT_FORMAT = 2  # 2: the STD_TOL stop and the race on by default
+FIT_FORMAT = 3  # 2: the STD_TOL stop and the race; 3: the fallback on the default starts
 
 
 def _shape_key(target, mesh: Mesh, options: dict) -> str:
