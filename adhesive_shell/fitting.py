@@ -1402,7 +1402,8 @@ def _as_numpy(out):
 #: :func:`model_fits`), the unfinished starts over RACE_FACTOR times its loss
 #: stop, except those whose last step was clipped at the step limit (still
 #: travelling across the plane: the creeping starts that later plunged in
-#: the recorded histories were). Where no start has converged on a fit, all
+#: the recorded histories were) while within RACE_TRAVEL_FACTOR times it.
+#: Where no start has converged on a fit, all
 #: go on. Measured (``python benchmarks/fit_time.py``): on a disc (150, 9) of
 #: the paper's mesh the starts from (150, 2) and (100, 1.1) ran off to
 #: (2914, 5.2) and (1602, 1e-7) without the race, 30 slow iterations each
@@ -1670,7 +1671,8 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         after the rounds of :data:`RACE_ROUNDS` iterations (over
         :data:`RACE_FACTOR` times the loss of a start that converged on a
         fit of a measured shape to its noise, and not still travelling at
-        the step limit); their runs are in ``starts`` with ``retired:
+        the step limit within :data:`RACE_TRAVEL_FACTOR` times that loss);
+        their runs are in ``starts`` with ``retired:
         True``. The starts that go on are the uninterrupted runs, so the
         race changes nothing but which starts finish (module docstring,
         "The race"). ``False``: every start runs to its end.

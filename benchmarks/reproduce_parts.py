@@ -18,6 +18,16 @@ are each call's own wall time, without the overlap JAX's asynchronous
 dispatch would give; the rest is Figure 2, compilations outside the wrapped
 calls, the transition analysis and the figures. The outputs go to a
 temporary directory, or to ``--out DIR``.
+
+Then the expected scaling with K workers, from the same run: each chunk's
+wall time (one C_s row, both branches: the time between the progress
+reports of consecutive chunks, the first one's compilations included) and
+the rest of the run (Figure 2, the analysis, the figures), which one process
+does alone. With K workers the chunks go, in the grid's order, to whichever
+worker is free (``parallel.run_chunks``), so the expected wall time is that
+rest plus the makespan of this list schedule of the measured chunk times:
+an estimate for K free cores, each worker's start and its loading of the
+compiled programs not counted.
 """
 
 from __future__ import annotations
@@ -40,6 +50,22 @@ from adhesive_shell.sweep import DEFAULT_CB, parse_values  # noqa: E402
 
 PARTS = collections.defaultdict(float)
 COUNTS = collections.Counter()
+#: (time, message) of every progress report of the branches' chunks.
+REPORTS = []
+
+
+def _record(done, total, message):
+    REPORTS.append((time.perf_counter(), message))
+
+
+def makespan(times, k):
+    """Wall time of tasks of ``times`` handed in order to whichever of k
+    workers is free first (a list schedule)."""
+    free = [0.0] * k
+    for t in times:
+        i = min(range(k), key=free.__getitem__)
+        free[i] += t
+    return max(free)
 
 
 def _timed_check(check_minima):
@@ -83,7 +109,7 @@ def main(argv=None):
     sweep.relax_batch = _timed_relax(sweep.relax_batch, "step")
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
-        summary = paper.reproduce(args.out or tmp, cs, cb, workers=1, progress=False)
+        summary = paper.reproduce(args.out or tmp, cs, cb, workers=1, progress=_record)
         wall = time.perf_counter() - t
     parts = dict(PARTS)
     rest = wall - sum(parts.values())
@@ -115,6 +141,20 @@ def main(argv=None):
     for name, sec, (calls, iterations) in rows:
         timed = "|  |  |" if sec is None else f"| {sec:.0f} | {sec / wall:.0%} |"
         lines.append(f"| {name} {timed} {calls} | {iterations} |")
+    stamps = [t for t, m in REPORTS if m.endswith("computing") or " done," in m]
+    chunks = np.diff(stamps)
+    if len(chunks) == len(cs):
+        serial = wall - float(chunks.sum())
+        lines += ["", f"Each chunk (one C_s row, both branches), s, in the grid's order (the first "
+                  f"with the compilations): {', '.join(f'{v:.0f}' for v in chunks)}; the rest "
+                  f"of the run, one process's alone: {serial:.0f} s. Expected with K workers "
+                  "(the docstring's list schedule of these chunk times, K free cores):", "",
+                  "| workers K | expected wall s | expected speed-up |", "|---|---|---|"]
+        for k in sorted({1, 2, 4, 8, 16, len(cs)}):
+            t_k = serial + makespan(chunks, k)
+            lines.append(f"| {k} | {t_k:.0f} | {wall / t_k:.2f} |")
+        lines += ["", f"From {len(cs)} workers on, the longest chunk, {chunks.max():.0f} s, "
+                  f"sets the branches' time: at most {wall / (serial + chunks.max()):.1f}x."]
     _report.write_section("RESULTS.md", "Where reproduce's time goes", lines)
     print("\n".join(lines))
     print(json.dumps({"wall": wall, **parts, **COUNTS}))
