@@ -121,10 +121,11 @@ the fit first *falls back* on the default starts not among them
 2's four points, one per shape class, set the fit in each class's basin,
 which a start 30% off a buckled target may lie outside (studies/fit_recovery:
 the default starts recover the buckled targets its starts 30% off miss).
-Where the best fit still misses the data, the fit *hops* (at most ``hops`` times): the model shell is pulled onto
-the data, minimising E(x) + k/2 sum_i d_i^2 (:data:`TETHER_STIFFNESS` k per
-measured point, d_i the residuals as distances, correspondences renewed
-:data:`TETHER_ROUNDS` times), so that it takes the measured shape with the
+Where the best fit still misses the data, the fit *hops* (at most ``hops``
+times): the model shell is pulled onto the data, minimising E(x) + k/2
+sum_i d_i^2 (:data:`TETHER_STIFFNESS` k per measured point, d_i the residuals
+as distances, correspondences renewed :data:`TETHER_ROUNDS` times), so that
+it takes the measured shape with the
 beads where the elastic energy puts them; that shape is released (relaxed
 without the tether) at the fit's constants times 1/1.2, 1 and 1.2 in each
 (:data:`HOP_FACTORS`), and from the best fitting candidate of each shape
@@ -1452,9 +1453,10 @@ RACE_PIECE = 1
 def _race_losers(runs, problem, max_iterations):
     """Indices of the runs that stop after a round of the race (loss over
     RACE_FACTOR times that of the best run that converged on a fit of the
-    data, last step not clipped; clipped, over RACE_TRAVEL_FACTOR times), and of those that go on (stopped at the
-    round's iteration limit, iterations left, not stopped by an earlier
-    round), and that best loss (None where no run converged on a fit)."""
+    data, last step not clipped; clipped, over RACE_TRAVEL_FACTOR times), and
+    of those that go on (stopped at the round's iteration limit, iterations
+    left, not stopped by an earlier round), and that best loss (None where no
+    run converged on a fit)."""
     unfinished = [k for k, o in enumerate(runs)
                   if o["status"] == int(Status.MAX_ITERATIONS) and o["iterations"] < max_iterations
                   and not o.get("retired")]
