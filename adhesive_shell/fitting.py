@@ -125,8 +125,8 @@ Where the best fit still misses the data, the fit *hops* (at most ``hops``
 times): the model shell is pulled onto the data, minimising E(x) + k/2
 sum_i d_i^2 (:data:`TETHER_STIFFNESS` k per measured point, d_i the residuals
 as distances, correspondences renewed :data:`TETHER_ROUNDS` times), so that
-it takes the measured shape with the
-beads where the elastic energy puts them; that shape is released (relaxed
+it takes the measured shape with the beads where the elastic energy puts
+them; that shape is released (relaxed
 without the tether) at the fit's constants times 1/1.2, 1 and 1.2 in each
 (:data:`HOP_FACTORS`), and from the best fitting candidate of each shape
 class (up to :data:`HOP_STARTS`) a fit starts again, warm. Each class, not
