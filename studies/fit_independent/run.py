@@ -3,7 +3,7 @@ forward model?
 
     python studies/fit_independent/run.py    # writes studies/fit_independent/report.md
 
-Run time: about 2 minutes on 2 cores.
+Run time: about 2.5 minutes on 2 cores.
 
 The targets of tests/test_fit_independent.py (whose helpers this imports):
 shells relaxed by the plain-NumPy model with SciPy, on the fit's own mesh
