@@ -117,7 +117,7 @@ def test_bad_targets(mesh, target, match):
         fit(target, mesh)
 
 
-def test_cli_fit_json_and_errors(tmp_path, mesh):
+def test_cli_fit_json_and_errors(tmp_path, mesh, monkeypatch):
     x, _ = equilibrium(a.Params.create(100.0, 4.0), mesh, tol=1e-9)
     path = tmp_path / "shape.npy"
     np.save(path, np.asarray(x)[::2])
@@ -134,15 +134,22 @@ def test_cli_fit_json_and_errors(tmp_path, mesh):
         assert lo is not None and lo <= record[name] and (hi is None or record[name] <= hi)
         assert isinstance(record[f"{name}_identified"], bool)
     assert record["profile"]["delta_loss"] > 0
-    # A given start that finds no fit: the default starts are fitted too,
-    # unless --no-fallback (one iteration each, no profile).
-    start = ["--start", "130,3.3", "--max-iterations", "1", "--no-profile", "--workers", "1"]
-    for extra, fallbacks in (([], 4), (["--no-fallback"], 0)):
-        assert cli.main(["fit", str(path), "--nu", str(MESH_NU), "--json", str(out)] + start
-                        + extra) == 1
-        record = json.loads(out.read_text())
-        assert sum(s["fallback"] for s in record["starts"]) == fallbacks
-        assert record["starts"][0]["start_C_s"] == 130.0 and not record["starts"][0]["fallback"]
+    # A given start that finds no fit (one iteration): by default the fit
+    # falls back on the default starts (fit's test of it:
+    # test_given_starts_without_a_converged_fit_fall_back_on_the_default_starts);
+    # --no-fallback keeps to the given start.
+    # (No hops here: the command line has no option for them, and they would
+    # only add time.)
+    assert cli._parser().parse_args(["fit", str(path)]).fallback is True
+    real_fit = a.fitting.fit
+    monkeypatch.setattr(a.fitting, "fit", lambda *args, **kw: real_fit(*args, **kw, hops=0))
+    assert cli.main(["fit", str(path), "--nu", str(MESH_NU), "--json", str(out), "--start",
+                     "130,3.3", "--max-iterations", "1", "--no-profile", "--workers", "1",
+                     "--no-fallback"]) == 1
+    record = json.loads(out.read_text())
+    assert [s["start_C_s"] for s in record["starts"]] == [130.0]
+    assert not record["starts"][0]["fallback"]
+    monkeypatch.undo()
     bad = tmp_path / "bad.npy"
     np.save(bad, np.zeros((4, 2)))
     assert cli.main(["fit", str(bad)]) == 2

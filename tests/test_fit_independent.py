@@ -115,9 +115,12 @@ def test_fit_recovers_constants_of_a_finer_independent_shell(meshes, C_s, C_b, s
     assert gap < 0.05, gap
 
     cloud = measure(target["x"], target_mesh.faces, np.random.default_rng(20240613))
-    # No hop: a hop looks for another minimum, and cannot mend a mesh coarser
-    # than the measured shell (measured: the hops leave these flags as they are).
-    result = fit(cloud, fit_mesh, starts=[(C_s * 1.3, C_b / 1.2)], progress=False, hops=0)
+    # No hop and no fallback on the default starts: both look for another
+    # minimum, and cannot mend a mesh coarser than the measured shell
+    # (measured: the hops, and the default starts in studies/fit_independent,
+    # leave these flags as they are).
+    result = fit(cloud, fit_mesh, starts=[(C_s * 1.3, C_b / 1.2)], progress=False, hops=0,
+                 fallback=False)
     assert result.converged, result.message
     for name, true in (("C_s", C_s), ("C_b", C_b)):
         got = getattr(result, name)
@@ -176,8 +179,9 @@ def test_fit_flags_constants_the_data_do_not_determine(meshes):
     target = scipy_target(*STIFF, fit_mesh, target_mesh)
     assert target["converged"], target["max_grad"]
     cloud = measure(target["x"], target_mesh.faces, np.random.default_rng(1))
+    # No hop and no fallback, as in the test before.
     result = fit(cloud, fit_mesh, starts=[(STIFF[0] * 1.3, STIFF[1] / 1.2)], progress=False,
-                 max_iterations=10, hops=0)
+                 max_iterations=10, hops=0, fallback=False)
     flagged = (not (math.isfinite(result.C_s_std) and math.isfinite(result.C_b_std))
                or "not both determined" in result.message)
     covered = False
