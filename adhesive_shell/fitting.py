@@ -1450,6 +1450,21 @@ RACE_TRAVEL_FACTOR = 1000.0
 RACE_PIECE = 1
 
 
+def _converged_fit(problem, run):
+    """Whether ``run`` converged on a state whose model fits the data: the
+    race's reference, and what given starts must reach before ``fit`` falls
+    back on the default starts."""
+    return (run["status"] == int(Status.CONVERGED) and bool(np.isfinite(run["loss"]))
+            and _run_fits(problem, run)[1])
+
+
+def _race_factor(run):
+    """How many times the converged fit's loss ``run`` may be behind and go
+    on: RACE_TRAVEL_FACTOR while its last step was clipped at the step limit
+    (still travelling), else RACE_FACTOR."""
+    return RACE_TRAVEL_FACTOR if run.get("clipped", [])[-1:] == [True] else RACE_FACTOR
+
+
 def _race_losers(runs, problem, max_iterations):
     """Indices of the runs that stop after a round of the race (loss over
     RACE_FACTOR times that of the best run that converged on a fit of the
@@ -1460,14 +1475,11 @@ def _race_losers(runs, problem, max_iterations):
     unfinished = [k for k, o in enumerate(runs)
                   if o["status"] == int(Status.MAX_ITERATIONS) and o["iterations"] < max_iterations
                   and not o.get("retired")]
-    done = [o for o in runs if o["status"] == int(Status.CONVERGED) and np.isfinite(o["loss"])
-            and _run_fits(problem, o)[1]]
+    done = [o for o in runs if _converged_fit(problem, o)]
     if not done:
         return [], unfinished, None
     best = min(done, key=lambda o: o["loss"])["loss"]
-    lose = [k for k in unfinished if not runs[k]["loss"] <= RACE_FACTOR * best
-            and (runs[k].get("clipped", [])[-1:] != [True]
-                 or not runs[k]["loss"] <= RACE_TRAVEL_FACTOR * best)]
+    lose = [k for k in unfinished if not runs[k]["loss"] <= _race_factor(runs[k]) * best]
     return lose, [k for k in unfinished if k not in lose], best
 
 
@@ -1550,11 +1562,10 @@ def _race(starts, limits, problem, workers, report, max_iterations, task_args,
                 partial[k] = None
                 o = states[k][j]
                 o["retired"] = True
-                factor = (RACE_TRAVEL_FACTOR if o.get("clipped", [])[-1:] == [True]
-                          else RACE_FACTOR)
                 o["message"] = (f"stopped after {o['iterations']} iterations: its loss "
-                                f"{o['loss']:.3g} is over {factor:g} times that of a start "
-                                f"that converged at {best_loss:.3g}, whose model fits the data")
+                                f"{o['loss']:.3g} is over {_race_factor(o):g} times that of a "
+                                f"start that converged at {best_loss:.3g}, whose model fits the "
+                                "data")
             decided[0] += 1
             for k in range(n):  # the rounds computed ahead that now count
                 for i in range(1, len(states[k])):
@@ -1746,8 +1757,7 @@ def fit(target, mesh: Mesh | None = None, *, starts=None, eps: float = 1.0, sigm
         # Given starts that found no converged fit of a measured shape: the
         # default starts too, before any hop.
         best = min(runs, key=lambda o: o["loss"])
-        if extra and problem.measured is not None and not (
-                np.isfinite(best["loss"]) and best["converged"] and _run_fits(problem, best)[1]):
+        if extra and problem.measured is not None and not _converged_fit(problem, best):
             C = np.exp(best["q"][:2])
             report(len(starts), len(starts), f"no converged fit of the data from the starts given "
                    f"(best at ({C[0]:.4g}, {C[1]:.4g}), loss {best['loss']:.3g}): the default "
